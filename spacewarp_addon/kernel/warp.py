@@ -1,0 +1,121 @@
+"""Warping whole transforms: world matrices in, warped world matrices out.
+
+Following the paper, the translation of each matrix goes through the FFD and
+its axes are deformed by the Jacobian there, then orthogonalized; the original
+scale is kept. With the nearest rotation Q = polar(J) this is ``Q @ M3``, since
+polar(J R) = polar(J) R: the axes' lengths (scale) and their angles in the
+control's own frame stay exactly as they were.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .ffd import CHUNK, FFDWeights, _apply_weights, _trivariate_weights
+from .lattice import Lattice
+from .rotation import (
+    FOLD_TOLERANCE,
+    fold_measure,
+    from_soa,
+    gram_schmidt_rotation,
+    polar_rotation_soa,
+)
+
+
+@dataclass(frozen=True)
+class WarpedMatrices:
+    """The result of a matrix warp, for N input matrices.
+
+    Attributes:
+        matrices: (N, 4, 4) warped world matrices.
+        folded: (N,) True where the lattice folds (det J <= 0 or near zero):
+            the rotation there is the nearest proper one, and unreliable.
+        outside_distance: (N,) world distance of each input position from the
+            rest box; 0 inside.
+    """
+
+    matrices: np.ndarray
+    folded: np.ndarray
+    outside_distance: np.ndarray
+
+    @property
+    def outside(self) -> np.ndarray:
+        """(N,) True where the input position lies outside the rest box."""
+        return self.outside_distance > 0.0
+
+
+def _as_matrices(matrices) -> np.ndarray:
+    m = np.asarray(matrices, dtype=float)
+    if m.ndim != 3 or m.shape[1:] != (4, 4):
+        raise ValueError(f"matrices must be (N, 4, 4), got {m.shape}")
+    if not np.all(np.isfinite(m)):
+        raise ValueError("matrices hold non-finite values (NaN or infinity)")
+    return m
+
+
+def _compose(matrices, positions, jacobians_soa, keep_axis):
+    """Warped (N, 4, 4) matrices from new positions (N, 3) and Jacobians (9, N)."""
+    out = matrices.copy()
+    out[:, :3, 3] = positions
+    linear = matrices[:, :3, :3]
+    if keep_axis is None:
+        rotations, folded = polar_rotation_soa(jacobians_soa)
+        out[:, :3, :3] = from_soa(rotations) @ linear
+        return out, folded
+    folded = fold_measure(jacobians_soa) <= FOLD_TOLERANCE
+    scale = np.linalg.norm(linear, axis=1)  # column lengths (N, 3)
+    mirrored = np.linalg.det(linear) < 0
+    scale[mirrored, 2] *= -1.0
+    safe = np.where(scale != 0, scale, 1.0)
+    axes = from_soa(jacobians_soa) @ (linear / safe[:, None, :])
+    out[:, :3, :3] = gram_schmidt_rotation(axes, keep_axis) * scale[:, None, :]
+    return out, folded
+
+
+def _check_keep_axis(keep_axis):
+    if keep_axis not in (None, 0, 1, 2):
+        raise ValueError(f"keep_axis must be None, 0, 1 or 2, got {keep_axis!r}")
+
+
+def warp_matrices(lattice: Lattice, matrices, keep_axis: int | None = None) -> WarpedMatrices:
+    """Warp (N, 4, 4) world matrices through the lattice.
+
+    ``keep_axis`` None orthogonalizes the deformed axes as the nearest rotation
+    (polar decomposition); 0, 1 or 2 keeps that axis's deformed direction
+    exactly (Gram-Schmidt from it), for bones whose aim matters.
+    """
+    _check_keep_axis(keep_axis)
+    m = _as_matrices(matrices)
+    n = len(m)
+    out = np.empty_like(m)
+    folded = np.empty(n, dtype=bool)
+    for s in range(0, n, CHUNK):
+        block = m[s : s + CHUNK]
+        positions = block[:, :3, 3]
+        d, j = _apply_weights(lattice, _trivariate_weights(lattice, positions, True))
+        out[s : s + CHUNK], folded[s : s + CHUNK] = _compose(block, positions + d.T, j, keep_axis)
+    return WarpedMatrices(out, folded, lattice.outside_distance(m[:, :3, 3]))
+
+
+class MatrixWarp:
+    """A fixed set of (N, 4, 4) world matrices prepared for repeated warps.
+
+    The samples of a warp do not move while the animator edits the lattice,
+    and the FFD is linear in the control points, so the weights are computed
+    once here and each ``warp(lattice)`` is one matrix product plus the
+    orthogonalization.
+    """
+
+    def __init__(self, lattice: Lattice, matrices, keep_axis: int | None = None):
+        _check_keep_axis(keep_axis)
+        self.matrices = _as_matrices(matrices).copy()
+        self.keep_axis = keep_axis
+        self.weights = FFDWeights(lattice, self.matrices[:, :3, 3], derivatives=True)
+        self.outside_distance = lattice.outside_distance(self.matrices[:, :3, 3])
+
+    def warp(self, lattice: Lattice) -> WarpedMatrices:
+        positions, jacobians = self.weights.deform_with_jacobian(lattice)
+        out, folded = _compose(self.matrices, positions, jacobians, self.keep_axis)
+        return WarpedMatrices(out, folded, self.outside_distance)

@@ -1,0 +1,1 @@
+"""Blender adapters: plain functions between Blender data and the kernel, no UI."""

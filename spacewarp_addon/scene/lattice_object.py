@@ -1,0 +1,83 @@
+"""Blender lattice objects to kernel lattices and back."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..kernel import Lattice
+from ..kernel.lattice import rest_grid
+
+#: Blender's lattice interpolation enum items to kernel names.
+BLENDER_TO_KERNEL = {
+    "KEY_LINEAR": "LINEAR",
+    "KEY_CARDINAL": "CARDINAL",
+    "KEY_CATMULL_ROM": "CATMULL_ROM",
+    "KEY_BSPLINE": "BSPLINE",
+}
+KERNEL_TO_BLENDER = {v: k for k, v in BLENDER_TO_KERNEL.items()}
+
+
+def _point_array(points, attribute: str, shape) -> np.ndarray:
+    """(l, m, n, 3) array of a lattice point attribute (Blender orders u fastest)."""
+    flat = np.empty(len(points) * 3, dtype=np.float32)
+    points.foreach_get(attribute, flat)
+    l, m, n = shape
+    return flat.astype(float).reshape(n, m, l, 3).transpose(2, 1, 0, 3)
+
+
+def _grid_from_rest(rest_local: np.ndarray):
+    """Grid start and step (3,) of a rest grid (l, m, n, 3), lattice-local."""
+    start = rest_local[0, 0, 0].copy()
+    corner = rest_local[-1, -1, -1]
+    counts = np.array(rest_local.shape[:3]) - 1.0
+    return start, (corner - start) / counts
+
+
+def kernel_lattice(lattice_object, depsgraph=None, interpolation=None, **options) -> Lattice:
+    """The kernel lattice of a Blender lattice object, as Blender evaluates it.
+
+    With a ``depsgraph`` the evaluated object is read (animated points, shape
+    keys, hooks and the object's own animation at the current frame). The
+    interpolation defaults to the lattice data's own per-axis types; pass a
+    kernel name (e.g. ``'BEZIER'``) to override it.
+    """
+    ob = lattice_object.evaluated_get(depsgraph) if depsgraph is not None else lattice_object
+    data = ob.data
+    shape = (data.points_u, data.points_v, data.points_w)
+    if min(shape) < 2:
+        raise ValueError(
+            f"lattice '{lattice_object.name}' has {shape[0]} x {shape[1]} x {shape[2]} points: "
+            "Spacewarp needs at least 2 along each axis"
+        )
+    rest = _point_array(data.points, "co", shape)
+    deformed = _point_array(data.points, "co_deform", shape)
+    matrix = np.array(ob.matrix_world, dtype=float)
+    start, step = _grid_from_rest(rest)
+    if interpolation is None:
+        interpolation = tuple(
+            BLENDER_TO_KERNEL[getattr(data, f"interpolation_type_{a}")] for a in "uvw"
+        )
+    # Offsets from each point's own rest position: an undeformed lattice is then
+    # exactly the identity, though ``co`` and the uniform grid differ by float32 ulps.
+    rest_world = rest_grid(matrix, start, step, shape)
+    world = rest_world + (deformed - rest) @ matrix[:3, :3].T
+    return Lattice(matrix, start, step, world, interpolation, **options)
+
+
+def write_points(lattice_object, lattice: Lattice) -> None:
+    """Set the Blender lattice's ``co_deform`` to the kernel lattice's control points.
+
+    The kernel lattice must share the object's resolution; its points are
+    brought into the object's local space through its current world matrix.
+    """
+    data = lattice_object.data
+    shape = (data.points_u, data.points_v, data.points_w)
+    if shape != lattice.resolution:
+        raise ValueError(
+            f"resolution mismatch: object has {shape}, lattice has {lattice.resolution}"
+        )
+    inverse = np.linalg.inv(np.array(lattice_object.matrix_world, dtype=float))
+    local = lattice.points @ inverse[:3, :3].T + inverse[:3, 3]
+    flat = local.transpose(2, 1, 0, 3).reshape(-1).astype(np.float32)
+    data.points.foreach_set("co_deform", flat)
+    data.update_tag()

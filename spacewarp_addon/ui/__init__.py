@@ -1,0 +1,1 @@
+"""Operators, panels, properties: the Blender user interface of Spacewarp."""

@@ -1,0 +1,54 @@
+"""Shared fixtures. Kernel tests need only NumPy; scene tests run in real Blender
+(the bpy wheel), all in this one process, with a throwaway user profile."""
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+# Blender reads its user profile when bpy is first imported: point it at a
+# throwaway folder so tests never touch (or depend on) a real one.
+os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="spacewarp-profile-"))
+
+#: The add-on's module name when loaded as an extension from the test repo.
+ADDON_MODULE = "bl_ext.spacewarp_dev.spacewarp"
+
+
+def _raise(error):
+    raise error
+
+
+@pytest.fixture(scope="session")
+def addon(tmp_path_factory):
+    """Spacewarp enabled under its real extension name (``bl_ext.spacewarp_dev.spacewarp``),
+    from a local extension repository that links to the working tree. This
+    catches absolute self-imports and hard-coded package names."""
+    import bpy
+
+    import addon_utils
+
+    repo_dir = tmp_path_factory.mktemp("extensions")
+    (repo_dir / "spacewarp").symlink_to(ROOT / "spacewarp_addon", target_is_directory=True)
+    repos = bpy.context.preferences.extensions.repos
+    repo = repos.new(
+        name="Spacewarp dev", module="spacewarp_dev", custom_directory=str(repo_dir), source="USER"
+    )
+    module = addon_utils.enable(ADDON_MODULE, default_set=True, handle_error=_raise)
+    assert module is not None
+    yield module
+    addon_utils.disable(ADDON_MODULE, default_set=True, handle_error=_raise)
+    repos.remove(repo)
+
+
+@pytest.fixture
+def empty_scene(addon):
+    """A fresh empty file with the add-on enabled; returns its scene."""
+    import bpy
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    return bpy.context.scene
