@@ -176,6 +176,7 @@ def test_prepared_weights_match_one_shot_evaluation(interpolation):
     for _ in range(2):
         edited = jittered(base, rng, 0.4)
         moved, jac_soa = weights.deform_with_jacobian(edited)
+        moved = moved.T
         np.testing.assert_allclose(weights.deform(edited), deform(edited, points), atol=1e-13)
         np.testing.assert_allclose(moved, deform(edited, points), atol=1e-13)
         np.testing.assert_allclose(

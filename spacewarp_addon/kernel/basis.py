@@ -62,35 +62,63 @@ _TAP_COEFFICIENTS = {
 }
 
 
-def _derivative_coefficients(coefficients: np.ndarray) -> np.ndarray:
-    """Coefficients of d/dt of a cubic power-basis table (rows 1, t, t^2, t^3)."""
-    out = np.zeros_like(coefficients)
-    out[0] = coefficients[1]
-    out[1] = 2.0 * coefficients[2]
-    out[2] = 3.0 * coefficients[3]
-    return out
-
-
-_TAP_DERIVATIVES = {k: _derivative_coefficients(v) for k, v in _TAP_COEFFICIENTS.items()}
-
-
-def tap_weights(t: np.ndarray, interpolation: str) -> tuple[np.ndarray, np.ndarray]:
-    """Blender's four tap weights and their t-derivatives, each (4, N), for t (N,)."""
-    powers = np.empty((4, t.size))
+def _powers(t: np.ndarray, degree: int) -> np.ndarray:
+    """(degree + 1, N) rows 1, t, t^2, ... of t (N,)."""
+    powers = np.empty((degree + 1, t.size))
     powers[0] = 1.0
-    powers[1] = t
-    np.multiply(t, t, out=powers[2])
-    np.multiply(powers[2], t, out=powers[3])
-    weights = _TAP_COEFFICIENTS[interpolation].T @ powers
-    slopes = _TAP_DERIVATIVES[interpolation].T @ powers
-    return weights, slopes
+    if degree >= 1:
+        powers[1] = t
+    for p in range(2, degree + 1):
+        np.multiply(powers[p - 1], t, out=powers[p])
+    return powers
 
 
-def bernstein_basis(s: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
+def _cumulative_table(interpolation: str) -> np.ndarray:
+    """(10, 4) power coefficients of the cumulative tap weights S(-1)=0, S0, S1, S2,
+    S3=1, then their t-derivatives: the clamped basis is their differences."""
+    value = np.zeros((5, 4))
+    value[1:4] = np.cumsum(_TAP_COEFFICIENTS[interpolation].T, axis=0)[:3]
+    value[4, 0] = 1.0
+    slope = np.zeros((5, 4))
+    slope[:, :3] = value[:, 1:] * np.arange(1, 4)
+    return np.vstack([value, slope])
+
+
+_CUMULATIVE = {name: _cumulative_table(name) for name in _TAP_COEFFICIENTS}
+
+# Above this degree the power form of the Bernstein basis loses digits to
+# cancellation; the product form is used instead.
+_POWER_FORM_MAX_DEGREE = 6
+
+
+def _bernstein_power_table(degree: int) -> np.ndarray:
+    """(2 (degree + 1), degree + 1): Bernstein basis and s-derivatives in the power basis."""
+    d = degree
+    table = np.zeros((d + 1, d + 1))
+    for i in range(d + 1):
+        for p in range(i, d + 1):
+            table[i, p] = (-1) ** (p - i) * comb(d, p) * comb(p, i)
+    slope = np.zeros_like(table)
+    slope[:, :-1] = table[:, 1:] * np.arange(1, d + 1)
+    return np.vstack([table, slope])
+
+
+_BERNSTEIN_TABLES = {d: _bernstein_power_table(d) for d in range(1, _POWER_FORM_MAX_DEGREE + 1)}
+
+
+def bernstein_basis(
+    s: np.ndarray, degree: int, derivatives: bool = True
+) -> tuple[np.ndarray, np.ndarray | None]:
     """Bernstein polynomials of ``degree`` at s (N,) in [0, 1], and their s-derivatives.
 
-    Returns two (degree + 1, N) arrays.
+    Returns two (degree + 1, N) arrays (the second None without ``derivatives``).
     """
+    s = np.asarray(s, dtype=float)
+    table = _BERNSTEIN_TABLES.get(degree)
+    if table is not None:
+        rows = 2 * (degree + 1) if derivatives else degree + 1
+        both = table[:rows] @ _powers(s, degree)
+        return both[: degree + 1], both[degree + 1 :] if derivatives else None
     n = s.size
     one_minus = 1.0 - s
     s_pow = np.ones((degree + 1, n))
@@ -100,52 +128,65 @@ def bernstein_basis(s: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]
         np.multiply(r_pow[i - 1], one_minus, out=r_pow[i])
     binomials = np.array([comb(degree, i) for i in range(degree + 1)], dtype=float)
     basis = binomials[:, None] * s_pow * r_pow[::-1]
+    if not derivatives:
+        return basis, None
     # d/ds B_i^d = d (B_(i-1)^(d-1) - B_i^(d-1)).
+    lower = np.array([comb(degree - 1, i) for i in range(degree)], dtype=float)
+    lower_basis = lower[:, None] * s_pow[:degree] * r_pow[degree - 1 :: -1]
     slopes = np.zeros((degree + 1, n))
-    if degree > 0:
-        lower = np.array([comb(degree - 1, i) for i in range(degree)], dtype=float)
-        lower_basis = lower[:, None] * s_pow[:degree] * r_pow[degree - 1 :: -1]
-        slopes[1:] += degree * lower_basis
-        slopes[:-1] -= degree * lower_basis
+    slopes[1:] += degree * lower_basis
+    slopes[:-1] -= degree * lower_basis
     return basis, slopes
 
 
-def _accumulate_taps(first_tap: np.ndarray, weights: np.ndarray, count: int) -> np.ndarray:
-    """Sum tap weights (4, N) into a (count, N) basis, clamping tap indices like Blender."""
-    n = first_tap.size
-    basis = np.zeros((count, n))
-    columns = np.arange(n)
-    for a in range(4):
-        rows = np.clip(first_tap + a, 0, count - 1)
-        basis[rows, columns] += weights[a]
-    return basis
+def _differences(cumulative: np.ndarray, top: float) -> np.ndarray:
+    """Rows F(0), F(1) - F(0), ..., top - F(last - 1) of a (count - 1, N) cumulative."""
+    count = len(cumulative) + 1
+    out = np.empty((count, cumulative.shape[1]))
+    out[0] = cumulative[0]
+    np.subtract(cumulative[1:], cumulative[:-1], out=out[1 : count - 1])
+    np.subtract(top, cumulative[-1], out=out[count - 1])
+    return out
 
 
-def _blender_basis(u: np.ndarray, count: int, interpolation: str, inside_cell: bool):
+def _blender_basis(
+    u: np.ndarray, count: int, interpolation: str, inside_cell: bool, derivatives: bool
+):
     """Blender's clamped-tap basis at u (N,) in index units, and its u-derivative.
 
+    Blender sums the weights of taps i-1 .. i+2 into lattice points clamped to
+    0 .. count-1. Equivalently, column c gets F(c) - F(c-1), where F(c) is the
+    cumulative weight of the taps at or below c: F(c) = S(c - i + 1) with S
+    the cumulative tap weights (0 below tap 0, 1 from tap 3 on), F(-1) = 0 and
+    F(count - 1) = 1. That turns the scatter into one gather per column.
     With ``inside_cell`` the cell index is kept within the box, so that at the
     upper face the one-sided derivative is the one from inside the box.
     """
+    n = u.size
     cell = np.floor(u)
     if inside_cell:
         np.clip(cell, 0, count - 2, out=cell)
-    t = u - cell
-    weights, slopes = tap_weights(t, interpolation)
-    first_tap = cell.astype(np.intp) - 1
-    return (
-        _accumulate_taps(first_tap, weights, count),
-        _accumulate_taps(first_tap, slopes, count),
-    )
+    table = _CUMULATIVE[interpolation]
+    cumulative = (table if derivatives else table[:5]) @ _powers(u - cell, 3)
+    rows = np.clip(np.arange(count - 1, dtype=float)[:, None] + 2.0 - cell, 0, 4)
+    flat = rows.astype(np.intp)
+    flat *= n
+    flat += np.arange(n)
+    basis = _differences(np.take(cumulative[:5], flat), 1.0)
+    if not derivatives:
+        return basis, None
+    return basis, _differences(np.take(cumulative[5:], flat), 0.0)
 
 
-def _clamped_basis(u: np.ndarray, count: int, interpolation: str):
+def _clamped_basis(u: np.ndarray, count: int, interpolation: str, derivatives: bool):
     """Basis and u-derivative with u already clamped to the box [0, count - 1]."""
     if interpolation == "BEZIER":
         degree = count - 1
-        basis, slopes = bernstein_basis(u / degree, degree)
-        return basis, slopes / degree
-    return _blender_basis(u, count, interpolation, inside_cell=True)
+        basis, slopes = bernstein_basis(u / degree, degree, derivatives)
+        if derivatives:
+            slopes /= degree
+        return basis, slopes
+    return _blender_basis(u, count, interpolation, True, derivatives)
 
 
 def _smoothstep_falloff(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -162,36 +203,40 @@ def axis_basis(
     interpolation: str,
     outside: str = "CLAMP",
     falloff_width: float = 1.0,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+    derivatives: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
     """The basis of one lattice axis at parameters u (N,), in index units.
 
     Returns ``(basis, slopes, fade, fade_slopes)``: the (count, N) basis and its
-    derivative with respect to u, and for ``FALLOFF`` the (N,) factor that fades
-    the displacement outside the box and its derivative (None otherwise).
-    ``falloff_width`` is the width of the fading border in index units.
+    derivative with respect to u (None without ``derivatives``), and for
+    ``FALLOFF`` the (N,) factor that fades the displacement outside the box and
+    its derivative (None otherwise). ``falloff_width`` is the width of the
+    fading border in index units.
     """
     u = np.asarray(u, dtype=float)
     last = count - 1
     if outside == "CLAMP":
-        if interpolation == "BEZIER":
-            clamped = np.clip(u, 0.0, last)
-            basis, slopes = _clamped_basis(clamped, count, interpolation)
-            slopes[:, clamped != u] = 0.0
+        if interpolation != "BEZIER":
+            # Blender's own deform: raw parameter, taps clamped.
+            basis, slopes = _blender_basis(u, count, interpolation, False, derivatives)
             return basis, slopes, None, None
-        # Blender's own deform: raw parameter, taps clamped.
-        basis, slopes = _blender_basis(u, count, interpolation, inside_cell=False)
+        clamped = np.clip(u, 0.0, last)
+        basis, slopes = _clamped_basis(clamped, count, interpolation, derivatives)
+        if derivatives:
+            slopes *= clamped == u
         return basis, slopes, None, None
 
     clamped = np.clip(u, 0.0, last)
     overshoot = u - clamped
-    basis, slopes = _clamped_basis(clamped, count, interpolation)
     if outside == "EXTEND":
+        basis, slopes = _clamped_basis(clamped, count, interpolation, True)
         basis += overshoot * slopes
-        return basis, slopes, None, None
+        return basis, slopes if derivatives else None, None, None
     if outside == "FALLOFF":
-        outer = overshoot != 0.0
-        slopes[:, outer] = 0.0
+        basis, slopes = _clamped_basis(clamped, count, interpolation, derivatives)
         fade, fade_slope = _smoothstep_falloff(np.abs(overshoot) / falloff_width)
+        if derivatives:
+            slopes *= overshoot == 0.0
         fade_slope *= np.sign(overshoot) / falloff_width
         return basis, slopes, fade, fade_slope
     raise ValueError(f"outside mode must be one of {OUTSIDE_MODES}, got {outside!r}")

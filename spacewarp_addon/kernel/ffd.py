@@ -3,11 +3,19 @@
 The displacement field of a lattice is a tensor product of per-axis bases:
 ``d(x) = sum_ijk Bu_i(u) Bv_j(v) Bw_k(w) D_ijk`` with D the control points'
 world offsets from the rest grid. Working in displacement form makes the rest
-lattice exactly the identity. For a set of query points the trivariate weights
-form a (l*m*n, N) matrix W, so the displacements of every point are one matrix
-product ``D^T @ W``; because the FFD is linear in its control points, W can be
-computed once for samples that do not move (``FFDWeights``) and every later
-lattice edit is that one product.
+lattice exactly the identity.
+
+Evaluation is factorized: with the pair weights ``Bv (x) Bw`` (m*n per point)
+one matrix product contracts D over v and w for every point at once, leaving a
+short sum over u. The derivatives along u, v and w reuse the same scheme with
+the other two pairs. This touches 3 to 5 times less memory per point than
+materializing all l*m*n trivariate weights, which is what bounds NumPy here.
+Because the FFD is linear in its control points, the factors of samples that
+do not move are computed once (``FFDWeights``) and every later lattice edit
+costs only the products.
+
+Internally points are (3, N) rows x, y, z ("structure of arrays"): NumPy is
+several times faster on long rows than on many small vectors.
 """
 
 from __future__ import annotations
@@ -17,85 +25,168 @@ import numpy as np
 from .basis import axis_basis
 from .lattice import Lattice, _as_points
 
-#: Points per chunk: keeps the (l*m*n, chunk) weight blocks near the cache.
+#: Points per chunk: big enough to amortize NumPy's per-call cost, small
+#: enough that a chunk's intermediate products stay in the cache.
 CHUNK = 8192
 
 
-def _trivariate_weights(lattice: Lattice, points: np.ndarray, derivatives: bool):
-    """Weights (l*m*n, k, N) of the displacement field at world points (N, 3).
+class Factors:
+    """Per-axis bases of a set of N points and their pairwise products.
 
-    Slot 0 holds the weights of the displacement; with ``derivatives`` slots
-    1..3 hold their derivatives with respect to the index-space parameters
-    u, v, w (k = 4), so one matrix product gives values and Jacobians.
-    Fading outside the box (``FALLOFF``) is folded into the weights.
+    Attributes:
+        basis_u: (l, N) basis of the u axis (v and w live on in the pairs).
+        slopes: three (count_a, N) derivatives with respect to u, v, w (index
+            units), or None.
+        pairs: (m*n, N) ``Bv (x) Bw``; with slopes also (l*n, N) ``Bu (x) Bw``
+            and (l*m, N) ``Bu (x) Bv``.
+        fade: (N,) factor of ``FALLOFF`` outside the box, or None.
+        fade_slopes: (3, N) its derivatives along u, v, w, or None.
     """
-    u = lattice.parameters(points)
-    counts = lattice.resolution
-    width = lattice.falloff * (np.array(counts) - 1.0)
-    axes = [
-        axis_basis(u[:, a], counts[a], lattice.interpolation[a], lattice.outside, width[a])
-        for a in range(3)
-    ]
-    (bu, du, fu, dfu), (bv, dv, fv, dfv), (bw, dw, fw, dfw) = axes
-    n = len(u)
-    l, m, k = counts
-    slots = 4 if derivatives else 1
-    weights = np.empty((l * m * k, slots, n))
 
-    def outer(a, b, c, out):
-        ab = (a[:, None, :] * b[None, :, :]).reshape(-1, n)
-        np.multiply(ab[:, None, :], c[None, :, :], out=out.reshape(-1, c.shape[0], n))
-        return ab
+    def __init__(self, lattice: Lattice, u: np.ndarray, derivatives: bool):
+        counts = lattice.resolution
+        width = lattice.falloff * (np.array(counts) - 1.0)
+        axes = [
+            axis_basis(
+                u[a], counts[a], lattice.interpolation[a], lattice.outside, width[a], derivatives
+            )
+            for a in range(3)
+        ]
+        bu, bv, bw = (axis[0] for axis in axes)
+        self.basis_u = bu
+        self.slopes = tuple(axis[1] for axis in axes) if derivatives else None
+        self.pairs = (_outer(bv, bw),) + ((_outer(bu, bw), _outer(bu, bv)) if derivatives else ())
+        fades = [axis[2] for axis in axes]
+        if fades[0] is None:
+            self.fade = self.fade_slopes = None
+        else:
+            fu, fv, fw = fades
+            dfu, dfv, dfw = (axis[3] for axis in axes)
+            self.fade = fu * fv * fw
+            self.fade_slopes = np.stack([dfu * fv * fw, fu * dfv * fw, fu * fv * dfw])
 
-    buv = outer(bu, bv, bw, weights[:, 0])
-    if derivatives:
-        outer(du, bv, bw, weights[:, 1])
-        outer(bu, dv, bw, weights[:, 2])
-        np.multiply(buv[:, None, :], dw[None, :, :], out=weights[:, 3].reshape(-1, k, n))
-    if fu is not None:
-        fade = fu * fv * fw
-        if derivatives:
-            weights[:, 1] *= fade
-            weights[:, 1] += weights[:, 0] * (dfu * fv * fw)
-            weights[:, 2] *= fade
-            weights[:, 2] += weights[:, 0] * (fu * dfv * fw)
-            weights[:, 3] *= fade
-            weights[:, 3] += weights[:, 0] * (fu * fv * dfw)
-        weights[:, 0] *= fade
-    return weights
+    @property
+    def derivatives(self) -> bool:
+        return self.slopes is not None
+
+    @classmethod
+    def chunked(cls, lattice: Lattice, xyz: np.ndarray, derivatives: bool) -> Factors:
+        """The factors of world points (3, N), built a chunk at a time (the
+        intermediate arrays of one chunk stay in the cache) and joined."""
+        parts = [
+            cls(lattice, lattice.parameters_soa(xyz[:, s : s + CHUNK]), derivatives)
+            for s in range(0, xyz.shape[1], CHUNK)
+        ]
+        if len(parts) == 1:
+            return parts[0]
+        joined = object.__new__(cls)
+
+        def join(name):
+            first = getattr(parts[0], name)
+            if first is None:
+                return None
+            if isinstance(first, tuple):
+                return tuple(
+                    np.concatenate([getattr(p, name)[i] for p in parts], axis=-1)
+                    for i in range(len(first))
+                )
+            return np.concatenate([getattr(p, name) for p in parts], axis=-1)
+
+        for name in ("basis_u", "slopes", "pairs", "fade", "fade_slopes"):
+            setattr(joined, name, join(name))
+        return joined
+
+    def columns(self, part: slice, with_slopes: bool = True) -> Factors:
+        """The factors of points ``part`` only (views, no copies)."""
+        view = object.__new__(Factors)
+        view.basis_u = self.basis_u[:, part]
+        keep = with_slopes and self.slopes is not None
+        view.slopes = tuple(s[:, part] for s in self.slopes) if keep else None
+        view.pairs = tuple(p[:, part] for p in self.pairs)
+        view.fade = None if self.fade is None else self.fade[part]
+        view.fade_slopes = None if self.fade_slopes is None else self.fade_slopes[:, part]
+        return view
 
 
-def _apply_weights(lattice: Lattice, weights: np.ndarray):
-    """Displacements (3, N) and, with derivative slots, Jacobians as (9, N)
-    (row-major 3x3 per point: d position_c / d x_k), world space."""
-    offsets = lattice.displacements.reshape(-1, 3).T  # (3, l*m*n)
-    slots, n = weights.shape[1], weights.shape[2]
-    field = (offsets @ weights.reshape(weights.shape[0], -1)).reshape(3, slots, n)
-    displacement = field[:, 0]
-    if slots == 1:
+def _outer(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise outer products (len(a) * len(b), N) of (len(a), N) and (len(b), N)."""
+    return (a[:, None, :] * b[None, :, :]).reshape(-1, a.shape[1])
+
+
+def _contract(basis: np.ndarray, partial: np.ndarray) -> np.ndarray:
+    """sum_i basis[i] * partial[i] for basis (k, N) and partial (k * 3, N): (3, N)."""
+    stacked = partial.reshape(len(basis), 3, -1)
+    total = basis[0] * stacked[0]
+    for i in range(1, len(basis)):
+        total += basis[i] * stacked[i]
+    return total
+
+
+def _offset_operands(lattice: Lattice):
+    """The control point offsets D (l, m, n, 3) arranged for the three contractions:
+    (l*3, m*n), (m*3, l*n) and (n*3, l*m)."""
+    d = lattice.displacements
+    l, m, n = lattice.resolution
+    return (
+        np.ascontiguousarray(d.transpose(0, 3, 1, 2)).reshape(l * 3, m * n),
+        np.ascontiguousarray(d.transpose(1, 3, 0, 2)).reshape(m * 3, l * n),
+        np.ascontiguousarray(d.transpose(2, 3, 0, 1)).reshape(n * 3, l * m),
+    )
+
+
+def _apply(lattice: Lattice, operands, factors: Factors):
+    """Displacements (3, N) and, with slopes, world Jacobians as (9, N)
+    (row-major 3x3 per point: d position_c / d x_k)."""
+    bu = factors.basis_u
+    over_vw = operands[0] @ factors.pairs[0]
+    displacement = _contract(bu, over_vw)
+    if not factors.derivatives:
+        if factors.fade is not None:
+            displacement *= factors.fade
         return displacement, None
+    du, dv, dw = factors.slopes
+    partials = np.empty((3, 3, bu.shape[1]))  # [parameter a, component c, point]
+    partials[0] = _contract(du, over_vw)
+    partials[1] = _contract(dv, operands[1] @ factors.pairs[1])
+    partials[2] = _contract(dw, operands[2] @ factors.pairs[2])
+    if factors.fade is not None:
+        partials *= factors.fade
+        partials += displacement[None] * factors.fade_slopes[:, None, :]
+        displacement *= factors.fade
+    # d position_c / d x_k = delta_ck + sum_a (d disp_c / d u_a) (d u_a / d x_k)
     gradient = lattice.parameter_gradient  # (3 parameters, 3 world axes)
-    jacobian = np.empty((3, 3, n))
+    jacobian = np.empty((3, 3, bu.shape[1]))
     for c in range(3):
-        np.matmul(gradient.T, field[c, 1:], out=jacobian[c])
+        np.matmul(gradient.T, partials[:, c], out=jacobian[c])
         jacobian[c, c] += 1.0
-    return displacement, jacobian.reshape(9, n)
+    return displacement, jacobian.reshape(9, -1)
+
+
+def evaluate_soa(lattice: Lattice, xyz: np.ndarray, jacobian: bool = False):
+    """Deformed positions (3, N) of world points (3, N), and with ``jacobian``
+    the world-space Jacobians d x' / d x as (9, N), row-major per point."""
+    n = xyz.shape[1]
+    moved = np.empty((3, n))
+    jac = np.empty((9, n)) if jacobian else None
+    operands = _offset_operands(lattice)
+    for s in range(0, n, CHUNK):
+        chunk = xyz[:, s : s + CHUNK]
+        factors = Factors(lattice, lattice.parameters_soa(chunk), jacobian)
+        d, j = _apply(lattice, operands, factors)
+        np.add(chunk, d, out=moved[:, s : s + CHUNK])
+        if jacobian:
+            jac[:, s : s + CHUNK] = j
+    return moved, jac
 
 
 def evaluate(lattice: Lattice, points, jacobian: bool = False):
     """Deformed world positions (N, 3) of world points (N, 3), and with
     ``jacobian`` the (N, 3, 3) world-space Jacobians d x' / d x."""
-    pts = _as_points(points)
-    n = len(pts)
-    moved = np.empty((n, 3))
-    jac = np.empty((n, 9)) if jacobian else None
-    for s in range(0, n, CHUNK):
-        chunk = pts[s : s + CHUNK]
-        d, j = _apply_weights(lattice, _trivariate_weights(lattice, chunk, jacobian))
-        moved[s : s + CHUNK] = chunk + d.T
-        if jacobian:
-            jac[s : s + CHUNK] = j.T
-    return (moved, jac.reshape(n, 3, 3)) if jacobian else moved
+    xyz = np.ascontiguousarray(_as_points(points).T)
+    moved, jac = evaluate_soa(lattice, xyz, jacobian)
+    if not jacobian:
+        return moved.T.copy()
+    return moved.T.copy(), jac.T.reshape(-1, 3, 3).copy()
 
 
 def deform(lattice: Lattice, points) -> np.ndarray:
@@ -121,25 +212,19 @@ def _rest_signature(lattice: Lattice):
 
 
 class FFDWeights:
-    """Precomputed weights of a fixed set of world points (N, 3) under one rest lattice.
+    """The factors of a fixed set of world points (N, 3) under one rest lattice.
 
     Valid for every lattice with the same rest grid, matrix, resolution and
-    interpolation; only the control points may differ. ``deform`` and
-    ``deform_with_jacobian`` are then one matrix product each. Memory: 8 bytes
-    times l*m*n times N (four times that with derivatives).
+    interpolation; only the control points may differ, and ``deform`` then
+    costs one small matrix product per chunk. Memory per point: m*n + l + m + n
+    floats, about 3 times that with derivatives.
     """
 
     def __init__(self, lattice: Lattice, points, derivatives: bool = False):
-        self.points = _as_points(points).copy()
+        self.xyz = np.ascontiguousarray(_as_points(points).T)
         self.derivatives = derivatives
         self._signature = _rest_signature(lattice)
-        n = len(self.points)
-        slots = 4 if derivatives else 1
-        self.weights = np.empty((int(np.prod(lattice.resolution)), slots, n))
-        for s in range(0, n, CHUNK):
-            self.weights[:, :, s : s + CHUNK] = _trivariate_weights(
-                lattice, self.points[s : s + CHUNK], derivatives
-            )
+        self.factors = Factors.chunked(lattice, self.xyz, derivatives)
 
     def check(self, lattice: Lattice) -> None:
         """Raise ValueError when ``lattice`` does not share the weights' rest lattice."""
@@ -149,16 +234,31 @@ class FFDWeights:
                 "(matrix, grid, resolution or interpolation differ): compute them again"
             )
 
+    def _evaluate(self, lattice: Lattice, jacobian: bool):
+        self.check(lattice)
+        if jacobian and not self.derivatives:
+            raise ValueError("these FFD weights hold no derivatives (derivatives=False)")
+        operands = _offset_operands(lattice)
+        n = self.xyz.shape[1]
+        moved = np.empty((3, n))
+        jac = np.empty((9, n)) if jacobian else None
+        for s in range(0, n, CHUNK):
+            part = slice(s, s + CHUNK)
+            factors = self.factors.columns(part, with_slopes=jacobian)
+            d, j = _apply(lattice, operands, factors)
+            np.add(self.xyz[:, part], d, out=moved[:, part])
+            if jacobian:
+                jac[:, part] = j
+        return moved, jac
+
+    def deform_soa(self, lattice: Lattice) -> np.ndarray:
+        """Deformed world positions (3, N) of the prepared points."""
+        return self._evaluate(lattice, False)[0]
+
     def deform(self, lattice: Lattice) -> np.ndarray:
         """Deformed world positions (N, 3) of the prepared points."""
-        self.check(lattice)
-        offsets = lattice.displacements.reshape(-1, 3).T
-        return self.points + (offsets @ self.weights[:, 0]).T
+        return self.deform_soa(lattice).T.copy()
 
     def deform_with_jacobian(self, lattice: Lattice):
-        """Deformed positions (N, 3) and Jacobians as (9, N), world space."""
-        if not self.derivatives:
-            raise ValueError("these FFD weights hold no derivatives (derivatives=False)")
-        self.check(lattice)
-        d, j = _apply_weights(lattice, self.weights)
-        return self.points + d.T, j
+        """Deformed positions (3, N) and Jacobians as (9, N), world space."""
+        return self._evaluate(lattice, True)

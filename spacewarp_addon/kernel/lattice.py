@@ -241,17 +241,25 @@ class Lattice:
     def parameters(self, points: np.ndarray) -> np.ndarray:
         """Index-space parameters (N, 3) of world points (N, 3): the box spans
         0 .. count - 1 on each axis."""
-        pts = _as_points(points)
-        local = pts @ self._inverse[:3, :3].T + self._inverse[:3, 3]
-        return (local - self.grid_start) / self.grid_step
+        return self.parameters_soa(_as_points(points).T).T
+
+    def parameters_soa(self, xyz: np.ndarray) -> np.ndarray:
+        """Index-space parameters (3, N) of world points given as (3, N) rows x, y, z."""
+        offset = (self._inverse[:3, 3] - self.grid_start) / self.grid_step
+        u = self.parameter_gradient @ xyz
+        u += offset[:, None]
+        return u
 
     def outside_distance(self, points: np.ndarray) -> np.ndarray:
         """(N,) world distance of each point from the rest box; 0 inside."""
-        u = self.parameters(points)
-        last = np.array(self.resolution) - 1.0
+        return self.outside_distance_soa(self.parameters_soa(_as_points(points).T))
+
+    def outside_distance_soa(self, u: np.ndarray) -> np.ndarray:
+        """(N,) world distance from the rest box of points with parameters u (3, N)."""
+        last = np.array(self.resolution, dtype=float)[:, None] - 1.0
         overshoot = u - np.clip(u, 0.0, last)
-        local = overshoot * self.grid_step
-        return np.linalg.norm(local @ self.matrix_world[:3, :3].T, axis=1)
+        world = (self.matrix_world[:3, :3] * self.grid_step) @ overshoot
+        return np.sqrt(np.einsum("ij,ij->j", world, world))
 
 
 def rest_grid(matrix_world, grid_start, grid_step, resolution) -> np.ndarray:

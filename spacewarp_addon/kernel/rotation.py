@@ -38,6 +38,18 @@ def from_soa(soa: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(soa.T).reshape(-1, 3, 3)
 
 
+def matmul_soa(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Products a @ b of (9, N) matrices, as (9, N)."""
+    a3 = a.reshape(3, 3, -1)
+    b3 = b.reshape(3, 3, -1)
+    out = np.empty((3, 3, a3.shape[2]))
+    for r in range(3):
+        np.multiply(a3[r, 0], b3[0], out=out[r])
+        out[r] += a3[r, 1] * b3[1]
+        out[r] += a3[r, 2] * b3[2]
+    return out.reshape(9, -1)
+
+
 def fold_measure(soa: np.ndarray) -> np.ndarray:
     """(N,) det(M) / (|M|_F / sqrt 3)^3: 1 for a rotation, <= 0 for a fold."""
     cof0 = soa[_COF[0, :3]] * soa[_COF[1, :3]] - soa[_COF[2, :3]] * soa[_COF[3, :3]]

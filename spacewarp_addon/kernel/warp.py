@@ -13,13 +13,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .ffd import CHUNK, FFDWeights, _apply_weights, _trivariate_weights
+from .ffd import CHUNK, Factors, FFDWeights, _apply, _offset_operands
 from .lattice import Lattice
 from .rotation import (
     FOLD_TOLERANCE,
     fold_measure,
     from_soa,
     gram_schmidt_rotation,
+    matmul_soa,
     polar_rotation_soa,
 )
 
@@ -55,28 +56,38 @@ def _as_matrices(matrices) -> np.ndarray:
     return m
 
 
-def _compose(matrices, positions, jacobians_soa, keep_axis):
-    """Warped (N, 4, 4) matrices from new positions (N, 3) and Jacobians (9, N)."""
-    out = matrices.copy()
-    out[:, :3, 3] = positions
-    linear = matrices[:, :3, :3]
+def _check_keep_axis(keep_axis):
+    if keep_axis not in (None, 0, 1, 2):
+        raise ValueError(f"keep_axis must be None, 0, 1 or 2, got {keep_axis!r}")
+
+
+def _linear_soa(matrices: np.ndarray) -> np.ndarray:
+    """The 3x3 parts of (N, 4, 4) matrices as (9, N)."""
+    return np.ascontiguousarray(matrices[:, :3, :3].reshape(-1, 9).T)
+
+
+def _warped_linear(linear_soa, jacobians_soa, keep_axis):
+    """New 3x3 parts (9, N) from the original ones and the Jacobians (9, N),
+    and the (N,) fold mask."""
     if keep_axis is None:
         rotations, folded = polar_rotation_soa(jacobians_soa)
-        out[:, :3, :3] = from_soa(rotations) @ linear
-        return out, folded
+        return matmul_soa(rotations, linear_soa), folded
     folded = fold_measure(jacobians_soa) <= FOLD_TOLERANCE
+    linear = from_soa(linear_soa)
     scale = np.linalg.norm(linear, axis=1)  # column lengths (N, 3)
     mirrored = np.linalg.det(linear) < 0
     scale[mirrored, 2] *= -1.0
     safe = np.where(scale != 0, scale, 1.0)
     axes = from_soa(jacobians_soa) @ (linear / safe[:, None, :])
-    out[:, :3, :3] = gram_schmidt_rotation(axes, keep_axis) * scale[:, None, :]
-    return out, folded
+    rotated = gram_schmidt_rotation(axes, keep_axis) * scale[:, None, :]
+    return np.ascontiguousarray(rotated.reshape(-1, 9).T), folded
 
 
-def _check_keep_axis(keep_axis):
-    if keep_axis not in (None, 0, 1, 2):
-        raise ValueError(f"keep_axis must be None, 0, 1 or 2, got {keep_axis!r}")
+def _assemble(matrices, positions_soa, linear_soa):
+    out = matrices.copy()
+    out[:, :3, 3] = positions_soa.T
+    out[:, :3, :3] = linear_soa.T.reshape(-1, 3, 3)
+    return out
 
 
 def warp_matrices(lattice: Lattice, matrices, keep_axis: int | None = None) -> WarpedMatrices:
@@ -89,14 +100,21 @@ def warp_matrices(lattice: Lattice, matrices, keep_axis: int | None = None) -> W
     _check_keep_axis(keep_axis)
     m = _as_matrices(matrices)
     n = len(m)
-    out = np.empty_like(m)
+    xyz = np.ascontiguousarray(m[:, :3, 3].T)
+    linear = _linear_soa(m)
+    positions = np.empty((3, n))
+    new_linear = np.empty((9, n))
     folded = np.empty(n, dtype=bool)
+    outside = np.empty(n)
+    operands = _offset_operands(lattice)
     for s in range(0, n, CHUNK):
-        block = m[s : s + CHUNK]
-        positions = block[:, :3, 3]
-        d, j = _apply_weights(lattice, _trivariate_weights(lattice, positions, True))
-        out[s : s + CHUNK], folded[s : s + CHUNK] = _compose(block, positions + d.T, j, keep_axis)
-    return WarpedMatrices(out, folded, lattice.outside_distance(m[:, :3, 3]))
+        part = slice(s, s + CHUNK)
+        u = lattice.parameters_soa(xyz[:, part])
+        d, j = _apply(lattice, operands, Factors(lattice, u, True))
+        np.add(xyz[:, part], d, out=positions[:, part])
+        new_linear[:, part], folded[part] = _warped_linear(linear[:, part], j, keep_axis)
+        outside[part] = lattice.outside_distance_soa(u)
+    return WarpedMatrices(_assemble(m, positions, new_linear), folded, outside)
 
 
 class MatrixWarp:
@@ -112,10 +130,13 @@ class MatrixWarp:
         _check_keep_axis(keep_axis)
         self.matrices = _as_matrices(matrices).copy()
         self.keep_axis = keep_axis
+        self._linear = _linear_soa(self.matrices)
         self.weights = FFDWeights(lattice, self.matrices[:, :3, 3], derivatives=True)
         self.outside_distance = lattice.outside_distance(self.matrices[:, :3, 3])
 
     def warp(self, lattice: Lattice) -> WarpedMatrices:
         positions, jacobians = self.weights.deform_with_jacobian(lattice)
-        out, folded = _compose(self.matrices, positions, jacobians, self.keep_axis)
-        return WarpedMatrices(out, folded, self.outside_distance)
+        linear, folded = _warped_linear(self._linear, jacobians, self.keep_axis)
+        return WarpedMatrices(
+            _assemble(self.matrices, positions, linear), folded, self.outside_distance
+        )
