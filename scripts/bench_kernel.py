@@ -29,22 +29,13 @@ import time
 from pathlib import Path
 
 import bpy
+
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from spacewarp_addon.kernel import (  # noqa: E402
-    FFDWeights,
-    Lattice,
-    MatrixWarp,
-    deform,
-    warp_matrices,
-)
-from spacewarp_addon.scene.lattice_object import (  # noqa: E402
-    KERNEL_TO_BLENDER,
-    kernel_lattice,
-    write_points,
-)
+from spacewarp_addon.kernel import FFDWeights, MatrixWarp, deform, warp_matrices
+from spacewarp_addon.scene.lattice_object import KERNEL_TO_BLENDER, kernel_lattice, write_points
 
 MODES = ("BEZIER", "LINEAR", "BSPLINE")
 
@@ -116,11 +107,11 @@ def run(sizes, repeat):
                 setattr(lattice_ob.data, f"interpolation_type_{axis}", blender_type)
             blender, blender_points, depsgraph = blender_rate(lattice_ob, mesh_ob, repeat)
             lattice = kernel_lattice(lattice_ob, depsgraph, interpolation=mode)
-            first = n / best_time(lambda lat=lattice: deform(lat, points), repeat)
+            first = n / best_time(lambda lat=lattice, p=points: deform(lat, p), repeat)
             weights = FFDWeights(lattice, points)
             fixed = n / best_time(lambda w=weights, lat=lattice: w.deform_soa(lat), repeat)
             matrices_first = n / best_time(
-                lambda lat=lattice: warp_matrices(lat, matrices), repeat
+                lambda lat=lattice, m=matrices: warp_matrices(lat, m), repeat
             )
             prepared = MatrixWarp(lattice, matrices)
             matrices_fixed = n / best_time(lambda p=prepared, lat=lattice: p.warp(lat), repeat)
