@@ -99,12 +99,4 @@ def _select_points_of_cells(ob, cell_mask):
 
 _CLASSES = (SPACEWARP_OT_check_lattice,)
 
-
-def register():
-    for cls in _CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(_CLASSES):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(_CLASSES)

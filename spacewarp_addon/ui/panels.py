@@ -26,12 +26,4 @@ class VIEW3D_PT_spacewarp(bpy.types.Panel):
 
 _CLASSES = (VIEW3D_PT_spacewarp,)
 
-
-def register():
-    for cls in _CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(_CLASSES):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(_CLASSES)
