@@ -161,3 +161,219 @@ def gram_schmidt_rotation(axes, keep_axis: int) -> np.ndarray:
     if bad.any():
         out[bad] = _svd_polar(a[bad])
     return out
+
+
+# -- rotation representations ----------------------------------------------------------
+#
+# Blender's conventions: quaternions are (w, x, y, z); an Euler triple is indexed by
+# axis (X, Y, Z angle) whatever the order, and order "XYZ" means X is applied first:
+# R = Rz @ Ry @ Rx for column vectors. Axis-angle is (angle, x, y, z).
+
+EULER_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
+_TWO_PI = 2.0 * np.pi
+
+
+def axis_rotations(axis: int, angles: np.ndarray) -> np.ndarray:
+    """Rotations (N, 3, 3) by ``angles`` (N,) radians about one coordinate axis."""
+    c, s = np.cos(angles), np.sin(angles)
+    out = np.zeros((len(angles), 3, 3))
+    j, k = (axis + 1) % 3, (axis + 2) % 3
+    out[:, axis, axis] = 1.0
+    out[:, j, j] = c
+    out[:, j, k] = -s
+    out[:, k, j] = s
+    out[:, k, k] = c
+    return out
+
+
+def euler_to_matrix(euler, order: str) -> np.ndarray:
+    """Rotation matrices (N, 3, 3) of Euler angles (N, 3) in Blender's ``order``."""
+    e = np.asarray(euler, dtype=float)
+    axes = ["XYZ".index(a) for a in order]
+    out = axis_rotations(axes[0], e[:, axes[0]])
+    for axis in axes[1:]:
+        out = axis_rotations(axis, e[:, axis]) @ out
+    return out
+
+
+# Blender's RotOrderInfo: axis permutation and parity per order.
+_EULER_AXES = {
+    "XYZ": ((0, 1, 2), False),
+    "XZY": ((0, 2, 1), True),
+    "YXZ": ((1, 0, 2), True),
+    "YZX": ((1, 2, 0), False),
+    "ZXY": ((2, 0, 1), False),
+    "ZYX": ((2, 1, 0), True),
+}
+
+
+def matrix_to_euler_pair(rotations, order: str) -> tuple[np.ndarray, np.ndarray]:
+    """The two Euler solutions (N, 3) each of rotation matrices (N, 3, 3), as in
+    Blender's ``mat3_normalized_to_eulo2``."""
+    if order not in _EULER_AXES:
+        raise ValueError(f"order must be one of {EULER_ORDERS}, got {order!r}")
+    (i, j, k), parity = _EULER_AXES[order]
+    # Blender indexes mat[column][row]; m(c, r) below is that element.
+    m = np.asarray(rotations, dtype=float)
+
+    def el(col, row):
+        return m[:, row, col]
+
+    cy = np.hypot(el(i, i), el(i, j))
+    regular = cy > 16.0 * np.finfo(np.float32).eps
+    first = np.empty((len(m), 3))
+    second = np.empty((len(m), 3))
+    first[:, i] = np.where(regular, np.arctan2(el(j, k), el(k, k)), np.arctan2(-el(k, j), el(j, j)))
+    first[:, j] = np.arctan2(-el(i, k), cy)
+    first[:, k] = np.where(regular, np.arctan2(el(i, j), el(i, i)), 0.0)
+    second[:, i] = np.where(regular, np.arctan2(-el(j, k), -el(k, k)), first[:, i])
+    second[:, j] = np.where(regular, np.arctan2(-el(i, k), -cy), first[:, j])
+    second[:, k] = np.where(regular, np.arctan2(-el(i, j), -el(i, i)), first[:, k])
+    if parity:
+        first, second = -first, -second
+    return first, second
+
+
+def _wrap_near(angles: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """``angles`` shifted by whole turns to lie within half a turn of ``reference``."""
+    return angles + _TWO_PI * np.round((reference - angles) / _TWO_PI)
+
+
+def matrix_to_euler(rotations, order: str, reference=None) -> np.ndarray:
+    """Euler angles (N, 3) of rotation matrices (N, 3, 3) in ``order``.
+
+    With ``reference`` (N, 3), each result is the solution (of the two, plus
+    whole turns per angle) nearest to its reference, so a sequence stays
+    continuous and on the animator's own branch of +-360 degrees.
+    """
+    first, second = matrix_to_euler_pair(rotations, order)
+    if reference is None:
+        return first
+    ref = np.asarray(reference, dtype=float)
+    first = _wrap_near(first, ref)
+    second = _wrap_near(second, ref)
+    pick_second = np.abs(second - ref).sum(1) < np.abs(first - ref).sum(1)
+    return np.where(pick_second[:, None], second, first)
+
+
+def euler_sequence(rotations, order: str, start_reference) -> np.ndarray:
+    """Continuous Euler angles (F, C, 3) of rotations (F, C, 3, 3) over F frames.
+
+    Frame 0 is taken nearest to ``start_reference`` (C, 3); each later frame
+    nearest to the one before, so no angle flips or jumps by a whole turn.
+    """
+    rot = np.asarray(rotations, dtype=float)
+    out = np.empty(rot.shape[:2] + (3,))
+    reference = np.asarray(start_reference, dtype=float)
+    for f in range(len(rot)):
+        reference = out[f] = matrix_to_euler(rot[f], order, reference)
+    return out
+
+
+def matrix_to_quaternion(rotations) -> np.ndarray:
+    """Unit quaternions (N, 4) (w, x, y, z) of rotation matrices (N, 3, 3)."""
+    m = np.asarray(rotations, dtype=float)
+    trace = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
+    # Shepperd: build from the largest of 4w^2, 4x^2, 4y^2, 4z^2 for accuracy.
+    squares = np.stack(
+        [
+            1.0 + trace,
+            1.0 + 2.0 * m[:, 0, 0] - trace,
+            1.0 + 2.0 * m[:, 1, 1] - trace,
+            1.0 + 2.0 * m[:, 2, 2] - trace,
+        ],
+        axis=1,
+    )
+    best = np.argmax(squares, axis=1)
+    q = np.empty((len(m), 4))
+    s = np.sqrt(np.maximum(squares[np.arange(len(m)), best], 1e-300))  # = 2 |component|
+    d21, d02, d10 = m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]
+    s01, s02, s12 = m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]
+    cases = [
+        np.stack([s / 2, d21 / (2 * s), d02 / (2 * s), d10 / (2 * s)], 1),
+        np.stack([d21 / (2 * s), s / 2, s01 / (2 * s), s02 / (2 * s)], 1),
+        np.stack([d02 / (2 * s), s01 / (2 * s), s / 2, s12 / (2 * s)], 1),
+        np.stack([d10 / (2 * s), s02 / (2 * s), s12 / (2 * s), s / 2], 1),
+    ]
+    for c in range(4):
+        q[best == c] = cases[c][best == c]
+    return q / np.linalg.norm(q, axis=1)[:, None]
+
+
+def quaternion_to_matrix(quaternions) -> np.ndarray:
+    """Rotation matrices (N, 3, 3) of quaternions (N, 4) (w, x, y, z), normalized first
+    (Blender normalizes stored quaternions before use)."""
+    q = np.asarray(quaternions, dtype=float)
+    q = q / np.linalg.norm(q, axis=1)[:, None]
+    w, x, y, z = q.T
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], 1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], 1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1),
+        ],
+        1,
+    )
+
+
+def quaternion_sequence(rotations, start_reference) -> np.ndarray:
+    """Quaternions (F, C, 4) of rotations (F, C, 3, 3), each frame in the hemisphere
+    of the one before (frame 0 in that of ``start_reference`` (C, 4))."""
+    rot = np.asarray(rotations, dtype=float)
+    f, c = rot.shape[:2]
+    q = matrix_to_quaternion(rot.reshape(-1, 3, 3)).reshape(f, c, 4)
+    previous = np.asarray(start_reference, dtype=float)
+    for frame in range(f):
+        flip = np.einsum("ci,ci->c", q[frame], previous) < 0
+        q[frame, flip] *= -1.0
+        previous = q[frame]
+    return q
+
+
+def axis_angle_to_matrix(axis_angles) -> np.ndarray:
+    """Rotation matrices (N, 3, 3) of Blender axis-angles (N, 4) (angle, x, y, z)."""
+    aa = np.asarray(axis_angles, dtype=float)
+    axis = aa[:, 1:]
+    norm = np.linalg.norm(axis, axis=1)
+    # Blender treats a zero axis as no rotation.
+    unit = np.where(norm[:, None] > 0, axis / np.where(norm > 0, norm, 1.0)[:, None], 0.0)
+    half = np.where(norm > 0, aa[:, 0], 0.0) / 2.0
+    q = np.column_stack([np.cos(half), unit * np.sin(half)[:, None]])
+    return quaternion_to_matrix(q)
+
+
+def axis_angle_sequence(rotations, start_reference) -> np.ndarray:
+    """Axis-angles (F, C, 4) (angle, x, y, z) of rotations (F, C, 3, 3), continuous:
+    the axis kept on the side of the previous frame's axis, the angle within half
+    a turn of the previous angle (frame 0 against ``start_reference`` (C, 4))."""
+    rot = np.asarray(rotations, dtype=float)
+    f, c = rot.shape[:2]
+    q = matrix_to_quaternion(rot.reshape(-1, 3, 3)).reshape(f, c, 4)
+    out = np.empty((f, c, 4))
+    previous = np.asarray(start_reference, dtype=float).copy()
+    for frame in range(f):
+        w = np.clip(q[frame, :, 0], -1.0, 1.0)
+        vector = q[frame, :, 1:]
+        sin_half = np.linalg.norm(vector, axis=1)
+        angle = 2.0 * np.arctan2(sin_half, w)
+        ref_axis = previous[:, 1:]
+        ref_norm = np.linalg.norm(ref_axis, axis=1)
+        fallback = np.where(
+            ref_norm[:, None] > 0,
+            ref_axis / np.where(ref_norm > 0, ref_norm, 1.0)[:, None],
+            np.array([0.0, 1.0, 0.0]),
+        )
+        # No rotation: any axis will do, keep the previous one.
+        axis = np.where(
+            sin_half[:, None] > 1e-12,
+            vector / np.where(sin_half > 1e-12, sin_half, 1.0)[:, None],
+            fallback,
+        )
+        flip = np.einsum("ci,ci->c", axis, fallback) < 0
+        axis[flip] *= -1.0
+        angle[flip] *= -1.0
+        angle = _wrap_near(angle, previous[:, 0])
+        out[frame, :, 0] = angle
+        out[frame, :, 1:] = axis
+        previous = out[frame]
+    return out

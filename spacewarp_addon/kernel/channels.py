@@ -1,0 +1,244 @@
+"""World and pose matrices to local transform channels and back (the paper's
+"parent inverse" for FK controls), vectorized over frames.
+
+Spaces: *world*; *armature* (pose space, the armature object's local space:
+``pose = armature_world^-1 @ world``); *bone-local* (a bone's ``matrix_basis``,
+the space of its location, rotation and scale channels). Shapes: (F, 4, 4) for
+one bone or object over F frames.
+
+The parent transform follows Blender's ``BKE_bone_parent_transform_calc_from_matrices``
+for every inherit mode, with one simplification: where Blender removes shear from
+a parent matrix ("stable" orthogonalization), a sheared parent is treated as if its
+axes were already orthogonal. Animation parents are shear-free unless they carry
+non-uniform scale under rotation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .rotation import (
+    axis_angle_sequence,
+    axis_angle_to_matrix,
+    euler_sequence,
+    euler_to_matrix,
+    quaternion_sequence,
+    quaternion_to_matrix,
+)
+
+INHERIT_SCALE_MODES = ("FULL", "FIX_SHEAR", "ALIGNED", "AVERAGE", "NONE", "NONE_LEGACY")
+ROTATION_MODES = ("QUATERNION", "XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX", "AXIS_ANGLE")
+
+
+@dataclass(frozen=True)
+class BoneRest:
+    """What Blender's parent transform needs of a bone.
+
+    Attributes:
+        matrix_local: (4, 4) rest matrix, armature space (``Bone.matrix_local``).
+        parent: index of the parent in the same bone list, or -1 for none.
+        inherit_rotation, inherit_scale, local_location: the bone's settings.
+    """
+
+    matrix_local: np.ndarray
+    parent: int = -1
+    inherit_rotation: bool = True
+    inherit_scale: str = "FULL"
+    local_location: bool = True
+
+
+@dataclass(frozen=True)
+class ParentTransform:
+    """Blender's BoneParentTransform over F frames: pose = rotscale @ basis, with the
+    translation through ``loc`` instead, then the columns scaled by ``post_scale``."""
+
+    rotscale: np.ndarray  # (F, 4, 4)
+    loc: np.ndarray  # (F, 4, 4)
+    post_scale: np.ndarray  # (F, 3)
+
+
+def _column_lengths(m: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(m[..., :3, :3], axis=-2)
+
+
+def _normalized(m: np.ndarray) -> np.ndarray:
+    out = m.copy()
+    lengths = _column_lengths(m)
+    out[..., :3, :3] /= np.where(lengths > 0, lengths, 1.0)[..., None, :]
+    return out
+
+
+def parent_transform(
+    bone: BoneRest, parent_rest: np.ndarray | None, parent_pose: np.ndarray | None, frames: int
+) -> ParentTransform:
+    """The parent transform of ``bone`` for F frames.
+
+    ``parent_rest`` is the parent's (4, 4) ``matrix_local``; ``parent_pose`` its
+    (F, 4, 4) pose matrices, armature space. Both None for a root bone.
+    """
+    post_scale = np.ones((frames, 3))
+    if parent_pose is None:
+        rotscale = np.broadcast_to(bone.matrix_local, (frames, 4, 4)).copy()
+        loc = rotscale.copy()
+        if not bone.local_location:
+            loc[:, :3, :3] = np.eye(3)
+        return ParentTransform(rotscale, loc, post_scale)
+
+    offset = np.linalg.inv(parent_rest) @ bone.matrix_local
+    mode = bone.inherit_scale
+    full = bone.inherit_rotation and mode == "FULL"
+    if full:
+        rotscale = parent_pose @ offset
+    else:
+        if bone.inherit_rotation:
+            base = parent_pose.copy()
+            if mode in ("NONE", "AVERAGE", "NONE_LEGACY"):
+                base = _normalized(base)
+            elif mode == "ALIGNED":
+                post_scale = _column_lengths(base)
+                base = _normalized(base)
+        else:
+            base = np.broadcast_to(parent_rest, (frames, 4, 4)).copy()
+            if mode in ("FULL", "FIX_SHEAR"):
+                base[:, :3, :3] *= _column_lengths(parent_pose)[:, None, :]
+            elif mode == "ALIGNED":
+                post_scale = _column_lengths(parent_pose)
+        if mode == "AVERAGE":
+            volume = np.abs(np.linalg.det(parent_pose[:, :3, :3]))
+            base[:, :3, :3] *= np.cbrt(volume)[:, None, None]
+        rotscale = base @ offset
+
+    if not bone.local_location:
+        loc = np.zeros((frames, 4, 4))
+        loc[:, :3, :3] = parent_pose[:, :3, :3]
+        loc[:, :3, 3] = (parent_pose @ offset[:, 3])[:, :3]
+        loc[:, 3, 3] = 1.0
+    elif not full:
+        loc = parent_pose @ offset
+    else:
+        loc = rotscale
+    return ParentTransform(rotscale, loc, post_scale)
+
+
+def basis_to_pose(transform: ParentTransform, basis: np.ndarray) -> np.ndarray:
+    """Pose matrices (F, 4, 4) from bone-local ``matrix_basis`` (F, 4, 4)."""
+    pose = transform.rotscale @ basis
+    pose[:, :3, 3] = (transform.loc @ basis[:, :, 3:])[:, :3, 0]
+    pose[:, :3, :3] *= transform.post_scale[:, None, :]
+    return pose
+
+
+def pose_to_basis(transform: ParentTransform, pose: np.ndarray) -> np.ndarray:
+    """Bone-local ``matrix_basis`` (F, 4, 4) that gives pose matrices (F, 4, 4)."""
+    basis = np.linalg.inv(transform.rotscale) @ pose
+    basis[:, :3, 3] = (np.linalg.inv(transform.loc) @ pose[:, :, 3:])[:, :3, 0]
+    basis[:, :3, :3] /= transform.post_scale[:, None, :]
+    return basis
+
+
+def solve_chain(
+    bones: list[BoneRest], old_pose: np.ndarray, targets: dict[int, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
+    """New pose and basis matrices of an armature's bones when some get new poses.
+
+    ``bones`` lists the bones parents first; ``old_pose`` (F, B, 4, 4) is their
+    captured pose, armature space; ``targets`` maps bone index to its new
+    (F, 4, 4) pose. Bones without a target keep their own basis and follow their
+    (possibly moved) parents. Returns new poses and bases, both (F, B, 4, 4);
+    the basis of a targeted bone is what it must be keyed to.
+    """
+    frames = old_pose.shape[0]
+    new_pose = old_pose.copy()
+    basis = np.empty_like(old_pose)
+    for index, bone in enumerate(bones):
+        p = bone.parent
+        if p >= 0:
+            old_t = parent_transform(bone, bones[p].matrix_local, old_pose[:, p], frames)
+            new_t = parent_transform(bone, bones[p].matrix_local, new_pose[:, p], frames)
+        else:
+            old_t = new_t = parent_transform(bone, None, None, frames)
+        if index in targets:
+            new_pose[:, index] = targets[index]
+            basis[:, index] = pose_to_basis(new_t, targets[index])
+        else:
+            basis[:, index] = pose_to_basis(old_t, old_pose[:, index])
+            new_pose[:, index] = basis_to_pose(new_t, basis[:, index])
+    return new_pose, basis
+
+
+# -- matrix_basis <-> channels ----------------------------------------------------------
+
+
+@dataclass
+class Channels:
+    """Transform channels over frames, in a control's rotation mode.
+
+    Attributes:
+        location: (F, 3). scale: (F, 3).
+        rotation: (F, 4) quaternion (w, x, y, z) or axis-angle (angle, x, y, z),
+            or (F, 3) Euler angles in radians, indexed by axis.
+        rotation_mode: one of ``ROTATION_MODES``.
+    """
+
+    location: np.ndarray
+    rotation: np.ndarray
+    scale: np.ndarray
+    rotation_mode: str
+
+
+def rotation_matrices(rotation: np.ndarray, rotation_mode: str) -> np.ndarray:
+    """(F, 3, 3) rotation matrices of rotation channels in ``rotation_mode``."""
+    if rotation_mode == "QUATERNION":
+        return quaternion_to_matrix(rotation)
+    if rotation_mode == "AXIS_ANGLE":
+        return axis_angle_to_matrix(rotation)
+    return euler_to_matrix(rotation, rotation_mode)
+
+
+def compose_basis(channels: Channels) -> np.ndarray:
+    """``matrix_basis`` (F, 4, 4) = T(location) @ R(rotation) @ S(scale)."""
+    frames = len(channels.location)
+    basis = np.zeros((frames, 4, 4))
+    basis[:, :3, :3] = rotation_matrices(channels.rotation, channels.rotation_mode)
+    basis[:, :3, :3] *= channels.scale[:, None, :]
+    basis[:, :3, 3] = channels.location
+    basis[:, 3, 3] = 1.0
+    return basis
+
+
+def decompose_basis(basis: np.ndarray, rotation_mode: str, reference: np.ndarray) -> Channels:
+    """Channels of ``matrix_basis`` (F, 4, 4), as Blender's ``mat4_to_loc_rot_size``.
+
+    Rotations are continuous over the frames: frame 0 nearest ``reference`` (the
+    control's own rotation channels there, (4,) or (3,)), each later frame
+    nearest the one before (quaternion hemisphere, Euler branch, axis side).
+    """
+    location = basis[:, :3, 3].copy()
+    scale = _column_lengths(basis)
+    negative = np.linalg.det(basis[:, :3, :3]) < 0
+    scale[negative] *= -1.0
+    safe = np.where(scale != 0, scale, 1.0)
+    rotation = basis[:, :3, :3] / safe[:, None, :]
+    rotation = _nearest_rotation_if_needed(rotation)
+    reference = np.asarray(reference, dtype=float)[None]
+    if rotation_mode == "QUATERNION":
+        values = quaternion_sequence(rotation[:, None], reference)[:, 0]
+    elif rotation_mode == "AXIS_ANGLE":
+        values = axis_angle_sequence(rotation[:, None], reference)[:, 0]
+    else:
+        values = euler_sequence(rotation[:, None], rotation_mode, reference)[:, 0]
+    return Channels(location, values, scale, rotation_mode)
+
+
+def _nearest_rotation_if_needed(rotation: np.ndarray) -> np.ndarray:
+    """Orthonormalize rotations that carry shear (conversions to Euler or
+    quaternions go wrong on non-orthogonal input)."""
+    error = np.abs(rotation @ rotation.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2))
+    bad = error > 1e-9
+    if bad.any():
+        u, _, vt = np.linalg.svd(rotation[bad])
+        rotation = rotation.copy()
+        rotation[bad] = u @ vt
+    return rotation
