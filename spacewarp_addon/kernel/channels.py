@@ -139,15 +139,19 @@ def pose_to_basis(transform: ParentTransform, pose: np.ndarray) -> np.ndarray:
 
 
 def solve_chain(
-    bones: list[BoneRest], old_pose: np.ndarray, targets: dict[int, np.ndarray]
+    bones: list[BoneRest],
+    old_pose: np.ndarray,
+    targets: dict[int, np.ndarray],
+    settle=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """New pose and basis matrices of an armature's bones when some get new poses.
 
     ``bones`` lists the bones parents first; ``old_pose`` (F, B, 4, 4) is their
     captured pose, armature space; ``targets`` maps bone index to its new
     (F, 4, 4) pose. Bones without a target keep their own basis and follow their
-    (possibly moved) parents. Returns new poses and bases, both (F, B, 4, 4);
-    the basis of a targeted bone is what it must be keyed to.
+    (possibly moved) parents. ``settle(index, basis)`` may turn the basis a
+    targeted bone needs into the one it can have (locked channels); its children
+    then follow the settled pose. Returns new poses and bases, both (F, B, 4, 4).
     """
     frames = old_pose.shape[0]
     new_pose = old_pose.copy()
@@ -160,8 +164,9 @@ def solve_chain(
         else:
             old_t = new_t = parent_transform(bone, None, None, frames)
         if index in targets:
-            new_pose[:, index] = targets[index]
-            basis[:, index] = pose_to_basis(new_t, targets[index])
+            wanted = pose_to_basis(new_t, targets[index])
+            basis[:, index] = wanted if settle is None else settle(index, wanted)
+            new_pose[:, index] = basis_to_pose(new_t, basis[:, index])
         else:
             basis[:, index] = pose_to_basis(old_t, old_pose[:, index])
             new_pose[:, index] = basis_to_pose(new_t, basis[:, index])

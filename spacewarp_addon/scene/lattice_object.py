@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import bpy
+
 import numpy as np
 
 from ..kernel import Lattice
@@ -81,3 +83,45 @@ def write_points(lattice_object, lattice: Lattice) -> None:
     flat = local.transpose(2, 1, 0, 3).reshape(-1).astype(np.float32)
     data.points.foreach_set("co_deform", flat)
     data.update_tag()
+
+
+#: The key under which a Spacewarp lattice object keeps its captured source motion.
+SAMPLES_KEY = "_spacewarp_samples"
+
+
+def create_lattice_object(collection, lattice: Lattice, name: str = "Spacewarp"):
+    """A new Blender lattice object with the kernel lattice's box, resolution,
+    points and (for Blender's types) interpolation, linked into ``collection``."""
+    data = bpy.data.lattices.new(name)
+    ob = bpy.data.objects.new(name, data)
+    collection.objects.link(ob)
+    # Resized with its object, the rest grid spans -0.5..0.5 like a lattice added
+    # from the UI; the kernel reads it back from ``co`` in any case.
+    data.points_u, data.points_v, data.points_w = lattice.resolution
+    for axis, kind in zip("uvw", lattice.interpolation, strict=True):
+        if kind in KERNEL_TO_BLENDER:
+            setattr(data, f"interpolation_type_{axis}", KERNEL_TO_BLENDER[kind])
+    local = np.eye(4)
+    local[:3, :3] = np.diag(lattice.box_extent_local)
+    local[:3, 3] = lattice.grid_start + lattice.box_extent_local / 2.0
+    # A box with extent e centred at c maps the UI grid (-0.5..0.5) onto itself.
+    ob.matrix_world = (lattice.matrix_world @ local).T.tolist()
+    ob.show_in_front = True
+    return ob
+
+
+def is_animated(lattice_object) -> bool:
+    """Whether the lattice can differ from frame to frame (animation, drivers,
+    shape keys, hooks, constraints or a parent)."""
+    data = lattice_object.data
+    key = data.shape_keys
+    return any(
+        (
+            lattice_object.animation_data is not None,
+            data.animation_data is not None,
+            key is not None,
+            lattice_object.parent is not None,
+            len(lattice_object.constraints) > 0,
+            len(lattice_object.modifiers) > 0,
+        )
+    )

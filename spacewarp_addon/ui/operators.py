@@ -1,13 +1,31 @@
 """Operators: thin wrappers that read properties, call scene/ and kernel/, and report."""
 
 import bpy
-from bpy.props import BoolProperty, StringProperty
+from bpy.props import (
+    BoolProperty,
+    EnumProperty,
+    FloatProperty,
+    IntProperty,
+    IntVectorProperty,
+    StringProperty,
+)
 
 import numpy as np
 
-from ..kernel import cell_stretch
-from ..scene.lattice_object import kernel_lattice
-from .properties import stretch_thresholds
+from ..kernel import Lattice, cell_stretch
+from ..scene.bake import bake_every_frame, check_writable
+from ..scene.capture import SampleSet, capture
+from ..scene.controls import ControlError, ControlRef, ordered, selected_controls
+from ..scene.lattice_object import SAMPLES_KEY, create_lattice_object, kernel_lattice
+from ..scene.warp import WarpSolution, lattices_at, solve, warp_targets
+from .properties import (
+    INTERPOLATION_ITEMS,
+    KEEP_AXIS,
+    ORIENTATION_ITEMS,
+    ORTHOGONALIZE_ITEMS,
+    OUTSIDE_ITEMS,
+    stretch_thresholds,
+)
 
 
 def _named_or_active_lattice(context, name: str):
@@ -16,6 +34,222 @@ def _named_or_active_lattice(context, name: str):
     if ob is None or ob.type != "LATTICE":
         return None
     return ob
+
+
+def spacewarp_lattice(context, name: str = ""):
+    """The named or active lattice if it is a Spacewarp lattice, else None."""
+    ob = _named_or_active_lattice(context, name)
+    if ob is None or not ob.spacewarp.is_warp:
+        return None
+    return ob
+
+
+def _parse_controls(text: str) -> list[ControlRef]:
+    labels = [s.strip() for s in text.replace(",", ";").split(";")]
+    return [ControlRef.parse(label) for label in labels if label]
+
+
+class SPACEWARP_OT_build_lattice(bpy.types.Operator):
+    """Build a lattice around the selected controls' motion over the frame range.
+
+    Edit the lattice afterwards to warp the space the controls move through
+    """
+
+    bl_idname = "spacewarp.build_lattice"
+    bl_label = "Build Spacewarp Lattice"
+    bl_options = {"REGISTER", "UNDO"}
+
+    controls: StringProperty(
+        name="Controls",
+        description="Controls to warp, as 'Armature:bone' or 'Object' separated by ';' "
+        "(default: the selected pose bones and objects)",
+    )
+    use_scene_range: BoolProperty(
+        name="Scene Range", description="Use the scene's frame range", default=True
+    )
+    frame_start: IntProperty(name="Start", default=1)
+    frame_end: IntProperty(name="End", default=250)
+    resolution: IntVectorProperty(name="Resolution", size=3, default=(4, 4, 4), min=2, max=64)
+    padding: FloatProperty(
+        name="Padding",
+        description="Free space around the motion on each side, as a fraction of its size",
+        default=0.1,
+        min=0.0,
+        max=10.0,
+    )
+    orientation: EnumProperty(name="Orientation", items=ORIENTATION_ITEMS, default="WORLD")
+    interpolation: EnumProperty(name="Interpolation", items=INTERPOLATION_ITEMS, default="BEZIER")
+    outside: EnumProperty(name="Outside", items=OUTSIDE_ITEMS, default="CLAMP")
+    orthogonalize: EnumProperty(name="Axes", items=ORTHOGONALIZE_ITEMS, default="POLAR")
+
+    @classmethod
+    def poll(cls, context):
+        if context.mode not in {"OBJECT", "POSE"}:
+            cls.poll_message_set("Only in Object Mode or Pose Mode")
+            return False
+        return True
+
+    def execute(self, context):
+        scene = context.scene
+        try:
+            refs = _parse_controls(self.controls) if self.controls else selected_controls(context)
+            if not refs:
+                self.report({"ERROR"}, "Nothing selected: select the pose bones or objects to warp")
+                return {"CANCELLED"}
+            refs = ordered(refs)
+            for ref in refs:
+                ref.transform_owner()
+        except ControlError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        start, end = (
+            (scene.frame_start, scene.frame_end)
+            if self.use_scene_range
+            else (self.frame_start, self.frame_end)
+        )
+        if end <= start:
+            self.report(
+                {"ERROR"}, f"The frame range must span at least two frames (got {start} to {end})"
+            )
+            return {"CANCELLED"}
+        samples = capture(context, refs, range(start, end + 1))
+        world = samples.world_matrices()
+        if np.ptp(world, axis=0).max() < 1e-9:
+            self.report(
+                {"ERROR"},
+                f"The selected controls do not move in frames {start} to {end}: nothing to warp",
+            )
+            return {"CANCELLED"}
+        orientation = None
+        if self.orientation == "ARMATURE":
+            armature = next((ref.object() for ref in refs if ref.object().type == "ARMATURE"), None)
+            if armature is None:
+                self.report({"ERROR"}, "Armature orientation needs an armature among the controls")
+                return {"CANCELLED"}
+            first = samples.armatures.get(armature.name)
+            matrix = first.world[0] if first else np.array(armature.matrix_world)
+            u, _, vt = np.linalg.svd(matrix[:3, :3])
+            orientation = u @ vt
+            if np.linalg.det(orientation) < 0:
+                orientation[:, 2] *= -1
+        lattice = Lattice.enclosing(
+            world[..., :3, 3].reshape(-1, 3),
+            orientation=orientation,
+            padding=self.padding,
+            resolution=tuple(self.resolution),
+            interpolation=self.interpolation,
+        )
+        ob = create_lattice_object(context.collection or scene.collection, lattice)
+        settings = ob.spacewarp
+        settings.is_warp = True
+        for ref in refs:
+            item = settings.controls.add()
+            item.target = ref.object()
+            item.bone = ref.bone_name
+        settings.frame_start, settings.frame_end = start, end
+        settings.interpolation = self.interpolation
+        settings.outside = self.outside
+        settings.orthogonalize = self.orthogonalize
+        settings.padding = self.padding
+        settings.orientation = self.orientation
+        settings.resolution = self.resolution
+        ob[SAMPLES_KEY] = samples.to_idprop()
+        if context.mode == "OBJECT":
+            for other in context.selected_objects:
+                other.select_set(False)
+            ob.select_set(True)
+            context.view_layer.objects.active = ob
+        self.report(
+            {"INFO"},
+            f"Built '{ob.name}' around {len(refs)} controls over frames {start} to {end}",
+        )
+        return {"FINISHED"}
+
+
+def warp_of(context, ob) -> WarpSolution:
+    """The warp of a Spacewarp lattice object's captured motion as the lattice is now."""
+    settings = ob.spacewarp
+    if SAMPLES_KEY not in ob:
+        raise ValueError(f"'{ob.name}' has no captured motion: build the lattice again")
+    samples = SampleSet.from_idprop(ob[SAMPLES_KEY])
+    for ref in samples.controls:
+        ref.transform_owner()
+    lattices = lattices_at(
+        context,
+        ob,
+        samples.frames,
+        interpolation=settings.interpolation,
+        outside=settings.outside,
+        falloff=settings.falloff,
+    )
+    targets, folded, outside = warp_targets(
+        lattices, samples.world_matrices(), KEEP_AXIS[settings.orthogonalize]
+    )
+    return WarpSolution(samples, solve(samples, targets), folded, outside, lattices[0].diagonal)
+
+
+class SPACEWARP_OT_bake(bpy.types.Operator):
+    """Write the warped motion of the lattice's controls into their F-curves"""
+
+    bl_idname = "spacewarp.bake"
+    bl_label = "Bake Spacewarp"
+    bl_options = {"REGISTER", "UNDO"}
+
+    lattice: StringProperty(
+        name="Lattice", description="Spacewarp lattice object (default: the active object)"
+    )
+    mode: EnumProperty(
+        name="Mode",
+        items=(("ALL_FRAMES", "All Frames", "Key every frame of the range"),),
+        default="ALL_FRAMES",
+    )
+    location_tolerance: FloatProperty(
+        name="Location Tolerance",
+        description="Largest acceptable position error, in scene units",
+        default=0.001,
+        min=0.0,
+        unit="LENGTH",
+    )
+    rotation_tolerance: FloatProperty(
+        name="Rotation Tolerance",
+        description="Largest acceptable rotation error, in degrees",
+        default=0.1,
+        min=0.0,
+    )
+
+    @classmethod
+    def poll(cls, context):
+        if context.mode not in {"OBJECT", "POSE"}:
+            cls.poll_message_set("Only in Object Mode or Pose Mode")
+            return False
+        return True
+
+    def execute(self, context):
+        ob = spacewarp_lattice(context, self.lattice)
+        if ob is None:
+            what = f"'{self.lattice}'" if self.lattice else "The active object"
+            self.report(
+                {"ERROR"},
+                f"{what} is not a Spacewarp lattice: build one with Build Spacewarp Lattice",
+            )
+            return {"CANCELLED"}
+        try:
+            warp = warp_of(context, ob)
+        except (ValueError, ControlError) as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        problem = check_writable(warp.samples.controls)
+        if problem:
+            self.report({"ERROR"}, f"Nothing baked: {problem}")
+            return {"CANCELLED"}
+        unit = context.scene.unit_settings.scale_length or 1.0
+        report = bake_every_frame(
+            context, warp, self.location_tolerance / unit, self.rotation_tolerance
+        )
+        ob.spacewarp.report = report.as_text()
+        level = "WARNING" if (report.outside_frames or report.folded_frames) else "INFO"
+        self.report({level}, report.summary())
+        return {"FINISHED"}
 
 
 class SPACEWARP_OT_check_lattice(bpy.types.Operator):
@@ -97,6 +331,6 @@ def _select_points_of_cells(ob, cell_mask):
         bpy.ops.object.mode_set(mode="EDIT")
 
 
-_CLASSES = (SPACEWARP_OT_check_lattice,)
+_CLASSES = (SPACEWARP_OT_build_lattice, SPACEWARP_OT_bake, SPACEWARP_OT_check_lattice)
 
 register, unregister = bpy.utils.register_classes_factory(_CLASSES)

@@ -1,7 +1,16 @@
-"""Add-on preferences: default settings and warning thresholds."""
+"""Property groups saved with the .blend, and the add-on preferences."""
 
 import bpy
-from bpy.props import FloatProperty
+from bpy.props import (
+    BoolProperty,
+    CollectionProperty,
+    EnumProperty,
+    FloatProperty,
+    IntProperty,
+    IntVectorProperty,
+    PointerProperty,
+    StringProperty,
+)
 
 from ..kernel import StretchThresholds
 
@@ -9,6 +18,73 @@ from ..kernel import StretchThresholds
 ADDON_PACKAGE = __package__.rpartition(".")[0]
 
 _DEFAULTS = StretchThresholds()
+
+INTERPOLATION_ITEMS = (
+    (
+        "BEZIER",
+        "Bezier",
+        "Bernstein polynomials over the whole lattice: smooth warps and "
+        "orientations (the lattice modifier has no such mode)",
+    ),
+    (
+        "LINEAR",
+        "Linear",
+        "Blender's linear lattice: local control, but orientations pop by a "
+        "few degrees where a control crosses a cell face",
+    ),
+    ("CARDINAL", "Cardinal", "Blender's cardinal lattice type"),
+    ("CATMULL_ROM", "Catmull-Rom", "Blender's Catmull-Rom lattice type"),
+    ("BSPLINE", "B-Spline", "Blender's B-spline lattice type (its default)"),
+)
+ORIENTATION_ITEMS = (
+    ("WORLD", "World", "Align the lattice with the world axes"),
+    (
+        "ARMATURE",
+        "Armature",
+        "Align the lattice with the first selected armature at the first frame",
+    ),
+)
+OUTSIDE_ITEMS = (
+    ("CLAMP", "Clamp", "Outside the box, carry on the displacement of the nearest face"),
+    ("EXTEND", "Extend", "Outside the box, continue the warp smoothly (first order)"),
+    ("FALLOFF", "Falloff", "Outside the box, fade the warp out over a border"),
+)
+ORTHOGONALIZE_ITEMS = (
+    ("POLAR", "Nearest Rotation", "Orthogonalize the deformed axes as the nearest rotation"),
+    ("KEEP_X", "Keep X", "Keep the deformed direction of the X axis exactly"),
+    ("KEEP_Y", "Keep Y", "Keep the deformed direction of the Y axis (a bone's aim) exactly"),
+    ("KEEP_Z", "Keep Z", "Keep the deformed direction of the Z axis exactly"),
+)
+KEEP_AXIS = {"POLAR": None, "KEEP_X": 0, "KEEP_Y": 1, "KEEP_Z": 2}
+
+
+class SpacewarpControl(bpy.types.PropertyGroup):
+    """One warped control: an object, or a bone of an armature object."""
+
+    target: PointerProperty(name="Object", type=bpy.types.Object)
+    bone: StringProperty(name="Bone", description="Pose bone name; empty for the object itself")
+
+    @property
+    def label(self) -> str:
+        name = self.target.name if self.target else "?"
+        return f"{name}:{self.bone}" if self.bone else name
+
+
+class SpacewarpSettings(bpy.types.PropertyGroup):
+    """What a Spacewarp lattice warps and how; stored on the lattice object."""
+
+    is_warp: BoolProperty(name="Spacewarp Lattice", default=False)
+    controls: CollectionProperty(type=SpacewarpControl)
+    frame_start: IntProperty(name="Start")
+    frame_end: IntProperty(name="End")
+    interpolation: EnumProperty(name="Interpolation", items=INTERPOLATION_ITEMS, default="BEZIER")
+    outside: EnumProperty(name="Outside", items=OUTSIDE_ITEMS, default="CLAMP")
+    falloff: FloatProperty(name="Falloff", default=0.25, min=0.01, max=10.0)
+    orthogonalize: EnumProperty(name="Axes", items=ORTHOGONALIZE_ITEMS, default="POLAR")
+    padding: FloatProperty(name="Padding", default=0.1, min=0.0, max=10.0)
+    orientation: EnumProperty(name="Orientation", items=ORIENTATION_ITEMS, default="WORLD")
+    resolution: IntVectorProperty(name="Resolution", size=3, default=(4, 4, 4), min=2, max=64)
+    report: StringProperty(name="Last Report", description="What the last bake did")
 
 
 class SpacewarpPreferences(bpy.types.AddonPreferences):
@@ -47,6 +123,15 @@ def stretch_thresholds(context) -> StretchThresholds:
     return StretchThresholds(prefs.shrink_threshold, prefs.stretch_threshold)
 
 
-_CLASSES = (SpacewarpPreferences,)
+_CLASSES = (SpacewarpControl, SpacewarpSettings, SpacewarpPreferences)
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(_CLASSES)
 
-register, unregister = bpy.utils.register_classes_factory(_CLASSES)
+
+def register():
+    _register_classes()
+    bpy.types.Object.spacewarp = PointerProperty(type=SpacewarpSettings)
+
+
+def unregister():
+    del bpy.types.Object.spacewarp
+    _unregister_classes()

@@ -1,0 +1,241 @@
+"""Sample sets: the controls' motion as Blender evaluates it, one depsgraph
+evaluation per frame, read in bulk with ``foreach_get``.
+
+Spaces: world; armature (pose matrices); bone-local / object-local channels.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass, field
+
+import bpy
+
+import numpy as np
+
+from .controls import ControlRef
+
+#: The transform channels captured per bone or object, and their widths.
+CHANNELS = {
+    "location": 3,
+    "rotation_quaternion": 4,
+    "rotation_euler": 3,
+    "rotation_axis_angle": 4,
+    "scale": 3,
+}
+
+
+@dataclass
+class ArmatureSamples:
+    """One armature object over F frames.
+
+    Attributes:
+        name: the armature object.
+        bones: the controls and all their ancestors, parents first (B names).
+        world: (F, 4, 4) the armature object's world matrices.
+        pose: (F, B, 4, 4) pose matrices, armature space.
+        channels: name -> (F, B, width) bone-local channel values.
+    """
+
+    name: str
+    bones: list[str]
+    world: np.ndarray
+    pose: np.ndarray
+    channels: dict[str, np.ndarray]
+
+
+@dataclass
+class ObjectSamples:
+    """One object control over F frames.
+
+    Attributes:
+        world: (F, 4, 4) world matrices.
+        basis: (F, 4, 4) ``matrix_basis`` (channels and deltas).
+        channels: name -> (F, width) channel values.
+    """
+
+    name: str
+    world: np.ndarray
+    basis: np.ndarray
+    channels: dict[str, np.ndarray]
+
+
+@dataclass
+class SampleSet:
+    """The captured motion of a list of controls over frames ``frames`` (F,)."""
+
+    frames: np.ndarray
+    controls: list[ControlRef]
+    armatures: dict[str, ArmatureSamples] = field(default_factory=dict)
+    objects: dict[str, ObjectSamples] = field(default_factory=dict)
+
+    def world_matrices(self) -> np.ndarray:
+        """(F, C, 4, 4) world matrices of the controls, in ``controls`` order."""
+        out = np.empty((len(self.frames), len(self.controls), 4, 4))
+        for c, ref in enumerate(self.controls):
+            if ref.is_bone:
+                arm = self.armatures[ref.object_name]
+                b = arm.bones.index(ref.bone_name)
+                out[:, c] = arm.world @ arm.pose[:, b]
+            else:
+                out[:, c] = self.objects[ref.object_name].world
+        return out
+
+    # -- storage in ID properties (saved with the .blend) -----------------------------
+
+    def to_idprop(self) -> dict:
+        data = {
+            "frames": self.frames.astype(float),
+            "controls": "\n".join(ref.label for ref in self.controls),
+            "armatures": {},
+            "objects": {},
+        }
+        for name, arm in self.armatures.items():
+            data["armatures"][name] = {
+                "bones": "\n".join(arm.bones),
+                "world": arm.world.ravel(),
+                "pose": arm.pose.ravel(),
+                **{k: v.ravel() for k, v in arm.channels.items()},
+            }
+        for name, ob in self.objects.items():
+            data["objects"][name] = {
+                "world": ob.world.ravel(),
+                "basis": ob.basis.ravel(),
+                **{k: v.ravel() for k, v in ob.channels.items()},
+            }
+        return data
+
+    @classmethod
+    def from_idprop(cls, data) -> SampleSet:
+        frames = np.asarray(data["frames"], dtype=float)
+        f = len(frames)
+        controls = [ControlRef.parse(s) for s in str(data["controls"]).split("\n") if s]
+        samples = cls(frames, controls)
+        for name, arm in data["armatures"].items():
+            bones = str(arm["bones"]).split("\n")
+            b = len(bones)
+            samples.armatures[name] = ArmatureSamples(
+                name,
+                bones,
+                np.asarray(arm["world"], float).reshape(f, 4, 4),
+                np.asarray(arm["pose"], float).reshape(f, b, 4, 4),
+                {k: np.asarray(arm[k], float).reshape(f, b, w) for k, w in CHANNELS.items()},
+            )
+        for name, ob in data["objects"].items():
+            samples.objects[name] = ObjectSamples(
+                name,
+                np.asarray(ob["world"], float).reshape(f, 4, 4),
+                np.asarray(ob["basis"], float).reshape(f, 4, 4),
+                {k: np.asarray(ob[k], float).reshape(f, w) for k, w in CHANNELS.items()},
+            )
+        return samples
+
+
+def bones_with_ancestors(armature_object, bone_names) -> list[str]:
+    """The named bones and all their ancestors, parents first (armature order)."""
+    bones = armature_object.data.bones
+    wanted = set()
+    for name in bone_names:
+        bone = bones[name]
+        wanted.add(bone.name)
+        wanted.update(p.name for p in bone.parent_recursive)
+    # Blender keeps bones ordered parents first.
+    return [b.name for b in bones if b.name in wanted]
+
+
+@contextlib.contextmanager
+def evaluating_only(scene, objects, view_layer=None):
+    """Within the block, the depsgraph evaluates only ``objects`` and what they
+    depend on: every other object is disabled in viewports, which Blender skips
+    unless something visible depends on it (a skinned body, props). Restores
+    every visibility flag and the current frame on exit."""
+    keep = {ob.name for ob in objects}
+    changed = []
+    for ob in scene.objects:
+        want_hidden = ob.name not in keep
+        if ob.hide_viewport != want_hidden and ob.library is None:
+            changed.append((ob, ob.hide_viewport))
+            ob.hide_viewport = want_hidden
+    frame, subframe = scene.frame_current, scene.frame_subframe
+    try:
+        yield
+    finally:
+        for ob, hidden in changed:
+            ob.hide_viewport = hidden
+        scene.frame_set(frame, subframe=subframe)
+
+
+def _read_matrices(collection, count: int) -> np.ndarray:
+    flat = np.empty(count * 16, dtype=np.float32)
+    collection.foreach_get("matrix", flat)
+    return flat.reshape(count, 4, 4).transpose(0, 2, 1)
+
+
+def capture(context, controls: list[ControlRef], frames, extra_visible=()) -> SampleSet:
+    """Capture the controls' evaluated motion at ``frames`` (a sequence of frame
+    numbers), after constraints and drivers, as Blender shows it.
+
+    One ``frame_set`` per frame serves every control; per armature one
+    ``foreach_get`` of all pose matrices and of each channel.
+    """
+    scene = context.scene
+    frames = np.asarray(list(frames), dtype=float)
+    f = len(frames)
+    by_armature: dict[str, list[str]] = {}
+    object_controls: list[str] = []
+    for ref in controls:
+        if ref.is_bone:
+            by_armature.setdefault(ref.object_name, []).append(ref.bone_name)
+        else:
+            object_controls.append(ref.object_name)
+
+    plans = []
+    for name, bone_names in by_armature.items():
+        ob = bpy.data.objects[name]
+        needed = bones_with_ancestors(ob, bone_names)
+        index = {b.name: i for i, b in enumerate(ob.pose.bones)}
+        plans.append((ob, needed, np.array([index[n] for n in needed])))
+
+    n_bones = {ob.name: len(ob.pose.bones) for ob, _, _ in plans}
+    pose_buffers = {ob.name: np.empty((f, n_bones[ob.name], 4, 4)) for ob, _, _ in plans}
+    world_buffers = {name: np.empty((f, 4, 4)) for name in [*by_armature, *object_controls]}
+    channel_buffers = {
+        ob.name: {k: np.empty((f, n_bones[ob.name] * w), np.float32) for k, w in CHANNELS.items()}
+        for ob, _, _ in plans
+    }
+    object_basis = {name: np.empty((f, 4, 4)) for name in object_controls}
+    object_channels = {
+        name: {k: np.empty((f, w)) for k, w in CHANNELS.items()} for name in object_controls
+    }
+
+    owners = [bpy.data.objects[name] for name in world_buffers]
+    with evaluating_only(scene, [*owners, *extra_visible]):
+        for i, frame in enumerate(frames):
+            whole = int(np.floor(frame))
+            scene.frame_set(whole, subframe=float(frame - whole))
+            for ob, _, _ in plans:
+                pose_buffers[ob.name][i] = _read_matrices(ob.pose.bones, n_bones[ob.name])
+                world_buffers[ob.name][i] = np.array(ob.matrix_world)
+                for k in CHANNELS:
+                    ob.pose.bones.foreach_get(k, channel_buffers[ob.name][k][i])
+            for name in object_controls:
+                ob = bpy.data.objects[name]
+                world_buffers[name][i] = np.array(ob.matrix_world)
+                object_basis[name][i] = np.array(ob.matrix_basis)
+                for k in CHANNELS:
+                    object_channels[name][k][i] = getattr(ob, k)
+
+    samples = SampleSet(frames, list(controls))
+    for ob, needed, idx in plans:
+        channels = {
+            k: channel_buffers[ob.name][k].reshape(f, n_bones[ob.name], w)[:, idx].astype(float)
+            for k, w in CHANNELS.items()
+        }
+        samples.armatures[ob.name] = ArmatureSamples(
+            ob.name, needed, world_buffers[ob.name], pose_buffers[ob.name][:, idx], channels
+        )
+    for name in object_controls:
+        samples.objects[name] = ObjectSamples(
+            name, world_buffers[name], object_basis[name], object_channels[name]
+        )
+    return samples

@@ -1,0 +1,100 @@
+"""Selections to control records: which object, which bone, what may be written."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import bpy
+
+
+class ControlError(ValueError):
+    """A control that cannot be warped, with the reason for the user."""
+
+
+@dataclass(frozen=True)
+class ControlRef:
+    """A warped control: an object, or one pose bone of an armature object."""
+
+    object_name: str
+    bone_name: str = ""
+
+    @property
+    def is_bone(self) -> bool:
+        return bool(self.bone_name)
+
+    @property
+    def label(self) -> str:
+        """``Armature:bone`` or ``Object``: how reports and scripts name it."""
+        return f"{self.object_name}:{self.bone_name}" if self.bone_name else self.object_name
+
+    @classmethod
+    def parse(cls, label: str) -> ControlRef:
+        name, _, bone = label.partition(":")
+        return cls(name, bone)
+
+    def object(self) -> bpy.types.Object:
+        ob = bpy.data.objects.get(self.object_name)
+        if ob is None:
+            raise ControlError(f"control {self.label}: no object called '{self.object_name}'")
+        return ob
+
+    def pose_bone(self) -> bpy.types.PoseBone:
+        ob = self.object()
+        if ob.type != "ARMATURE" or ob.pose is None:
+            raise ControlError(f"control {self.label}: '{ob.name}' is not an armature")
+        pb = ob.pose.bones.get(self.bone_name)
+        if pb is None:
+            raise ControlError(f"control {self.label}: '{ob.name}' has no bone '{self.bone_name}'")
+        return pb
+
+    def transform_owner(self):
+        """The pose bone or object whose channels hold this control's transform."""
+        return self.pose_bone() if self.is_bone else self.object()
+
+
+def selected_controls(context) -> list[ControlRef]:
+    """The selected pose bones of every armature in pose mode, and the selected
+    objects that are not in pose mode (and not lattices), armatures first."""
+    refs: list[ControlRef] = []
+    pose_objects = set()
+    for pb in context.selected_pose_bones or ():
+        refs.append(ControlRef(pb.id_data.name, pb.name))
+        pose_objects.add(pb.id_data.name)
+    for ob in context.selected_objects:
+        if ob.name in pose_objects or ob.mode == "POSE" or ob.type == "LATTICE":
+            continue
+        refs.append(ControlRef(ob.name))
+    return refs
+
+
+def editable_problem(ob) -> str | None:
+    """Why the animation of ``ob`` cannot be written, or None."""
+    if ob.library is not None or not ob.is_editable:
+        return f"'{ob.name}' is linked from a library and cannot be changed"
+    adt = ob.animation_data
+    if adt is not None and adt.action is not None:
+        action = adt.action
+        if action.library is not None or not action.is_editable:
+            return f"the action '{action.name}' of '{ob.name}' is linked and cannot be changed"
+    return None
+
+
+def ordered(refs: list[ControlRef]) -> list[ControlRef]:
+    """Controls without duplicates, grouped by object, every bone after its
+    ancestors and every object after its parent (parents are processed first)."""
+    unique = list(dict.fromkeys(refs))
+
+    def depth(ref: ControlRef) -> tuple:
+        ob = ref.object()
+        object_depth = 0
+        parent = ob.parent
+        while parent is not None:
+            object_depth += 1
+            parent = parent.parent
+        bone_depth = 0
+        if ref.is_bone:
+            bone = ob.data.bones[ref.bone_name]
+            bone_depth = len(bone.parent_recursive)
+        return (object_depth, ref.object_name, bone_depth)
+
+    return sorted(unique, key=depth)

@@ -1,0 +1,320 @@
+"""From captured samples and a lattice object to each control's new channels.
+
+For every frame: warp each control's original world matrix (kernel), bring the
+new world matrix into the control's own space through its parent (parents first,
+each following its parent's warped pose), decompose it into the control's
+channels in its own rotation mode with continuity, and keep locked, driven and
+connected channels as they were.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import bpy
+
+import numpy as np
+
+from ..kernel import Lattice, warp_matrices
+from ..kernel.channels import (
+    BoneRest,
+    Channels,
+    compose_basis,
+    decompose_basis,
+    solve_chain,
+)
+from .capture import SampleSet, evaluating_only
+from .controls import ControlRef
+from .lattice_object import is_animated, kernel_lattice
+
+ROTATION_PATHS = {
+    "QUATERNION": "rotation_quaternion",
+    "AXIS_ANGLE": "rotation_axis_angle",
+}
+
+
+def rotation_path(rotation_mode: str) -> str:
+    return ROTATION_PATHS.get(rotation_mode, "rotation_euler")
+
+
+@dataclass
+class ControlSolution:
+    """The warped channels of one control over F frames.
+
+    Attributes:
+        channels: the channels to key (locked, driven and connected channels
+            keep their original values).
+        original: the captured channels.
+        writable: channel path -> (width,) bool, which components may be keyed.
+        target: (F, 4, 4) the warped world matrices.
+        achieved: (F, 4, 4) the world matrices the channels give.
+        notes: why a control cannot reach its target (locks, constraints, ...).
+    """
+
+    ref: ControlRef
+    channels: Channels
+    original: Channels
+    writable: dict[str, np.ndarray]
+    target: np.ndarray
+    achieved: np.ndarray
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def position_error(self) -> np.ndarray:
+        """(F,) world distance between achieved and target positions."""
+        return np.linalg.norm(self.achieved[:, :3, 3] - self.target[:, :3, 3], axis=1)
+
+    @property
+    def rotation_error(self) -> np.ndarray:
+        """(F,) degrees between achieved and target orientations."""
+        return rotation_angle_between(self.achieved, self.target)
+
+
+@dataclass
+class WarpSolution:
+    """Everything a bake writes, and what the report says."""
+
+    samples: SampleSet
+    controls: list[ControlSolution]
+    folded: np.ndarray  # (F, C)
+    outside_distance: np.ndarray  # (F, C)
+    diagonal: float
+
+
+def rotation_angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(F,) angle in degrees between the orientations of (F, 4, 4) matrices."""
+
+    def unit(m):
+        r = m[:, :3, :3]
+        return r / np.linalg.norm(r, axis=1)[:, None, :]
+
+    relative = unit(a).transpose(0, 2, 1) @ unit(b)
+    cos = (np.trace(relative, axis1=1, axis2=2) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def lattices_at(context, lattice_object, frames, **options) -> list[Lattice]:
+    """The kernel lattice as Blender evaluates it at each of ``frames``; a single
+    one when the lattice is not animated."""
+    if not is_animated(lattice_object):
+        return [kernel_lattice(lattice_object, context.evaluated_depsgraph_get(), **options)]
+    scene = context.scene
+    out = []
+    with evaluating_only(scene, [lattice_object]):
+        for frame in frames:
+            whole = int(np.floor(frame))
+            scene.frame_set(whole, subframe=float(frame - whole))
+            out.append(kernel_lattice(lattice_object, context.evaluated_depsgraph_get(), **options))
+    return out
+
+
+def warp_targets(lattices: list[Lattice], world: np.ndarray, keep_axis=None):
+    """Warped world matrices (F, C, 4, 4), fold mask and outside distance (F, C)."""
+    f, c = world.shape[:2]
+    if len(lattices) == 1:
+        result = warp_matrices(lattices[0], world.reshape(-1, 4, 4), keep_axis)
+        return (
+            result.matrices.reshape(f, c, 4, 4),
+            result.folded.reshape(f, c),
+            result.outside_distance.reshape(f, c),
+        )
+    out = np.empty_like(world)
+    folded = np.empty((f, c), dtype=bool)
+    outside = np.empty((f, c))
+    for i, lattice in enumerate(lattices):
+        result = warp_matrices(lattice, world[i], keep_axis)
+        out[i], folded[i], outside[i] = result.matrices, result.folded, result.outside_distance
+    return out, folded, outside
+
+
+def _captured_channels(values: dict[str, np.ndarray], rotation_mode: str) -> Channels:
+    return Channels(
+        values["location"].copy(),
+        values[rotation_path(rotation_mode)].copy(),
+        values["scale"].copy(),
+        rotation_mode,
+    )
+
+
+def _locks(owner, rotation_mode: str, connected: bool, driven: set, prefix: str):
+    """Writable components per channel path: False where locked, driven or connected."""
+    location = ~np.array(owner.lock_location, dtype=bool)
+    if connected:
+        location[:] = False
+    rotation_lock = np.array(owner.lock_rotation, dtype=bool)
+    path = rotation_path(rotation_mode)
+    if path == "rotation_euler":
+        rotation = ~rotation_lock
+    else:
+        w_locked = owner.lock_rotation_w if owner.lock_rotations_4d else False
+        rotation = ~np.concatenate([[w_locked], rotation_lock])
+    scale = ~np.array(owner.lock_scale, dtype=bool)
+    writable = {"location": location, path: rotation, "scale": scale}
+    for name, mask in writable.items():
+        for i in range(len(mask)):
+            if (prefix + name, i) in driven:
+                mask[i] = False
+    return writable
+
+
+def _settled(wanted: Channels, original: Channels, writable) -> Channels:
+    """``wanted`` with every component that may not be written set back to ``original``."""
+    out = Channels(
+        wanted.location.copy(), wanted.rotation.copy(), wanted.scale.copy(), wanted.rotation_mode
+    )
+    path = rotation_path(wanted.rotation_mode)
+    for name, attr in (("location", "location"), (path, "rotation"), ("scale", "scale")):
+        mask = writable[name]
+        getattr(out, attr)[:, ~mask] = getattr(original, attr)[:, ~mask]
+    return out
+
+
+def _notes(writable, owner, connected: bool, driven_any: bool) -> list[str]:
+    notes = []
+    if connected:
+        notes.append("connected bone: location cannot change")
+    names = {"location": "location", "scale": "scale"}
+    for path, mask in writable.items():
+        if not mask.all() and not (connected and path == "location"):
+            notes.append(f"{names.get(path, 'rotation')} partly locked or driven")
+    if any(c.enabled and c.influence > 0 for c in owner.constraints):
+        notes.append("has constraints: its channels do not fully decide where it goes")
+    if driven_any:
+        notes.append("driven channels are not written")
+    return notes
+
+
+def _bone_rests(ob, names) -> list[BoneRest]:
+    bones = ob.data.bones
+    index = {n: i for i, n in enumerate(names)}
+    rests = []
+    for name in names:
+        bone = bones[name]
+        parent = index.get(bone.parent.name, -1) if bone.parent else -1
+        rests.append(
+            BoneRest(
+                np.array(bone.matrix_local, dtype=float),
+                parent,
+                bone.use_inherit_rotation,
+                bone.inherit_scale,
+                bone.use_local_location,
+            )
+        )
+    return rests
+
+
+def _driven(ob) -> set:
+    adt = ob.animation_data
+    return set() if adt is None else {(d.data_path, d.array_index) for d in adt.drivers}
+
+
+def solve(
+    samples: SampleSet,
+    targets: np.ndarray,
+    references: SampleSet | None = None,
+) -> list[ControlSolution]:
+    """Channels that bring every control to its target world matrix (F, C, 4, 4).
+
+    ``samples`` gives the parents' motion to build on; ``references`` (default
+    the same) gives the original channels, which locked components keep and
+    which rotations stay continuous with.
+    """
+    references = references or samples
+    solutions: dict[ControlRef, ControlSolution] = {}
+    column = {ref: c for c, ref in enumerate(samples.controls)}
+
+    for name, arm in samples.armatures.items():
+        ob = bpy.data.objects[name]
+        rests = _bone_rests(ob, arm.bones)
+        driven = _driven(ob)
+        ref_arm = references.armatures[name]
+        arm_inverse = np.linalg.inv(arm.world)
+        targets_by_bone = {}
+        meta = {}
+        for ref in samples.controls:
+            if ref.object_name != name:
+                continue
+            b = arm.bones.index(ref.bone_name)
+            pb = ob.pose.bones[ref.bone_name]
+            targets_by_bone[b] = arm_inverse @ targets[:, column[ref]]
+            original = _captured_channels(
+                {k: v[:, ref_arm.bones.index(ref.bone_name)] for k, v in ref_arm.channels.items()},
+                pb.rotation_mode,
+            )
+            prefix = f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].'
+            connected = pb.bone.use_connect and pb.bone.parent is not None
+            writable = _locks(pb, pb.rotation_mode, connected, driven, prefix)
+            driven_any = any(p.startswith(prefix) for p, _ in driven)
+            meta[b] = (ref, pb, original, writable, _notes(writable, pb, connected, driven_any))
+
+        settled_channels = {}
+
+        def settle(b, wanted_basis, meta=meta, settled_channels=settled_channels):
+            ref, pb, original, writable, _ = meta[b]
+            wanted = decompose_basis(wanted_basis, pb.rotation_mode, original.rotation[0])
+            settled = _settled(wanted, original, writable)
+            settled_channels[b] = settled
+            return compose_basis(settled)
+
+        new_pose, _ = solve_chain(rests, arm.pose, targets_by_bone, settle)
+        for b, (ref, pb, original, writable, notes) in meta.items():
+            solutions[ref] = ControlSolution(
+                ref,
+                settled_channels[b],
+                original,
+                writable,
+                targets[:, column[ref]],
+                arm.world @ new_pose[:, b],
+                notes,
+            )
+
+    for ref in samples.controls:
+        if ref.is_bone:
+            continue
+        solutions[ref] = _solve_object(ref, samples, references, targets, column, solutions)
+    return [solutions[ref] for ref in samples.controls]
+
+
+def _object_delta(ob):
+    """(delta rotation (3, 3), delta location (3,), delta scale (3,)) of an object."""
+    from ..kernel.channels import rotation_matrices
+
+    mode = ob.rotation_mode
+    if mode == "QUATERNION":
+        rotation = rotation_matrices(np.array([ob.delta_rotation_quaternion]), "QUATERNION")[0]
+    elif mode == "AXIS_ANGLE":
+        rotation = np.eye(3)  # Blender exposes no delta axis-angle
+    else:
+        rotation = rotation_matrices(np.array([ob.delta_rotation_euler]), mode)[0]
+    return rotation, np.array(ob.delta_location), np.array(ob.delta_scale)
+
+
+def _solve_object(ref, samples, references, targets, column, solved) -> ControlSolution:
+    ob = bpy.data.objects[ref.object_name]
+    data = samples.objects[ref.object_name]
+    # world = parent world @ matrix_parent_inverse @ basis: all but the basis.
+    parent_space = data.world @ np.linalg.inv(data.basis)
+    parent_ref = ControlRef(ob.parent.name) if ob.parent is not None else None
+    if parent_ref in solved and ob.parent_type == "OBJECT":
+        # The parent is warped too: the parent space moves with it.
+        moved = solved[parent_ref].achieved @ np.linalg.inv(samples.objects[ob.parent.name].world)
+        parent_space = moved @ parent_space
+    target = targets[:, column[ref]]
+    wanted_basis = np.linalg.inv(parent_space) @ target
+    # matrix_basis = T(loc + dloc) @ D @ R @ S(scale * dscale): strip the deltas.
+    d_rot, d_loc, d_scale = _object_delta(ob)
+    plain = wanted_basis.copy()
+    plain[:, :3, :3] = d_rot.T @ wanted_basis[:, :3, :3] / d_scale[None, None, :]
+    plain[:, :3, 3] -= d_loc
+    original = _captured_channels(references.objects[ref.object_name].channels, ob.rotation_mode)
+    driven = _driven(ob)
+    writable = _locks(ob, ob.rotation_mode, False, driven, "")
+    wanted = decompose_basis(plain, ob.rotation_mode, original.rotation[0])
+    settled = _settled(wanted, original, writable)
+    basis = compose_basis(settled)
+    basis[:, :3, :3] = d_rot @ basis[:, :3, :3] * d_scale[None, None, :]
+    basis[:, :3, 3] += d_loc
+    transform_paths = {"location", rotation_path(ob.rotation_mode), "scale"}
+    driven_any = any(p in transform_paths for p, _ in driven)
+    notes = _notes(writable, ob, False, driven_any)
+    return ControlSolution(ref, settled, original, writable, target, parent_space @ basis, notes)
