@@ -263,7 +263,7 @@ def euler_sequence(rotations, order: str, start_reference) -> np.ndarray:
     nearest to the one before, so no angle flips or jumps by a whole turn.
     """
     rot = np.asarray(rotations, dtype=float)
-    out = np.empty(rot.shape[:2] + (3,))
+    out = np.empty((*rot.shape[:2], 3))
     reference = np.asarray(start_reference, dtype=float)
     for f in range(len(rot)):
         reference = out[f] = matrix_to_euler(rot[f], order, reference)

@@ -133,83 +133,87 @@ def write_solutions(solutions: list[ControlSolution], frames: np.ndarray) -> dic
     return written
 
 
-def _moved_bones(ob, controls: set[str]) -> set[str]:
-    moved = set()
-    for bone in ob.data.bones:
-        chain = {bone.name, *(p.name for p in bone.parent_recursive)}
-        if chain & controls:
-            moved.add(bone.name)
-    return moved
-
-
 def _driven_paths(ob) -> set[str]:
     adt = ob.animation_data
     return set() if adt is None else {d.data_path for d in adt.drivers}
 
 
-def _constraint_moves(
-    owner, con, moved_objects: set[str], moved_bones: dict[str, set[str]]
-) -> bool:
-    """Whether constraint ``con`` of pose bone or object ``owner`` may follow
-    something the warp moves (static zero influences and weights excluded)."""
-    ob = owner.id_data
-    driven = _driven_paths(ob)
-    base = owner.path_from_id() + "." if owner != ob else ""
-    con_path = f'{base}constraints["{bpy.utils.escape_identifier(con.name)}"]'
-    if not con.enabled or (con.influence == 0 and f"{con_path}.influence" not in driven):
-        return False
-    targets = []
+def _constraint_targets(owner, con) -> list[tuple]:
+    """(target object, subtarget) pairs through which ``con`` can move its owner.
+
+    Influences and Armature target weights are read as Blender evaluated them at
+    the current frame (drivers included): a parent switch set to another parent
+    does not follow the warped one.
+    """
+    if not con.enabled or con.influence == 0:
+        return []
     if con.type == "ARMATURE":
-        for i, t in enumerate(con.targets):
-            if t.weight != 0 or f"{con_path}.targets[{i}].weight" in driven:
-                targets.append((t.target, t.subtarget))
-    elif hasattr(con, "target"):
-        targets = [(con.target, getattr(con, "subtarget", ""))]
-    for target, subtarget in targets:
-        if target is None:
-            continue
-        if target.name in moved_objects:
-            return True
-        bones = moved_bones.get(target.name)
-        if bones is not None and (not subtarget or subtarget in bones):
-            return True
-    return False
+        return [(t.target, t.subtarget) for t in con.targets if t.target and t.weight != 0]
+    target = getattr(con, "target", None)
+    return [(target, getattr(con, "subtarget", ""))] if target is not None else []
+
+
+def _bones_moved_by_constraints(ob, controls: set[str], moved_objects: set[str]) -> set[str]:
+    """Bones of armature ``ob`` that move with the warp through a constraint (or
+    hang below such a bone): the hierarchy model does not predict them."""
+    bones = ob.data.bones
+    children = {b.name: [c.name for c in b.children] for b in bones}
+
+    def with_descendants(names):
+        out, stack = set(), list(names)
+        while stack:
+            name = stack.pop()
+            if name not in out:
+                out.add(name)
+                stack.extend(children[name])
+        return out
+
+    hierarchy = with_descendants(controls)
+    by_constraint: set[str] = set()
+    while True:
+        moved = hierarchy | by_constraint
+        found = set()
+        for pb in ob.pose.bones:
+            if pb.name in moved:
+                continue
+            for con in pb.constraints:
+                for target, subtarget in _constraint_targets(pb, con):
+                    if target.name in moved_objects or (
+                        target == ob and (not subtarget or subtarget in moved)
+                    ):
+                        found.add(pb.name)
+        if not found:
+            return by_constraint
+        by_constraint |= with_descendants(found)
 
 
 def needs_verification(samples: SampleSet) -> bool:
-    """Whether some control's parent may move through a constraint or a bone
-    parent that the hierarchy alone does not predict, so the bake must look at
-    the evaluated result and correct it."""
+    """Whether some control's parent may move through a constraint (or a bone
+    parent of an object) in a way the hierarchy alone does not predict, so that
+    the bake must look at the evaluated result and correct it."""
     controls_by_armature: dict[str, set[str]] = {}
     for ref in samples.controls:
         if ref.is_bone:
             controls_by_armature.setdefault(ref.object_name, set()).add(ref.bone_name)
     moved_objects = {ref.object_name for ref in samples.controls if not ref.is_bone}
-    moved_bones = {
-        name: _moved_bones(bpy.data.objects[name], bones)
-        for name, bones in controls_by_armature.items()
-    }
     for name, arm in samples.armatures.items():
         ob = bpy.data.objects[name]
         controls = controls_by_armature.get(name, set())
-        for bone_name in arm.bones:
-            if bone_name in controls:
-                continue
-            pb = ob.pose.bones[bone_name]
-            for con in pb.constraints:
-                if _constraint_moves(pb, con, moved_objects, moved_bones):
-                    return True
+        unpredicted = _bones_moved_by_constraints(ob, controls, moved_objects)
+        if unpredicted & (set(arm.bones) - controls):
+            return True
     for ref in samples.controls:
         if ref.is_bone:
             continue
-        ob = ref.object()
-        parent = ob.parent
+        parent = ref.object().parent
         if parent is None:
             continue
-        if ob.parent_type != "OBJECT" and parent.name in controls_by_armature:
+        if parent.name in controls_by_armature and ref.object().parent_type != "OBJECT":
             return True
-        if any(
-            _constraint_moves(parent, c, moved_objects, moved_bones) for c in parent.constraints
+        if parent.name not in moved_objects and any(
+            target.name in moved_objects or target.name in controls_by_armature
+            for con in parent.constraints
+            for target, _ in _constraint_targets(parent, con)
         ):
             return True
     return False
@@ -249,7 +253,7 @@ def bake_every_frame(
                 break
             report.passes += 1
             targets = np.stack([s.target for s in solutions], axis=1)
-            corrected = solve(check, targets, references=samples)
+            corrected = solve(check, targets)
             redo = [s for s in corrected if s.ref.label in off]
             for label, names in write_solutions(redo, samples.frames).items():
                 written[label] = sorted(set(written[label]) | set(names))

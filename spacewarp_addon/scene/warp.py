@@ -169,6 +169,41 @@ def _settled(wanted: Channels, original: Channels, writable) -> Channels:
     return out
 
 
+def _shifted(original: Channels, wanted: Channels, base: Channels) -> Channels:
+    """The ``wanted`` channels written the way ``original`` was.
+
+    ``base`` is what the same conversion gives for the unwarped motion. Location,
+    scale and Euler angles move by the change from ``base`` to ``wanted``: the
+    float32 round-off of the capture cancels out (an undeformed lattice changes no
+    value at all) and every frame keeps the original's own turns of 360 degrees.
+    Quaternions and axis-angles take the wanted rotation on the original's side
+    (hemisphere, axis direction) and with its length, since Blender normalizes
+    them and the original may be unnormalized between keys.
+    """
+    rotation = original.rotation + (wanted.rotation - base.rotation)
+    mode = original.rotation_mode
+    if mode == "QUATERNION":
+        side = np.sign(np.einsum("fi,fi->f", original.rotation, wanted.rotation))
+        side[side == 0] = 1.0
+        length = np.linalg.norm(original.rotation, axis=1)
+        rotation = wanted.rotation * (side * length)[:, None]
+    elif mode == "AXIS_ANGLE":
+        side = np.sign(np.einsum("fi,fi->f", original.rotation[:, 1:], wanted.rotation[:, 1:]))
+        side[side == 0] = 1.0
+        angle = side * wanted.rotation[:, 0]
+        turns = np.round((original.rotation[:, 0] - angle) / (2 * np.pi))
+        length = np.linalg.norm(original.rotation[:, 1:], axis=1)
+        rotation = np.column_stack(
+            [angle + 2 * np.pi * turns, wanted.rotation[:, 1:] * (side * length)[:, None]]
+        )
+    return Channels(
+        original.location + (wanted.location - base.location),
+        rotation,
+        original.scale + (wanted.scale - base.scale),
+        mode,
+    )
+
+
 def _notes(writable, owner, connected: bool, driven_any: bool) -> list[str]:
     notes = []
     if connected:
@@ -208,18 +243,12 @@ def _driven(ob) -> set:
     return set() if adt is None else {(d.data_path, d.array_index) for d in adt.drivers}
 
 
-def solve(
-    samples: SampleSet,
-    targets: np.ndarray,
-    references: SampleSet | None = None,
-) -> list[ControlSolution]:
+def solve(samples: SampleSet, targets: np.ndarray) -> list[ControlSolution]:
     """Channels that bring every control to its target world matrix (F, C, 4, 4).
 
-    ``samples`` gives the parents' motion to build on; ``references`` (default
-    the same) gives the original channels, which locked components keep and
-    which rotations stay continuous with.
+    The channels are the captured ones moved by the change the targets make:
+    the conversion of the captured motion itself is the baseline.
     """
-    references = references or samples
     solutions: dict[ControlRef, ControlSolution] = {}
     column = {ref: c for c, ref in enumerate(samples.controls)}
 
@@ -227,7 +256,6 @@ def solve(
         ob = bpy.data.objects[name]
         rests = _bone_rests(ob, arm.bones)
         driven = _driven(ob)
-        ref_arm = references.armatures[name]
         arm_inverse = np.linalg.inv(arm.world)
         targets_by_bone = {}
         meta = {}
@@ -238,8 +266,7 @@ def solve(
             pb = ob.pose.bones[ref.bone_name]
             targets_by_bone[b] = arm_inverse @ targets[:, column[ref]]
             original = _captured_channels(
-                {k: v[:, ref_arm.bones.index(ref.bone_name)] for k, v in ref_arm.channels.items()},
-                pb.rotation_mode,
+                {k: v[:, b] for k, v in arm.channels.items()}, pb.rotation_mode
             )
             prefix = f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].'
             connected = pb.bone.use_connect and pb.bone.parent is not None
@@ -247,17 +274,20 @@ def solve(
             driven_any = any(p.startswith(prefix) for p, _ in driven)
             meta[b] = (ref, pb, original, writable, _notes(writable, pb, connected, driven_any))
 
+        # Baseline: the captured poses through the same conversion.
+        _, base_basis = solve_chain(rests, arm.pose, {b: arm.pose[:, b] for b in meta})
         settled_channels = {}
 
-        def settle(b, wanted_basis, meta=meta, settled_channels=settled_channels):
-            ref, pb, original, writable, _ = meta[b]
-            wanted = decompose_basis(wanted_basis, pb.rotation_mode, original.rotation[0])
-            settled = _settled(wanted, original, writable)
-            settled_channels[b] = settled
-            return compose_basis(settled)
+        def settle(b, wanted_basis, meta=meta, base_basis=base_basis, out=settled_channels):
+            _, pb, original, writable, _ = meta[b]
+            start = original.rotation[0]
+            wanted = decompose_basis(wanted_basis, pb.rotation_mode, start)
+            base = decompose_basis(base_basis[:, b], pb.rotation_mode, start)
+            out[b] = _settled(_shifted(original, wanted, base), original, writable)
+            return compose_basis(out[b])
 
         new_pose, _ = solve_chain(rests, arm.pose, targets_by_bone, settle)
-        for b, (ref, pb, original, writable, notes) in meta.items():
+        for b, (ref, _, original, writable, notes) in meta.items():
             solutions[ref] = ControlSolution(
                 ref,
                 settled_channels[b],
@@ -269,9 +299,8 @@ def solve(
             )
 
     for ref in samples.controls:
-        if ref.is_bone:
-            continue
-        solutions[ref] = _solve_object(ref, samples, references, targets, column, solutions)
+        if not ref.is_bone:
+            solutions[ref] = _solve_object(ref, samples, targets, column, solutions)
     return [solutions[ref] for ref in samples.controls]
 
 
@@ -289,7 +318,16 @@ def _object_delta(ob):
     return rotation, np.array(ob.delta_location), np.array(ob.delta_scale)
 
 
-def _solve_object(ref, samples, references, targets, column, solved) -> ControlSolution:
+def _strip_deltas(basis, d_rot, d_loc, d_scale):
+    """matrix_basis = T(loc + dloc) @ D @ R @ S(scale * dscale): the part of the
+    channels alone, T(loc) @ R @ S(scale)."""
+    plain = basis.copy()
+    plain[:, :3, :3] = d_rot.T @ basis[:, :3, :3] / d_scale[None, None, :]
+    plain[:, :3, 3] -= d_loc
+    return plain
+
+
+def _solve_object(ref, samples, targets, column, solved) -> ControlSolution:
     ob = bpy.data.objects[ref.object_name]
     data = samples.objects[ref.object_name]
     # world = parent world @ matrix_parent_inverse @ basis: all but the basis.
@@ -300,17 +338,16 @@ def _solve_object(ref, samples, references, targets, column, solved) -> ControlS
         moved = solved[parent_ref].achieved @ np.linalg.inv(samples.objects[ob.parent.name].world)
         parent_space = moved @ parent_space
     target = targets[:, column[ref]]
-    wanted_basis = np.linalg.inv(parent_space) @ target
-    # matrix_basis = T(loc + dloc) @ D @ R @ S(scale * dscale): strip the deltas.
     d_rot, d_loc, d_scale = _object_delta(ob)
-    plain = wanted_basis.copy()
-    plain[:, :3, :3] = d_rot.T @ wanted_basis[:, :3, :3] / d_scale[None, None, :]
-    plain[:, :3, 3] -= d_loc
-    original = _captured_channels(references.objects[ref.object_name].channels, ob.rotation_mode)
+    wanted_basis = _strip_deltas(np.linalg.inv(parent_space) @ target, d_rot, d_loc, d_scale)
+    base_basis = _strip_deltas(data.basis, d_rot, d_loc, d_scale)
+    original = _captured_channels(data.channels, ob.rotation_mode)
     driven = _driven(ob)
     writable = _locks(ob, ob.rotation_mode, False, driven, "")
-    wanted = decompose_basis(plain, ob.rotation_mode, original.rotation[0])
-    settled = _settled(wanted, original, writable)
+    start = original.rotation[0]
+    wanted = decompose_basis(wanted_basis, ob.rotation_mode, start)
+    base = decompose_basis(base_basis, ob.rotation_mode, start)
+    settled = _settled(_shifted(original, wanted, base), original, writable)
     basis = compose_basis(settled)
     basis[:, :3, :3] = d_rot @ basis[:, :3, :3] * d_scale[None, None, :]
     basis[:, :3, 3] += d_loc

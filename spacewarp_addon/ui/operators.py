@@ -96,9 +96,9 @@ class SPACEWARP_OT_build_lattice(bpy.types.Operator):
             if not refs:
                 self.report({"ERROR"}, "Nothing selected: select the pose bones or objects to warp")
                 return {"CANCELLED"}
-            refs = ordered(refs)
             for ref in refs:
                 ref.transform_owner()
+            refs = ordered(refs)
         except ControlError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}

@@ -1,0 +1,186 @@
+"""Test scenes built in real Blender: a Rigify walk, keyed props, simple rigs,
+lattice edits, and the contract check of a bake."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from spacewarp_addon.kernel import warp_matrices
+from spacewarp_addon.scene.capture import SampleSet, capture
+from spacewarp_addon.scene.lattice_object import SAMPLES_KEY, kernel_lattice, write_points
+
+RIGIFY_CONTROLS = ("torso", "foot_ik.L", "foot_ik.R", "hand_ik.L", "hand_ik.R")
+RIGIFY_FK_ARM = ("upper_arm_fk.L", "forearm_fk.L", "hand_fk.L")
+
+
+def make_rigify_walk(bpy, path: str, frames: int = 48) -> None:
+    """Generate Rigify's basic human rig headless from its metarig, key a
+    two-step walk on its torso, IK feet and hands and the left FK arm (a few
+    keys per control, Bezier), and save it to ``path``."""
+    import addon_utils
+
+    addon_utils.enable("rigify", default_set=True)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, frames
+    bpy.ops.object.armature_basic_human_metarig_add()
+    metarig = bpy.context.active_object
+    bpy.ops.pose.rigify_generate()
+    rig = bpy.data.objects["rig"]
+    bpy.data.objects.remove(metarig)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="POSE")
+    bones = rig.pose.bones
+    step = 0.7  # metres per step; Rigify's character faces -Y
+    for f in range(1, frames + 1, 6):
+        phase = (f - 1) / frames * 2 * np.pi * 2
+        progress = (f - 1) / frames * 4 * step
+        bones["torso"].location = (0.0, 0.02 * np.sin(2 * phase), -progress)  # bone Y is up
+        bones["torso"].keyframe_insert("location", frame=f)
+        for side, sign in (("L", 1.0), ("R", -1.0)):
+            lift = max(0.0, np.sin(phase * sign)) * 0.12
+            foot = bones[f"foot_ik.{side}"]
+            foot.location = (0.0, -progress - sign * 0.25 * np.cos(phase), lift)
+            foot.keyframe_insert("location", frame=f)
+            hand = bones[f"hand_ik.{side}"]
+            hand.location = (0.0, -progress + sign * 0.2 * np.cos(phase), 0.03 * np.sin(phase))
+            hand.rotation_quaternion = (
+                np.cos(0.2 * np.sin(phase)),
+                np.sin(0.2 * np.sin(phase)),
+                0,
+                0,
+            )
+            hand.keyframe_insert("location", frame=f)
+            hand.keyframe_insert("rotation_quaternion", frame=f)
+        for i, name in enumerate(RIGIFY_FK_ARM):
+            angle = 0.3 * np.sin(phase + i)
+            bones[name].rotation_quaternion = (np.cos(angle / 2), np.sin(angle / 2), 0.0, 0.0)
+            bones[name].keyframe_insert("rotation_quaternion", frame=f)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+
+
+def keyed_empty(bpy, name: str, keys, rotation_mode="XYZ"):
+    """An empty with location and rotation keyed at frames: keys = [(frame, loc, rot)]."""
+    ob = bpy.data.objects.new(name, None)
+    bpy.context.scene.collection.objects.link(ob)
+    ob.rotation_mode = rotation_mode
+    for frame, location, rotation in keys:
+        ob.location = location
+        ob.keyframe_insert("location", frame=frame)
+        if rotation is not None:
+            if rotation_mode == "QUATERNION":
+                ob.rotation_quaternion = rotation
+                ob.keyframe_insert("rotation_quaternion", frame=frame)
+            else:
+                ob.rotation_euler = rotation
+                ob.keyframe_insert("rotation_euler", frame=frame)
+    return ob
+
+
+def chain_armature(bpy, name: str, rng, bones=3, rotation_mode="QUATERNION", keys=(1, 20, 40)):
+    """An armature with a chain of ``bones`` bones, every bone keyed at ``keys``."""
+    data = bpy.data.armatures.new(name)
+    ob = bpy.data.objects.new(name, data)
+    bpy.context.scene.collection.objects.link(ob)
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.object.mode_set(mode="EDIT")
+    parent = None
+    for i in range(bones):
+        eb = data.edit_bones.new(f"bone{i}")
+        eb.head = (i * 0.5, 0.0, 0.3 * i)
+        eb.tail = (i * 0.5 + 0.1, 0.4, 0.3 * i + 0.2)
+        eb.parent = parent
+        parent = eb
+    bpy.ops.object.mode_set(mode="OBJECT")
+    for pb in ob.pose.bones:
+        pb.rotation_mode = rotation_mode
+    for frame in keys:
+        for pb in ob.pose.bones:
+            pb.location = rng.normal(scale=0.3, size=3)
+            q = rng.normal(size=4)
+            q /= np.linalg.norm(q)
+            if rotation_mode == "QUATERNION":
+                pb.rotation_quaternion = q
+                pb.keyframe_insert("rotation_quaternion", frame=frame)
+            elif rotation_mode == "AXIS_ANGLE":
+                pb.rotation_axis_angle = (rng.uniform(-2, 2), *rng.normal(size=3))
+                pb.keyframe_insert("rotation_axis_angle", frame=frame)
+            else:
+                pb.rotation_euler = rng.uniform(-1.5, 1.5, size=3)
+                pb.keyframe_insert("rotation_euler", frame=frame)
+            pb.keyframe_insert("location", frame=frame)
+    return ob
+
+
+def bend_lattice(lattice_ob, rng, amount=0.2):
+    """Move every lattice point randomly by up to ``amount`` of a cell: a smooth,
+    unfolded warp. Returns the kernel lattice written."""
+    rest = kernel_lattice(lattice_ob)
+    cell = (rest.box_size / (np.array(rest.resolution) - 1)).min()
+    warped = rest.with_displacements(rng.uniform(-amount, amount, rest.points.shape) * cell)
+    write_points(lattice_ob, warped)
+    return warped
+
+
+def source_samples(lattice_ob) -> SampleSet:
+    return SampleSet.from_idprop(lattice_ob[SAMPLES_KEY])
+
+
+def expected_and_actual(bpy, lattice_ob):
+    """The kernel warp of every control's original world matrix with the lattice
+    as Blender evaluates it at each frame (a plain frame loop, nothing hidden), and
+    the controls' world matrices as Blender evaluates them now. Both (F, C, 4, 4)."""
+    settings = lattice_ob.spacewarp
+    samples = source_samples(lattice_ob)
+    source = samples.world_matrices()
+    scene = bpy.context.scene
+    expected = np.empty_like(source)
+    for i, frame in enumerate(samples.frames):
+        scene.frame_set(int(frame))
+        lattice = kernel_lattice(
+            lattice_ob, bpy.context.evaluated_depsgraph_get(), interpolation=settings.interpolation
+        )
+        expected[i] = warp_matrices(lattice, source[i]).matrices
+    actual = capture(bpy.context, samples.controls, samples.frames).world_matrices()
+    return expected, actual, source, lattice.diagonal
+
+
+def location_is_free(ref) -> bool:
+    """Whether a control's location channels can all be written."""
+    owner = ref.transform_owner()
+    if ref.is_bone and owner.bone.use_connect and owner.bone.parent is not None:
+        return False
+    return not any(owner.lock_location)
+
+
+def assert_bake_matches_warp(bpy, lattice_ob, position=1e-4, rotation=0.01):
+    """The contract: position within ``position`` of the lattice's diagonal where
+    the location channels are free, rotation within ``rotation`` degrees, scale
+    unchanged, at every frame."""
+    expected, actual, source, diagonal = expected_and_actual(bpy, lattice_ob)
+    free = np.array([location_is_free(ref) for ref in source_samples(lattice_ob).controls])
+    position_error = np.linalg.norm(actual[..., :3, 3] - expected[..., :3, 3], axis=-1)
+    position_error = position_error[:, free]
+    assert position_error.max() <= position * diagonal, position_error.max() / diagonal
+    a = actual[..., :3, :3] / np.linalg.norm(actual[..., :3, :3], axis=-2)[..., None, :]
+    e = expected[..., :3, :3] / np.linalg.norm(expected[..., :3, :3], axis=-2)[..., None, :]
+    cos = (np.trace(np.swapaxes(a, -1, -2) @ e, axis1=-2, axis2=-1) - 1) / 2
+    angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    assert angle.max() <= rotation, angle.max()
+    np.testing.assert_allclose(
+        np.linalg.norm(actual[..., :3, :3], axis=-2),
+        np.linalg.norm(source[..., :3, :3], axis=-2),
+        rtol=1e-4,
+    )
+    return position_error.max() / diagonal, angle.max()
+
+
+def fcurve_snapshot(ob) -> dict:
+    """{(data_path, index): (K, 2) keys} of every F-curve of ``ob``'s active action."""
+    from spacewarp_addon.scene.actions import channelbag, key_values
+
+    bag = channelbag(ob, create=False)
+    if bag is None:
+        return {}
+    return {(fc.data_path, fc.array_index): key_values(fc) for fc in bag.fcurves}
