@@ -6,11 +6,18 @@ from conftest import ADDON_MODULE
 
 from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
 
-CLASSES = ("SPACEWARP_OT_check_lattice", "VIEW3D_PT_spacewarp")
+CLASSES = (
+    "SPACEWARP_OT_build_lattice",
+    "SPACEWARP_OT_bake",
+    "SPACEWARP_OT_check_lattice",
+    "VIEW3D_PT_spacewarp",
+)
 
 
 def _registered(bpy):
-    return {name: hasattr(bpy.types, name) for name in CLASSES}
+    found = {name: hasattr(bpy.types, name) for name in CLASSES}
+    found["Object.spacewarp"] = "spacewarp" in bpy.types.Object.bl_rna.properties
+    return found
 
 
 def test_register_unregister_register_leaves_nothing_behind(addon):
@@ -158,11 +165,28 @@ def test_panel_offers_the_check_for_a_lattice_and_explains_otherwise(empty_scene
 
     without = _Panel()
     draw(without, bpy.context)
-    assert ("label", "Select a lattice to check its stretch") in without.calls
+    assert ("label", "Select the controls to warp, or a lattice") in without.calls
     assert not [c for c in without.calls if c[0] == "operator"]
+
+    prop = bpy.data.objects.new("Prop", None)
+    bpy.context.scene.collection.objects.link(prop)
+    prop.keyframe_insert("location", frame=1)
+    prop.location = (1, 0, 0)
+    prop.keyframe_insert("location", frame=10)
+    prop.select_set(True)
+    selected = _Panel()
+    draw(selected, bpy.context)
+    assert ("operator", "spacewarp.build_lattice") in selected.calls
 
     _lattice(bpy)
     with_lattice = _Panel()
     draw(with_lattice, bpy.context)
     assert ("operator", "spacewarp.check_lattice") in with_lattice.calls
     assert ("label", "Cage: 3 x 3 x 3") in with_lattice.calls
+
+    bpy.context.scene.frame_end = 10
+    assert bpy.ops.spacewarp.build_lattice(controls="Prop") == {"FINISHED"}
+    warp = _Panel()
+    draw(warp, bpy.context)
+    assert ("operator", "spacewarp.bake") in warp.calls
+    assert ("label", "Prop") in warp.calls

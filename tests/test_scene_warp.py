@@ -229,6 +229,41 @@ def test_linear_interpolation_keeps_positions_continuous(empty_scene):
     assert steps.max() < 3.0 * np.median(steps)
 
 
+def test_keys_outside_the_range_nla_tracks_and_drivers_are_kept(empty_scene):
+    import bpy
+
+    scene = bpy.context.scene
+    prop = keyed_empty(
+        bpy,
+        "Prop",
+        [(f, (0.1 * f, np.sin(f / 5), 0.0), (0.0, 0.0, 0.05 * f)) for f in range(-10, 61, 5)],
+    )
+    # A driver on the scale, and an NLA track with another action.
+    driver = prop.driver_add("scale", 2).driver
+    driver.expression = "1.5"
+    other = bpy.data.actions.new("Other")
+    track = prop.animation_data.nla_tracks.new()
+    track.strips.new("Other", 1, other)
+    scene.frame_start, scene.frame_end = 10, 40
+    before = fcurve_snapshot(prop)
+    lattice = _build(bpy, ["Prop"])
+    bend_lattice(lattice, np.random.default_rng(11), amount=0.3)
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    assert_bake_matches_warp(bpy, lattice)
+    after = fcurve_snapshot(prop)
+    for key, keys in before.items():
+        outside = (keys[:, 0] < 10) | (keys[:, 0] > 40)
+        kept = after[key][(after[key][:, 0] < 10) | (after[key][:, 0] > 40)]
+        np.testing.assert_array_equal(kept, keys[outside])
+        inside = after[key][(after[key][:, 0] >= 10) & (after[key][:, 0] <= 40)]
+        assert len(inside) == 31  # a key on every frame of the range
+    assert [d.data_path for d in prop.animation_data.drivers] == ["scale"]
+    assert prop.animation_data.drivers[0].driver.expression == "1.5"
+    assert len(prop.animation_data.nla_tracks) == 1
+    assert prop.animation_data.nla_tracks[0].strips[0].action == other
+    assert ("scale", 2) not in after
+
+
 def test_locked_channels_and_connected_bones_are_kept_and_reported(rigify_walk):
     import bpy
 

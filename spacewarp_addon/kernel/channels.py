@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .rotation import (
+    affine_inverse,
     axis_angle_sequence,
     axis_angle_to_matrix,
     euler_sequence,
@@ -86,7 +87,7 @@ def parent_transform(
             loc[:, :3, :3] = np.eye(3)
         return ParentTransform(rotscale, loc, post_scale)
 
-    offset = np.linalg.inv(parent_rest) @ bone.matrix_local
+    offset = affine_inverse(parent_rest) @ bone.matrix_local
     mode = bone.inherit_scale
     full = bone.inherit_rotation and mode == "FULL"
     if full:
@@ -132,8 +133,8 @@ def basis_to_pose(transform: ParentTransform, basis: np.ndarray) -> np.ndarray:
 
 def pose_to_basis(transform: ParentTransform, pose: np.ndarray) -> np.ndarray:
     """Bone-local ``matrix_basis`` (F, 4, 4) that gives pose matrices (F, 4, 4)."""
-    basis = np.linalg.inv(transform.rotscale) @ pose
-    basis[:, :3, 3] = (np.linalg.inv(transform.loc) @ pose[:, :, 3:])[:, :3, 0]
+    basis = affine_inverse(transform.rotscale) @ pose
+    basis[:, :3, 3] = (affine_inverse(transform.loc) @ pose[:, :, 3:])[:, :3, 0]
     basis[:, :3, :3] /= transform.post_scale[:, None, :]
     return basis
 

@@ -38,6 +38,26 @@ def from_soa(soa: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(soa.T).reshape(-1, 3, 3)
 
 
+def affine_inverse(matrices) -> np.ndarray:
+    """Inverses (..., 4, 4) of affine matrices (..., 4, 4), last row 0, 0, 0, 1,
+    through the 3x3 adjugate: a vectorized closed form, much faster than LAPACK
+    on stacks of small matrices."""
+    m = np.asarray(matrices, dtype=float)
+    a = m[..., :3, :3]
+    cof = np.empty_like(a)
+    for r in range(3):
+        for c in range(3):
+            r1, r2, c1, c2 = (r + 1) % 3, (r + 2) % 3, (c + 1) % 3, (c + 2) % 3
+            cof[..., r, c] = a[..., r1, c1] * a[..., r2, c2] - a[..., r1, c2] * a[..., r2, c1]
+    det = np.einsum("...i,...i->...", a[..., 0, :], cof[..., 0, :])
+    inverse3 = np.swapaxes(cof, -1, -2) / det[..., None, None]
+    out = np.zeros_like(m)
+    out[..., :3, :3] = inverse3
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", inverse3, m[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
 def matmul_soa(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Products a @ b of (9, N) matrices, as (9, N)."""
     a3 = a.reshape(3, 3, -1)
@@ -322,12 +342,11 @@ def quaternion_sequence(rotations, start_reference) -> np.ndarray:
     rot = np.asarray(rotations, dtype=float)
     f, c = rot.shape[:2]
     q = matrix_to_quaternion(rot.reshape(-1, 3, 3)).reshape(f, c, 4)
-    previous = np.asarray(start_reference, dtype=float)
-    for frame in range(f):
-        flip = np.einsum("ci,ci->c", q[frame], previous) < 0
-        q[frame, flip] *= -1.0
-        previous = q[frame]
-    return q
+    # A frame flips when it points away from the previous one; the sign each
+    # frame needs is the running product of those flips.
+    previous = np.concatenate([np.asarray(start_reference, dtype=float)[None], q[:-1]])
+    step = np.where(np.einsum("fci,fci->fc", q, previous) < 0, -1.0, 1.0)
+    return q * np.cumprod(step, axis=0)[..., None]
 
 
 def axis_angle_to_matrix(axis_angles) -> np.ndarray:

@@ -187,36 +187,43 @@ def _bones_moved_by_constraints(ob, controls: set[str], moved_objects: set[str])
         by_constraint |= with_descendants(found)
 
 
-def needs_verification(samples: SampleSet) -> bool:
-    """Whether some control's parent may move through a constraint (or a bone
-    parent of an object) in a way the hierarchy alone does not predict, so that
-    the bake must look at the evaluated result and correct it."""
+def controls_at_risk(samples: SampleSet) -> list[ControlRef]:
+    """Controls whose parent may move through a constraint (or, for objects, a
+    bone parent) in a way the hierarchy alone does not predict: the bake must
+    look at their evaluated result and correct it."""
     controls_by_armature: dict[str, set[str]] = {}
     for ref in samples.controls:
         if ref.is_bone:
             controls_by_armature.setdefault(ref.object_name, set()).add(ref.bone_name)
     moved_objects = {ref.object_name for ref in samples.controls if not ref.is_bone}
-    for name, arm in samples.armatures.items():
-        ob = bpy.data.objects[name]
-        controls = controls_by_armature.get(name, set())
-        unpredicted = _bones_moved_by_constraints(ob, controls, moved_objects)
-        if unpredicted & (set(arm.bones) - controls):
-            return True
+    risky = []
+    unpredicted = {
+        name: _bones_moved_by_constraints(bpy.data.objects[name], bones, moved_objects)
+        for name, bones in controls_by_armature.items()
+    }
     for ref in samples.controls:
+        ob = ref.object()
         if ref.is_bone:
+            ancestors = {p.name for p in ob.data.bones[ref.bone_name].parent_recursive}
+            if ancestors & unpredicted[ref.object_name]:
+                risky.append(ref)
             continue
-        parent = ref.object().parent
+        parent = ob.parent
         if parent is None:
             continue
-        if parent.name in controls_by_armature and ref.object().parent_type != "OBJECT":
-            return True
-        if parent.name not in moved_objects and any(
+        bone_parent = parent.name in controls_by_armature and ob.parent_type != "OBJECT"
+        follows = parent.name not in moved_objects and any(
             target.name in moved_objects or target.name in controls_by_armature
             for con in parent.constraints
             for target, _ in _constraint_targets(parent, con)
-        ):
-            return True
-    return False
+        )
+        if bone_parent or follows:
+            risky.append(ref)
+    return risky
+
+
+def needs_verification(samples: SampleSet) -> bool:
+    return bool(controls_at_risk(samples))
 
 
 def _errors(solution: ControlSolution, actual: np.ndarray):
@@ -226,48 +233,67 @@ def _errors(solution: ControlSolution, actual: np.ndarray):
     return position, rotation_angle_between(actual, solution.target)
 
 
+def _depend_on_each_other(refs: list[ControlRef]) -> bool:
+    """Whether any of ``refs`` is among the bones another of them depends on."""
+    from .capture import dependency_bones
+
+    by_armature: dict[str, set[str]] = {}
+    for ref in refs:
+        if ref.is_bone:
+            by_armature.setdefault(ref.object_name, set()).add(ref.bone_name)
+    for name, bones in by_armature.items():
+        ob = bpy.data.objects[name]
+        for bone in bones:
+            if (dependency_bones(ob, [bone]) - {bone}) & bones:
+                return True
+    return any(not ref.is_bone for ref in refs) and len(refs) > 1
+
+
 def bake_every_frame(
     context, warp: WarpSolution, position_tolerance: float, rotation_tolerance: float
 ) -> BakeReport:
-    """Key every frame of the range on the channels the warp changes, then (where
-    parents follow through constraints) look at the evaluated result and correct
-    it, up to ``MAX_PASSES`` times. Reports what it did."""
+    """Key every frame of the range on the channels the warp changes.
+
+    Controls whose parents follow other controls through constraints are then
+    looked at as Blender evaluates them, and corrected from their parents'
+    actual motion (again, while a correction can move another corrected
+    control's parent, up to ``MAX_PASSES`` times). Reports what it did.
+    """
     samples = warp.samples
     refs = samples.controls
     before = {ref.label: _key_count(ref) for ref in refs}
-    solutions = warp.controls
-    written = write_solutions(solutions, samples.frames)
+    solutions = {s.ref: s for s in warp.controls}
+    written = write_solutions(warp.controls, samples.frames)
     report = BakeReport()
-    errors = {s.ref.label: (s.position_error, s.rotation_error) for s in solutions}
-    if needs_verification(samples):
-        for _ in range(MAX_PASSES):
-            check = capture(context, refs, samples.frames)
+    risky = controls_at_risk(samples)
+    chained = _depend_on_each_other(risky)
+    targets = np.stack([solutions[ref].target for ref in risky], axis=1) if risky else None
+    for attempt in range(MAX_PASSES if risky else 0):
+        check = capture(context, risky, samples.frames)
+        if attempt > 0:
             actual = check.world_matrices()
-            errors = {s.ref.label: _errors(s, actual[:, c]) for c, s in enumerate(solutions)}
-            off = [
-                label
-                for label, (p, r) in errors.items()
-                if p.max() > position_tolerance or r.max() > rotation_tolerance
-            ]
-            if not off:
+            errors = [_errors(solutions[ref], actual[:, c]) for c, ref in enumerate(risky)]
+            if all(
+                p.max() <= position_tolerance and r.max() <= rotation_tolerance for p, r in errors
+            ):
                 break
-            report.passes += 1
-            targets = np.stack([s.target for s in solutions], axis=1)
-            corrected = solve(check, targets)
-            redo = [s for s in corrected if s.ref.label in off]
-            for label, names in write_solutions(redo, samples.frames).items():
-                written[label] = sorted(set(written[label]) | set(names))
-            solutions = [next((r for r in redo if r.ref == s.ref), s) for s in solutions]
-    for c, solution in enumerate(solutions):
-        label = solution.ref.label
-        position, rotation = errors[label]
+        corrected = solve(check, targets)
+        report.passes += 1
+        for label, names in write_solutions(corrected, samples.frames).items():
+            written[label] = sorted(set(written[label]) | set(names))
+        solutions.update({s.ref: s for s in corrected})
+        if not chained:
+            break
+    for c, ref in enumerate(refs):
+        solution = solutions[ref]
+        label = ref.label
         report.controls.append(
             ControlReport(
                 label,
                 before[label],
-                _key_count(solution.ref),
-                float(position.max()),
-                float(rotation.max()),
+                _key_count(ref),
+                float(solution.position_error.max()),
+                float(solution.rotation_error.max()),
                 written[label],
                 solution.notes,
             )

@@ -7,6 +7,7 @@ Spaces: world; armature (pose matrices); bone-local / object-local channels.
 from __future__ import annotations
 
 import contextlib
+import re
 from dataclasses import dataclass, field
 
 import bpy
@@ -165,18 +166,105 @@ def evaluating_only(scene, objects, view_layer=None):
         scene.frame_set(frame, subframe=subframe)
 
 
+_BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]')
+
+
+def _path_bone(data_path: str) -> str | None:
+    """The bone a ``pose.bones["name"]...`` data path addresses, else None."""
+    match = _BONE_PATH.match(data_path)
+    return match.group(1).replace('\\"', '"').replace("\\\\", "\\") if match else None
+
+
+def dependency_bones(armature_object, bone_names) -> set[str]:
+    """Bones whose evaluation the named bones depend on: their ancestors, the
+    bones their constraints target and what drives those constraints, closed
+    under the same rules. Everything else in the armature can be skipped."""
+    pose = armature_object.pose.bones
+    drivers_by_bone: dict[str, list] = {}
+    adt = armature_object.animation_data
+    for fcurve in adt.drivers if adt else ():
+        bone = _path_bone(fcurve.data_path)
+        if bone is not None:
+            drivers_by_bone.setdefault(bone, []).append(fcurve.driver)
+    needed: set[str] = set()
+    pending = list(bone_names)
+    while pending:
+        name = pending.pop()
+        if name in needed or name not in pose:
+            continue
+        added = bones_with_ancestors(armature_object, [name])
+        needed.update(added)
+        for bone in added:
+            for con in pose[bone].constraints:
+                targets = con.targets if con.type == "ARMATURE" else [con]
+                for target in targets:
+                    if getattr(target, "target", None) == armature_object and target.subtarget:
+                        pending.append(target.subtarget)
+            for driver in drivers_by_bone.get(bone, ()):
+                for variable in driver.variables:
+                    for target in variable.targets:
+                        if target.id == armature_object and target.bone_target:
+                            pending.append(target.bone_target)
+                        elif target.id == armature_object:
+                            bone_name = _path_bone(target.data_path)
+                            if bone_name:
+                                pending.append(bone_name)
+    return needed
+
+
+@contextlib.contextmanager
+def skipping_unneeded_bones(armature_object, bone_names):
+    """Within the block, constraints and drivers of bones the named bones do not
+    depend on are switched off, so each evaluation costs only what they need (a
+    Rigify rig evaluates about twice as fast for its world-space controls).
+    Everything is switched back on exit."""
+    needed = dependency_bones(armature_object, bone_names)
+    constraints = [
+        con
+        for pb in armature_object.pose.bones
+        if pb.name not in needed
+        for con in pb.constraints
+        if con.enabled
+    ]
+    adt = armature_object.animation_data
+    drivers = [
+        fcurve
+        for fcurve in (adt.drivers if adt else ())
+        if not fcurve.mute
+        and (_path_bone(fcurve.data_path) or "") not in needed
+        and fcurve.data_path.startswith("pose.bones[")
+    ]
+    editable = armature_object.library is None
+    if editable:
+        for con in constraints:
+            con.enabled = False
+        for fcurve in drivers:
+            fcurve.mute = True
+    try:
+        yield
+    finally:
+        if editable:
+            for con in constraints:
+                con.enabled = True
+            for fcurve in drivers:
+                fcurve.mute = False
+
+
 def _read_matrices(collection, count: int) -> np.ndarray:
     flat = np.empty(count * 16, dtype=np.float32)
     collection.foreach_get("matrix", flat)
     return flat.reshape(count, 4, 4).transpose(0, 2, 1)
 
 
-def capture(context, controls: list[ControlRef], frames, extra_visible=()) -> SampleSet:
+def capture(
+    context, controls: list[ControlRef], frames, extra_visible=(), progress=None
+) -> SampleSet:
     """Capture the controls' evaluated motion at ``frames`` (a sequence of frame
     numbers), after constraints and drivers, as Blender shows it.
 
     One ``frame_set`` per frame serves every control; per armature one
-    ``foreach_get`` of all pose matrices and of each channel.
+    ``foreach_get`` of all pose matrices and of each channel. ``progress(i, n)``
+    is called as frames are done.
     """
     scene = context.scene
     frames = np.asarray(list(frames), dtype=float)
@@ -209,10 +297,15 @@ def capture(context, controls: list[ControlRef], frames, extra_visible=()) -> Sa
     }
 
     owners = [bpy.data.objects[name] for name in world_buffers]
-    with evaluating_only(scene, [*owners, *extra_visible]):
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(evaluating_only(scene, [*owners, *extra_visible]))
+        for name, bone_names in by_armature.items():
+            stack.enter_context(skipping_unneeded_bones(bpy.data.objects[name], bone_names))
         for i, frame in enumerate(frames):
             whole = int(np.floor(frame))
             scene.frame_set(whole, subframe=float(frame - whole))
+            if progress is not None and i % 32 == 0:
+                progress(i, f)
             for ob, _, _ in plans:
                 pose_buffers[ob.name][i] = _read_matrices(ob.pose.bones, n_bones[ob.name])
                 world_buffers[ob.name][i] = np.array(ob.matrix_world)

@@ -23,6 +23,7 @@ from ..kernel.channels import (
     decompose_basis,
     solve_chain,
 )
+from ..kernel.rotation import affine_inverse
 from .capture import SampleSet, evaluating_only
 from .controls import ControlRef
 from .lattice_object import is_animated, kernel_lattice
@@ -256,7 +257,7 @@ def solve(samples: SampleSet, targets: np.ndarray) -> list[ControlSolution]:
         ob = bpy.data.objects[name]
         rests = _bone_rests(ob, arm.bones)
         driven = _driven(ob)
-        arm_inverse = np.linalg.inv(arm.world)
+        arm_inverse = affine_inverse(arm.world)
         targets_by_bone = {}
         meta = {}
         for ref in samples.controls:
@@ -331,15 +332,15 @@ def _solve_object(ref, samples, targets, column, solved) -> ControlSolution:
     ob = bpy.data.objects[ref.object_name]
     data = samples.objects[ref.object_name]
     # world = parent world @ matrix_parent_inverse @ basis: all but the basis.
-    parent_space = data.world @ np.linalg.inv(data.basis)
+    parent_space = data.world @ affine_inverse(data.basis)
     parent_ref = ControlRef(ob.parent.name) if ob.parent is not None else None
     if parent_ref in solved and ob.parent_type == "OBJECT":
         # The parent is warped too: the parent space moves with it.
-        moved = solved[parent_ref].achieved @ np.linalg.inv(samples.objects[ob.parent.name].world)
+        moved = solved[parent_ref].achieved @ affine_inverse(samples.objects[ob.parent.name].world)
         parent_space = moved @ parent_space
     target = targets[:, column[ref]]
     d_rot, d_loc, d_scale = _object_delta(ob)
-    wanted_basis = _strip_deltas(np.linalg.inv(parent_space) @ target, d_rot, d_loc, d_scale)
+    wanted_basis = _strip_deltas(affine_inverse(parent_space) @ target, d_rot, d_loc, d_scale)
     base_basis = _strip_deltas(data.basis, d_rot, d_loc, d_scale)
     original = _captured_channels(data.channels, ob.rotation_mode)
     driven = _driven(ob)

@@ -1,5 +1,7 @@
 """Operators: thin wrappers that read properties, call scene/ and kernel/, and report."""
 
+import contextlib
+
 import bpy
 from bpy.props import (
     BoolProperty,
@@ -42,6 +44,18 @@ def spacewarp_lattice(context, name: str = ""):
     if ob is None or not ob.spacewarp.is_warp:
         return None
     return ob
+
+
+@contextlib.contextmanager
+def _progress(context, total: int):
+    """The window manager's progress indicator around long work; yields the
+    ``progress(done, total)`` callback the scene functions take."""
+    wm = context.window_manager
+    wm.progress_begin(0, max(total, 1))
+    try:
+        yield lambda done, _total: wm.progress_update(done)
+    finally:
+        wm.progress_end()
 
 
 def _parse_controls(text: str) -> list[ControlRef]:
@@ -112,7 +126,8 @@ class SPACEWARP_OT_build_lattice(bpy.types.Operator):
                 {"ERROR"}, f"The frame range must span at least two frames (got {start} to {end})"
             )
             return {"CANCELLED"}
-        samples = capture(context, refs, range(start, end + 1))
+        with _progress(context, end - start + 1) as progress:
+            samples = capture(context, refs, range(start, end + 1), progress=progress)
         world = samples.world_matrices()
         if np.ptp(world, axis=0).max() < 1e-9:
             self.report(
@@ -219,13 +234,16 @@ class SPACEWARP_OT_bake(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if context.mode not in {"OBJECT", "POSE"}:
-            cls.poll_message_set("Only in Object Mode or Pose Mode")
+        if context.mode not in {"OBJECT", "POSE", "EDIT_LATTICE"}:
+            cls.poll_message_set("Only in Object Mode, Pose Mode or lattice Edit Mode")
             return False
         return True
 
     def execute(self, context):
         ob = spacewarp_lattice(context, self.lattice)
+        if ob is not None and ob.mode == "EDIT":
+            # Points moved in edit mode reach the lattice data only when flushed.
+            ob.update_from_editmode()
         if ob is None:
             what = f"'{self.lattice}'" if self.lattice else "The active object"
             self.report(
