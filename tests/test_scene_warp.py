@@ -209,6 +209,31 @@ def test_lattice_shape_keys_and_hooks_are_used_as_blender_evaluates_them(empty_s
     assert_bake_matches_warp(bpy, lattice)
 
 
+def test_settings_and_source_motion_are_saved_with_the_file(empty_scene, tmp_path):
+    import bpy
+
+    bpy.context.scene.frame_end = 30
+    keyed_empty(bpy, "Prop", [(1, (0, 0, 0), (0, 0, 0)), (30, (2, 1, 0.5), (0.4, 0.1, 1.2))])
+    lattice = _build(bpy, ["Prop"], resolution=(3, 4, 5), interpolation="CATMULL_ROM")
+    bend_lattice(lattice, np.random.default_rng(12), amount=0.3)
+    name = lattice.name
+    path = str(tmp_path / "warp.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    lattice = bpy.data.objects[name]
+    settings = lattice.spacewarp
+    assert settings.is_warp and settings.interpolation == "CATMULL_ROM"
+    assert tuple(settings.resolution) == (3, 4, 5)
+    assert [c.label for c in settings.controls] == ["Prop"]
+    assert lattice.data.interpolation_type_v == "KEY_CATMULL_ROM"
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    assert_bake_matches_warp(bpy, lattice)
+    # A second bake after more edits starts again from the captured source.
+    bend_lattice(lattice, np.random.default_rng(13), amount=0.3)
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    assert_bake_matches_warp(bpy, lattice)
+
+
 def test_linear_interpolation_keeps_positions_continuous(empty_scene):
     import bpy
 
