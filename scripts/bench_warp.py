@@ -23,10 +23,11 @@ from pathlib import Path
 
 import bpy
 
-import addon_utils
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))  # the test scenes double as benchmark scenes
 
 from spacewarp_addon.kernel import Lattice
 from spacewarp_addon.scene.bake import bake_every_frame
@@ -48,15 +49,7 @@ ANIMATED = WORLD_CONTROLS + DEPENDENT_CONTROLS
 
 
 def build_scene(frames: int, vertices: int):
-    addon_utils.enable("rigify", default_set=True)
-    bpy.ops.wm.read_homefile(use_empty=True)
-    scene = bpy.context.scene
-    scene.frame_start, scene.frame_end = 1, frames
-    bpy.ops.object.armature_basic_human_metarig_add()
-    metarig = bpy.context.active_object
-    bpy.ops.pose.rigify_generate()
-    bpy.data.objects.remove(metarig)
-    rig = bpy.data.objects["rig"]
+    rig = rigify_basic_human(bpy, frames)
 
     # The body: a sphere of about ``vertices`` points, each bound to its nearest
     # deforming bone.

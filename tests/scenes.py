@@ -13,10 +13,9 @@ RIGIFY_CONTROLS = ("torso", "foot_ik.L", "foot_ik.R", "hand_ik.L", "hand_ik.R")
 RIGIFY_FK_ARM = ("upper_arm_fk.L", "forearm_fk.L", "hand_fk.L")
 
 
-def make_rigify_walk(bpy, path: str, frames: int = 48) -> None:
-    """Generate Rigify's basic human rig headless from its metarig, key a
-    two-step walk on its torso, IK feet and hands and the left FK arm (a few
-    keys per control, Bezier), and save it to ``path``."""
+def rigify_basic_human(bpy, frames: int):
+    """A new empty file with Rigify's basic human rig generated headless from its
+    metarig (the metarig removed), scene range 1..frames. Returns the rig."""
     import addon_utils
 
     addon_utils.enable("rigify", default_set=True)
@@ -26,8 +25,14 @@ def make_rigify_walk(bpy, path: str, frames: int = 48) -> None:
     bpy.ops.object.armature_basic_human_metarig_add()
     metarig = bpy.context.active_object
     bpy.ops.pose.rigify_generate()
-    rig = bpy.data.objects["rig"]
     bpy.data.objects.remove(metarig)
+    return bpy.data.objects["rig"]
+
+
+def make_rigify_walk(bpy, path: str, frames: int = 48) -> None:
+    """Rigify's basic human with a two-step walk keyed on its torso, IK feet and
+    hands and the left FK arm (a few keys per control, Bezier), saved to ``path``."""
+    rig = rigify_basic_human(bpy, frames)
     bpy.context.view_layer.objects.active = rig
     bpy.ops.object.mode_set(mode="POSE")
     bones = rig.pose.bones

@@ -222,10 +222,6 @@ def controls_at_risk(samples: SampleSet) -> list[ControlRef]:
     return risky
 
 
-def needs_verification(samples: SampleSet) -> bool:
-    return bool(controls_at_risk(samples))
-
-
 def _errors(solution: ControlSolution, actual: np.ndarray):
     from .warp import rotation_angle_between
 
