@@ -29,6 +29,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))  # the test scenes double as benchmark scenes
 
+from scenes import rigify_basic_human
+
 from spacewarp_addon.kernel import Lattice
 from spacewarp_addon.scene.bake import bake_every_frame
 from spacewarp_addon.scene.capture import capture
