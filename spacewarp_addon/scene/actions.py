@@ -78,21 +78,36 @@ def _write_keys(fcurve, keys: dict[str, np.ndarray]) -> None:
     fcurve.update()
 
 
-def rewrite_range(fcurve, frames: np.ndarray, values: np.ndarray, first: float, last: float):
+def rewrite_range(
+    fcurve,
+    frames: np.ndarray,
+    values: np.ndarray,
+    first: float,
+    last: float,
+    handles: tuple[np.ndarray, np.ndarray] | None = None,
+    handle_type: str = "AUTO_CLAMPED",
+):
     """Replace every key of ``fcurve`` with first <= frame <= last by new BEZIER keys
-    (auto-clamped handles) at ``frames`` (K,) with ``values`` (K,). Keys outside
-    the range keep their values, handles, interpolation and types exactly."""
+    at ``frames`` (K,) with ``values`` (K,); ``handles`` gives their (K, 2) left
+    and right handles (default: flat, a third of a frame out, recomputed by
+    Blender for automatic handle types). Keys outside the range keep their
+    values, handles, interpolation and types exactly."""
     old = _read_keys(fcurve)
     frames_old = old["co"][0::2]
     keep = (frames_old < first - 1e-4) | (frames_old > last + 1e-4)
     k = len(frames)
+    if handles is None:
+        handles = (
+            np.column_stack([frames - 1.0 / 3.0, values]),
+            np.column_stack([frames + 1.0 / 3.0, values]),
+        )
     new = {
         "co": np.column_stack([frames, values]).astype(np.float32).ravel(),
-        "handle_left": np.column_stack([frames - 1.0 / 3.0, values]).astype(np.float32).ravel(),
-        "handle_right": np.column_stack([frames + 1.0 / 3.0, values]).astype(np.float32).ravel(),
+        "handle_left": np.asarray(handles[0], np.float32).ravel(),
+        "handle_right": np.asarray(handles[1], np.float32).ravel(),
         "interpolation": np.full(k, _enum_value("interpolation", "BEZIER"), np.int32),
-        "handle_left_type": np.full(k, _enum_value("handle_left_type", "AUTO_CLAMPED"), np.int32),
-        "handle_right_type": np.full(k, _enum_value("handle_right_type", "AUTO_CLAMPED"), np.int32),
+        "handle_left_type": np.full(k, _enum_value("handle_left_type", handle_type), np.int32),
+        "handle_right_type": np.full(k, _enum_value("handle_right_type", handle_type), np.int32),
         "easing": np.full(k, _enum_value("easing", "AUTO"), np.int32),
         "type": np.full(k, _enum_value("type", "KEYFRAME"), np.int32),
         "back": np.full(k, 1.70158, np.float32),
@@ -112,6 +127,19 @@ def rewrite_range(fcurve, frames: np.ndarray, values: np.ndarray, first: float, 
         width = 2 if name in _VECTOR_ATTRIBUTES else 1
         merged[name] = values_merged.reshape(-1, width)[order].ravel()
     _write_keys(fcurve, merged)
+
+
+def sample(fcurve, frames) -> np.ndarray:
+    """The F-curve's own values (S,) at ``frames``, its modifiers muted (they
+    stay on top of whatever keys are written)."""
+    muted = [m for m in fcurve.modifiers if not m.mute]
+    for modifier in muted:
+        modifier.mute = True
+    try:
+        return np.array([fcurve.evaluate(f) for f in np.asarray(frames, float)])
+    finally:
+        for modifier in muted:
+            modifier.mute = False
 
 
 def key_values(fcurve) -> np.ndarray:

@@ -1,0 +1,293 @@
+"""Curve fitting for bakes and key reduction: cubic Hermite splines, which is
+what a Blender F-curve of Bezier keys is when each handle sits a third of the
+way to the neighbouring key (the curve is then an exact cubic in the frame, with
+a value and a slope per key).
+
+Units: frames on x, channel units on y (scene units, radians, scale factors).
+Shapes: K knots (key frames), S samples.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class HermiteCurve:
+    """A cubic Hermite spline: knots (K,) increasing, values (K,), and slopes (K,)
+    in value units per frame. ``slopes`` leave each knot; ``slopes_in`` arrive at
+    it (None: the same, a smooth C1 curve; otherwise a broken tangent)."""
+
+    knots: np.ndarray
+    values: np.ndarray
+    slopes: np.ndarray
+    slopes_in: np.ndarray | None = None
+
+    @property
+    def smooth(self) -> bool:
+        return self.slopes_in is None
+
+    def __call__(self, frames) -> np.ndarray:
+        """Values (S,) at ``frames`` (S,); constant beyond the end knots."""
+        return evaluate(self.knots, self.values, self.slopes, frames, self.slopes_in)
+
+    def handles(self) -> tuple[np.ndarray, np.ndarray]:
+        """Blender Bezier handles, (K, 2) left and (K, 2) right (frame, value), each a
+        third of the way to the neighbouring knot (end handles mirror their inner one)."""
+        k = self.knots
+        gaps = np.diff(k) if len(k) > 1 else np.ones(1)
+        left_gap = np.concatenate([gaps[:1], gaps]) / 3.0
+        right_gap = np.concatenate([gaps, gaps[-1:]]) / 3.0
+        incoming = self.slopes if self.slopes_in is None else self.slopes_in
+        left = np.column_stack([k - left_gap, self.values - incoming * left_gap])
+        right = np.column_stack([k + right_gap, self.values + self.slopes * right_gap])
+        return left, right
+
+
+def _segments(knots: np.ndarray, frames: np.ndarray):
+    """Segment index (S,), local parameter u in [0, 1] (S,) and segment length (S,)."""
+    index = np.clip(np.searchsorted(knots, frames, side="right") - 1, 0, len(knots) - 2)
+    gap = knots[index + 1] - knots[index]
+    u = np.clip((frames - knots[index]) / gap, 0.0, 1.0)
+    return index, u, gap
+
+
+def _hermite(u: np.ndarray):
+    u2, u3 = u * u, u * u * u
+    return 2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2
+
+
+def evaluate(knots, values, slopes, frames, slopes_in=None) -> np.ndarray:
+    """The spline through (knots, values) with ``slopes`` (and ``slopes_in``) at ``frames``."""
+    knots = np.asarray(knots, float)
+    frames = np.asarray(frames, float)
+    if len(knots) == 1:
+        return np.full(frames.shape, float(values[0]))
+    incoming = slopes if slopes_in is None else slopes_in
+    i, u, gap = _segments(knots, frames)
+    h00, h10, h01, h11 = _hermite(u)
+    return (
+        h00 * values[i] + h10 * gap * slopes[i] + h01 * values[i + 1] + h11 * gap * incoming[i + 1]
+    )
+
+
+def design_matrix(knots: np.ndarray, frames: np.ndarray, fit_values: bool) -> np.ndarray:
+    """(S, K) slope columns, or (S, 2K) value then slope columns, of the spline at
+    ``frames``: the spline is linear in its values and slopes."""
+    k = len(knots)
+    i, u, gap = _segments(knots, frames)
+    h00, h10, h01, h11 = _hermite(u)
+    rows = np.arange(len(frames))
+    slope_part = np.zeros((len(frames), k))
+    np.add.at(slope_part, (rows, i), h10 * gap)
+    np.add.at(slope_part, (rows, i + 1), h11 * gap)
+    if not fit_values:
+        return slope_part
+    value_part = np.zeros((len(frames), k))
+    np.add.at(value_part, (rows, i), h00)
+    np.add.at(value_part, (rows, i + 1), h01)
+    return np.hstack([value_part, slope_part])
+
+
+def _value_part(knots, values, frames):
+    i, u, _ = _segments(knots, frames)
+    h00, _, h01, _ = _hermite(u)
+    return h00 * values[i] + h01 * values[i + 1]
+
+
+def finite_difference_slopes(knots: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Catmull-Rom-like slopes: central differences, one-sided at the ends."""
+    if len(knots) < 2:
+        return np.zeros(len(knots))
+    return np.gradient(values, knots)
+
+
+#: Weight of the pull towards finite-difference slopes: keeps slopes defined
+#: where a segment has no sample inside (keys on consecutive frames).
+_REGULARIZATION = 1e-6
+
+
+def fit(
+    knots,
+    frames,
+    targets,
+    values=None,
+    fixed_slopes: dict[int, float] | None = None,
+) -> HermiteCurve:
+    """Least-squares spline through ``targets`` (S,) sampled at ``frames`` (S,).
+
+    With ``values`` (K,) given they are kept and only the slopes are fitted (the
+    paper's "change only the values of existing key frames", plus handles);
+    otherwise values and slopes are fitted together.
+    """
+    knots = np.asarray(knots, float)
+    frames = np.asarray(frames, float)
+    targets = np.asarray(targets, float)
+    k = len(knots)
+    if k == 1:
+        value = float(values[0]) if values is not None else float(np.mean(targets))
+        return HermiteCurve(knots, np.array([value]), np.zeros(1))
+    fit_values = values is None
+    a = design_matrix(knots, frames, fit_values)
+    rhs = targets if fit_values else targets - _value_part(knots, np.asarray(values, float), frames)
+    reference_values = (
+        np.interp(knots, frames, targets) if fit_values else np.asarray(values, float)
+    )
+    prior = finite_difference_slopes(knots, reference_values)
+    scale = max(float(np.abs(a).max()), 1e-12)
+    reg_rows = np.zeros((k, a.shape[1]))
+    reg_rows[:, -k:] = np.eye(k) * (_REGULARIZATION * scale)
+    reg_rhs = prior * (_REGULARIZATION * scale)
+    system = np.vstack([a, reg_rows])
+    rhs_all = np.concatenate([rhs, reg_rhs])
+    normal = system.T @ system
+    solution = np.linalg.solve(normal, system.T @ rhs_all)
+    if fit_values:
+        return HermiteCurve(knots, solution[:k], solution[k:])
+    return HermiteCurve(knots, np.asarray(values, float).copy(), solution)
+
+
+def max_error(curve: HermiteCurve, frames, targets) -> float:
+    return float(np.abs(curve(frames) - targets).max()) if len(frames) else 0.0
+
+
+def refine(
+    knots,
+    frames,
+    targets,
+    tolerance: float,
+    candidates=None,
+    fit_values: bool = False,
+    max_knots: int | None = None,
+):
+    """Insert the fewest knots (greedily, where the error is largest) until the
+    fitted spline is within ``tolerance`` of ``targets`` at every sample.
+
+    ``candidates`` are the frames a new knot may take (default: the sample
+    frames that are whole numbers). With ``fit_values`` False, knot values are
+    the targets there (linearly interpolated between samples). Returns the
+    curve and the inserted knots.
+    """
+    frames = np.asarray(frames, float)
+    targets = np.asarray(targets, float)
+    knots = np.unique(np.asarray(knots, float))
+    if candidates is None:
+        candidates = frames[np.isclose(frames, np.round(frames))]
+    candidates = np.asarray(candidates, float)
+    inserted = []
+    limit = max_knots or len(candidates) + len(knots)
+    while True:
+        values = None if fit_values else np.interp(knots, frames, targets)
+        curve = fit(knots, frames, targets, values)
+        error = np.abs(curve(frames) - targets)
+        if error.max() <= tolerance or len(knots) >= limit:
+            return curve, np.array(inserted)
+        # One new knot per segment that is out of tolerance: its worst frame.
+        segment = np.clip(np.searchsorted(knots, frames, side="right") - 1, 0, len(knots) - 2)
+        worst = {}
+        for s, e, f in zip(segment, error, frames, strict=True):
+            if e > tolerance and (s not in worst or e > worst[s][0]):
+                worst[s] = (e, f)
+        added = False
+        for _, frame in worst.values():
+            free = candidates[~np.isin(candidates, knots)]
+            if len(free) == 0:
+                continue
+            nearest = free[np.argmin(np.abs(free - frame))]
+            knots = np.sort(np.append(knots, nearest))
+            inserted.append(nearest)
+            added = True
+        if not added:
+            return curve, np.array(inserted)
+
+
+def _segment_slopes(a, b, value_a, value_b, frames, targets):
+    """Least-squares end slopes of one cubic segment [a, b] with its end values
+    fixed, and its largest error over the samples (frames, targets) inside."""
+    gap = b - a
+    u = (frames - a) / gap
+    h00, h10, h01, h11 = _hermite(u)
+    rhs = targets - h00 * value_a - h01 * value_b
+    c0, c1 = h10 * gap, h11 * gap
+    # 2x2 normal equations, lightly pulled towards the chord slope.
+    chord = (value_b - value_a) / gap
+    reg = 1e-9 * max(float(c0 @ c0 + c1 @ c1), 1e-12)
+    m00, m01, m11 = c0 @ c0 + reg, c0 @ c1, c1 @ c1 + reg
+    r0, r1 = c0 @ rhs + reg * chord, c1 @ rhs + reg * chord
+    det = m00 * m11 - m01 * m01
+    slope_a = (m11 * r0 - m01 * r1) / det
+    slope_b = (m00 * r1 - m01 * r0) / det
+    error = float(np.abs(rhs - c0 * slope_a - c1 * slope_b).max()) if len(frames) else 0.0
+    return slope_a, slope_b, error
+
+
+def simplify(frames, targets, tolerance: float, candidates=None) -> HermiteCurve:
+    """Few knots whose spline stays within ``tolerance`` of ``targets`` (S,) at
+    every sample frame (S,), for instance every frame and quarter frame.
+
+    Knot values are the targets there. From each knot the next one goes as far
+    as a single cubic, with its two end slopes fitted by least squares, stays
+    within tolerance (a greedy cover, which is optimal when a segment that fits
+    has sub-segments that fit). The result is then refitted as one smooth curve
+    (values and slopes together); where that fails the tolerance, the segments
+    keep their own slopes (broken tangents). Candidate knot frames default to the
+    whole-numbered sample frames; the first and last always stay.
+    """
+    frames = np.asarray(frames, float)
+    targets = np.asarray(targets, float)
+    if candidates is None:
+        candidates = frames[np.isclose(frames, np.round(frames))]
+    candidates = np.asarray(candidates, float)
+    inside = (frames >= candidates[0]) & (frames <= candidates[-1])
+    frames, targets = frames[inside], targets[inside]
+    value_at = np.interp(candidates, frames, targets)
+    order = np.searchsorted(frames, candidates)
+
+    def segment(i, j):
+        lo, hi = order[i], np.searchsorted(frames, candidates[j], side="right")
+        return _segment_slopes(
+            candidates[i], candidates[j], value_at[i], value_at[j], frames[lo:hi], targets[lo:hi]
+        )
+
+    last = len(candidates) - 1
+    chosen, slopes_out, slopes_in = [0], [], []
+    i = 0
+    while i < last:
+        best = i + 1
+        fit_best = segment(i, best)
+        step = 1
+        # Exponential search for a segment that does not fit, then bisection.
+        while best + step <= last:
+            trial = segment(i, best + step)
+            if trial[2] > tolerance:
+                break
+            best, fit_best = best + step, trial
+            step *= 2
+        low, high = best, min(best + step, last + 1)
+        while high - low > 1:
+            mid = (low + high) // 2
+            trial = segment(i, mid)
+            if trial[2] <= tolerance:
+                low, fit_best = mid, trial
+            else:
+                high = mid
+        best = low
+        slopes_out.append(fit_best[0])
+        slopes_in.append(fit_best[1])
+        chosen.append(best)
+        i = best
+    knots = candidates[chosen]
+    values = value_at[chosen]
+    out = np.array([*slopes_out, slopes_in[-1] if slopes_in else 0.0])
+    into = np.array([slopes_out[0] if slopes_out else 0.0, *slopes_in])
+    broken = HermiteCurve(knots, values, out, into)
+    if len(knots) > 1:
+        smooth = fit(knots, frames, targets)
+        if max_error(smooth, frames, targets) <= tolerance:
+            return smooth
+        tangent = fit(knots, frames, targets, values=values)
+        if max_error(tangent, frames, targets) <= tolerance:
+            return tangent
+    return broken
