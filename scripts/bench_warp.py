@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT / "tests"))  # the test scenes double as benchmark s
 from scenes import rigify_basic_human
 
 from spacewarp_addon.kernel import Lattice
-from spacewarp_addon.scene.bake import bake_every_frame
+from spacewarp_addon.scene.bake import BakeSettings, bake_warp
 from spacewarp_addon.scene.capture import capture
 from spacewarp_addon.scene.controls import ControlRef, ordered
 from spacewarp_addon.scene.lattice_object import (
@@ -107,7 +107,7 @@ def spacewarp(rig, frames, controls):
     targets, folded, outside = warp_targets(lattices, world)
     warp = WarpSolution(samples, solve(samples, targets), folded, outside, lattices[0].diagonal)
     t3 = time.perf_counter()
-    report = bake_every_frame(context, warp, 1e-3, 0.1)
+    report = bake_warp(context, warp, BakeSettings(mode="ALL_FRAMES"))
     t4 = time.perf_counter()
     return {"capture": t1 - t0, "kernel": t3 - t2, "write": t4 - t3}, report
 

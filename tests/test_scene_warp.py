@@ -65,7 +65,7 @@ def test_rigify_walk_ik_torso_and_fk_arm(rigify_walk):
         if not any(f'"{name}"' in key[0] for name in (*RIGIFY_CONTROLS, *RIGIFY_FK_ARM))
     }
     bend_lattice(lattice, np.random.default_rng(1), amount=0.25)
-    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
     assert_bake_matches_warp(bpy, lattice)
     after = fcurve_snapshot(rig)
     for key, keys in untouched.items():
@@ -79,7 +79,7 @@ def test_undeformed_lattice_changes_no_key(rigify_walk):
     rig = rigify_walk
     before = fcurve_snapshot(rig)
     lattice = _build(bpy, [f"rig:{name}" for name in (*RIGIFY_CONTROLS, *RIGIFY_FK_ARM)])
-    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
     after = fcurve_snapshot(rig)
     assert after.keys() == before.keys()
     for key, keys in before.items():
@@ -98,7 +98,7 @@ def test_bvh_mocap_clip(empty_scene):
     lattice = _build(bpy, [f"{rig.name}:Hips", f"{rig.name}:LeftFoot", f"{rig.name}:RightUpLeg"])
     assert {c.bone for c in lattice.spacewarp.controls} == {"Hips", "LeftFoot", "RightUpLeg"}
     bend_lattice(lattice, np.random.default_rng(2), amount=0.3)
-    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
     assert_bake_matches_warp(bpy, lattice)
     assert foot.rotation_mode == "ZYX"
 
@@ -135,7 +135,7 @@ def test_two_armatures_and_an_empty_in_one_lattice(empty_scene):
     lattice = _latest_lattice(bpy)
     assert len(lattice.spacewarp.controls) == 5
     bend_lattice(lattice, rng, amount=0.3)
-    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
     assert_bake_matches_warp(bpy, lattice)
 
 
@@ -153,7 +153,7 @@ def test_moved_rotated_scaled_armature(empty_scene):
     axes /= np.linalg.norm(axes, axis=0)
     np.testing.assert_allclose(axes, np.array(rig.matrix_world.to_3x3().normalized()), atol=1e-6)
     bend_lattice(lattice, rng, amount=0.3)
-    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
     assert_bake_matches_warp(bpy, lattice)
 
 
@@ -178,7 +178,7 @@ def test_animated_lattice_points_and_transform_frame_by_frame(empty_scene):
     lattice.rotation_euler = (0.05, 0.0, -0.04)
     lattice.keyframe_insert("location", frame=40)
     lattice.keyframe_insert("rotation_euler", frame=40)
-    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
     assert_bake_matches_warp(bpy, lattice)
 
 
@@ -205,7 +205,7 @@ def test_lattice_shape_keys_and_hooks_are_used_as_blender_evaluates_them(empty_s
     hook = lattice.modifiers.new("Hook", "HOOK")
     hook.object = hook_target
     hook.vertex_indices_set([0, 1, 2])
-    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
     assert_bake_matches_warp(bpy, lattice)
 
 
@@ -226,11 +226,11 @@ def test_settings_and_source_motion_are_saved_with_the_file(empty_scene, tmp_pat
     assert tuple(settings.resolution) == (3, 4, 5)
     assert [c.label for c in settings.controls] == ["Prop"]
     assert lattice.data.interpolation_type_v == "KEY_CATMULL_ROM"
-    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
     assert_bake_matches_warp(bpy, lattice)
     # A second bake after more edits starts again from the captured source.
     bend_lattice(lattice, np.random.default_rng(13), amount=0.3)
-    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
     assert_bake_matches_warp(bpy, lattice)
 
 
@@ -242,7 +242,7 @@ def test_linear_interpolation_keeps_positions_continuous(empty_scene):
     lattice = _build(bpy, ["Prop"], interpolation="LINEAR", resolution=(5, 4, 4))
     assert lattice.data.interpolation_type_u == "KEY_LINEAR"
     bend_lattice(lattice, np.random.default_rng(6), amount=0.4)
-    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
     assert_bake_matches_warp(bpy, lattice)
     prop = bpy.data.objects["Prop"]
     positions = []
@@ -273,7 +273,7 @@ def test_keys_outside_the_range_nla_tracks_and_drivers_are_kept(empty_scene):
     before = fcurve_snapshot(prop)
     lattice = _build(bpy, ["Prop"])
     bend_lattice(lattice, np.random.default_rng(11), amount=0.3)
-    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
     assert_bake_matches_warp(bpy, lattice)
     after = fcurve_snapshot(prop)
     for key, keys in before.items():
@@ -299,7 +299,7 @@ def test_locked_channels_and_connected_bones_are_kept_and_reported(rigify_walk):
     controls = ["rig:hand_ik.L", "rig:forearm_fk.L", "rig:upper_arm_fk.L"]
     lattice = _build(bpy, controls)
     bend_lattice(lattice, np.random.default_rng(7), amount=0.3)
-    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
     after = fcurve_snapshot(rig)
     locked = ('pose.bones["hand_ik.L"].location', 2)
     np.testing.assert_array_equal(after[locked], before[locked])
@@ -381,7 +381,7 @@ def test_lattice_without_settings(empty_scene):
     bpy.context.scene.collection.objects.link(plain)
     state = _objects_state(bpy)
     with pytest.raises(RuntimeError, match="not a Spacewarp lattice"):
-        bpy.ops.spacewarp.bake(lattice="Plain")
+        bpy.ops.spacewarp.bake(lattice="Plain", mode="ALL_FRAMES")
     bpy.context.view_layer.objects.active = None
     with pytest.raises(RuntimeError, match="not a Spacewarp lattice"):
         bpy.ops.spacewarp.bake()
@@ -404,7 +404,7 @@ def test_linked_data_is_refused(empty_scene, tmp_path):
     bend_lattice(lattice, np.random.default_rng(9))
     state = _objects_state(bpy)
     with pytest.raises(RuntimeError, match="linked"):
-        bpy.ops.spacewarp.bake(lattice=lattice.name)
+        bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES")
     _assert_unchanged(bpy, state)
 
 
@@ -415,5 +415,5 @@ def test_controls_outside_the_lattice_are_reported(empty_scene):
     bpy.context.scene.frame_end = 10
     lattice = _build(bpy, ["Prop"])
     lattice.location = np.array(lattice.location) + [0.8, 0.0, 0.0]  # leaves the first frames out
-    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
     assert "outside the lattice: Prop" in lattice.spacewarp.report

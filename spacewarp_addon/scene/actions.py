@@ -29,6 +29,7 @@ def channelbag(ob, create: bool):
             return None
         adt = ob.animation_data_create()
         action = bpy.data.actions.new(f"{ob.name}Action")
+        action["spacewarp_created"] = True  # a revert removes it again
         adt.action = action
     action = adt.action
     if adt.action_slot is None:

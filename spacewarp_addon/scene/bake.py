@@ -8,9 +8,10 @@ import bpy
 
 import numpy as np
 
-from .actions import channelbag, rewrite_range
+from .actions import _read_keys, _write_keys, channelbag
 from .capture import SampleSet, capture
 from .controls import ControlRef, editable_problem
+from .keyfit import keep_keys, new_channel, write_every_frame
 from .warp import ControlSolution, WarpSolution, rotation_path, solve
 
 #: Changes smaller than this (scene units, radians or scale factors) leave a
@@ -23,16 +24,36 @@ MAX_PASSES = 3
 
 @dataclass
 class ControlReport:
+    """One control after a bake: its keys, its channels, how close it got."""
+
     label: str
     keys_before: int
     keys_after: int
     max_position_error: float
     max_rotation_error: float
-    channels_written: list[str]
+    channels: list  # ChannelFit of every channel component written
     notes: list[str]
 
+    @property
+    def channels_written(self) -> list[str]:
+        return [f"{c.path}[{c.index}]" for c in self.channels]
+
+    @property
+    def fell_back(self) -> list[str]:
+        """Channels that needed more than their own keys, and how they got it."""
+        return [f"{c.path}[{c.index}]: {c.method}" for c in self.channels if c.fell_back]
+
     def as_dict(self) -> dict:
-        return dict(self.__dict__)
+        return {
+            "label": self.label,
+            "keys_before": self.keys_before,
+            "keys_after": self.keys_after,
+            "max_position_error": self.max_position_error,
+            "max_rotation_error": self.max_rotation_error,
+            "channels": [c.__dict__ for c in self.channels],
+            "fell_back": self.fell_back,
+            "notes": self.notes,
+        }
 
 
 @dataclass
@@ -48,6 +69,9 @@ class BakeReport:
         written = sum(1 for c in self.controls if c.channels_written)
         worst = max((c.max_position_error for c in self.controls), default=0.0)
         text = f"Baked {written} of {len(self.controls)} controls (largest miss {worst:.4g})"
+        fell_back = sum(len(c.fell_back) for c in self.controls)
+        if fell_back:
+            text += f"; {fell_back} channels fell back"
         limited = [c.label for c in self.controls if c.notes]
         if limited:
             text += f"; limited: {', '.join(limited)}"
@@ -65,6 +89,7 @@ class BakeReport:
                 f"position error {c.max_position_error:.3g}, rotation error "
                 f"{c.max_rotation_error:.3g} deg"
             )
+            lines.extend(f"    fell back: {channel}" for channel in c.fell_back)
             lines.extend(f"    {note}" for note in c.notes)
         return "\n".join(lines)
 
@@ -115,22 +140,118 @@ def check_writable(refs: list[ControlRef]) -> str | None:
     return None
 
 
-def write_solutions(solutions: list[ControlSolution], frames: np.ndarray) -> dict:
-    """Key every frame of the range on the channels the warp changes. Returns
-    {label: [channel names written]}."""
-    first, last = float(frames[0]), float(frames[-1])
-    written = {}
+@dataclass(frozen=True)
+class BakeSettings:
+    """How a bake writes: ``mode`` KEEP_KEYS or ALL_FRAMES, ``fallback`` REFINE or
+    CHANNEL, tolerances in scene units (already divided by the unit scale) and
+    degrees, and whether ALL_FRAMES simplifies what it bakes."""
+
+    mode: str = "KEEP_KEYS"
+    fallback: str = "REFINE"
+    location_tolerance: float = 1e-3
+    rotation_tolerance: float = 0.1
+    simplify: bool = False
+
+
+def _component_tolerance(name: str, index: int, rotation_mode: str, settings: BakeSettings):
+    """Per-F-curve value tolerance; rotations are checked again as whole rotations."""
+    angle = np.radians(settings.rotation_tolerance)
+    if name == "location":
+        return settings.location_tolerance
+    if name == "scale":
+        return 1e-4
+    if rotation_mode == "QUATERNION":
+        return angle / 4.0  # the angle is about twice the quaternion change
+    if rotation_mode == "AXIS_ANGLE":
+        return angle / 2.0 if index == 0 else angle / 4.0
+    return angle / np.sqrt(3.0)
+
+
+def _fit_component(fcurve, existed, frames, values, tolerance, settings, path, index):
+    if settings.mode == "ALL_FRAMES":
+        return write_every_frame(
+            fcurve, frames, values, path, index, tolerance if settings.simplify else None
+        )
+    if not existed:
+        return new_channel(fcurve, frames, values, tolerance, path, index)
+    return keep_keys(fcurve, frames, values, tolerance, settings.fallback, path, index)
+
+
+def _rotation_error(solution: ControlSolution, fcurves: dict, frames) -> float:
+    """Largest angle (degrees) between the rotation the F-curves give and the target."""
+    from ..kernel.channels import rotation_matrices
+
+    new = solution.channels
+    path = rotation_path(new.rotation_mode)
+    values = new.rotation.copy()
+    for i in range(values.shape[1]):
+        fcurve = fcurves.get((path, i))
+        if fcurve is not None:
+            values[:, i] = [fcurve.evaluate(f) for f in frames]
+    got = rotation_matrices(values, new.rotation_mode)
+    want = rotation_matrices(new.rotation, new.rotation_mode)
+    cos = (np.trace(got.transpose(0, 2, 1) @ want, axis1=1, axis2=2) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max())
+
+
+def write_solutions(
+    solutions: list[ControlSolution], frames: np.ndarray, settings: BakeSettings = BakeSettings()
+) -> dict:
+    """Write the channels the warp changes, in the bake's mode. Returns
+    {label: [ChannelFit]}."""
+    fits = {}
     for solution in solutions:
         ob, prefix, group = _owner_and_prefix(solution.ref)
         components = changed_components(solution)
-        written[solution.ref.label] = [f"{name}[{i}]" for name, i, _ in components]
+        fits[solution.ref.label] = []
         if not components:
             continue
         bag = channelbag(ob, create=True)
+        rotation_name = rotation_path(solution.channels.rotation_mode)
+        originals, curves = {}, {}
+        for name, index, _ in components:
+            path = prefix + name
+            fcurve = bag.fcurves.find(path, index=index)
+            existed = fcurve is not None and len(fcurve.keyframe_points) > 0
+            fcurve = fcurve or bag.fcurves.ensure(path, index=index, group_name=group)
+            originals[(name, index)] = (_read_keys(fcurve), existed)
+            curves[(name, index)] = fcurve
+        results = {}
         for name, index, values in components:
-            fcurve = bag.fcurves.ensure(prefix + name, index=index, group_name=group)
-            rewrite_range(fcurve, frames, values, first, last)
-    return written
+            tolerance = _component_tolerance(name, index, solution.channels.rotation_mode, settings)
+            fcurve = curves[(name, index)]
+            existed = originals[(name, index)][1]
+            results[(name, index)] = _fit_component(
+                fcurve, existed, frames, values, tolerance, settings, name, index
+            )
+        rotation = [(n, i, v) for n, i, v in components if n == rotation_name]
+        shrink = 1.0
+        while rotation and settings.mode == "KEEP_KEYS":
+            rotation_curves = {(n, i): curves[(n, i)] for n, i, _ in rotation}
+            if _rotation_error(solution, rotation_curves, frames) <= settings.rotation_tolerance:
+                break
+            shrink /= 2.0
+            fallback = settings if shrink > 0.1 else BakeSettings("KEEP_KEYS", "CHANNEL")
+            for name, index, values in rotation:
+                keys, existed = originals[(name, index)]
+                _write_keys(curves[(name, index)], keys)
+                tolerance = shrink * _component_tolerance(
+                    name, index, solution.channels.rotation_mode, settings
+                )
+                results[(name, index)] = _fit_component(
+                    curves[(name, index)],
+                    existed,
+                    frames,
+                    values,
+                    tolerance,
+                    fallback,
+                    name,
+                    index,
+                )
+            if shrink <= 0.1:
+                break
+        fits[solution.ref.label] = list(results.values())
+    return fits
 
 
 def _driven_paths(ob) -> set[str]:
@@ -245,23 +366,27 @@ def _depend_on_each_other(refs: list[ControlRef]) -> bool:
     return any(not ref.is_bone for ref in refs) and len(refs) > 1
 
 
-def bake_every_frame(
-    context, warp: WarpSolution, position_tolerance: float, rotation_tolerance: float
-) -> BakeReport:
-    """Key every frame of the range on the channels the warp changes.
+def bake_steps(context, warp: WarpSolution, settings: BakeSettings = BakeSettings()):
+    """Write the warp into the controls' F-curves in the bake's mode, one control
+    at a time: a generator that yields (done, total) after each control, for
+    progress and cancelling, and returns the report.
 
     Controls whose parents follow other controls through constraints are then
     looked at as Blender evaluates them, and corrected from their parents'
     actual motion (again, while a correction can move another corrected
-    control's parent, up to ``MAX_PASSES`` times). Reports what it did.
+    control's parent, up to ``MAX_PASSES`` times).
     """
     samples = warp.samples
     refs = samples.controls
     before = {ref.label: _key_count(ref) for ref in refs}
     solutions = {s.ref: s for s in warp.controls}
-    written = write_solutions(warp.controls, samples.frames)
-    report = BakeReport()
+    written = {}
     risky = controls_at_risk(samples)
+    total = len(refs) + len(risky)
+    for done, solution in enumerate(warp.controls, 1):
+        written.update(write_solutions([solution], samples.frames, settings))
+        yield done, total
+    report = BakeReport()
     chained = _depend_on_each_other(risky)
     targets = np.stack([solutions[ref].target for ref in risky], axis=1) if risky else None
     for attempt in range(MAX_PASSES if risky else 0):
@@ -269,15 +394,17 @@ def bake_every_frame(
         if attempt > 0:
             actual = check.world_matrices()
             errors = [_errors(solutions[ref], actual[:, c]) for c, ref in enumerate(risky)]
-            if all(
-                p.max() <= position_tolerance and r.max() <= rotation_tolerance for p, r in errors
-            ):
+            tolerance = settings.location_tolerance, settings.rotation_tolerance
+            if all(p.max() <= tolerance[0] and r.max() <= tolerance[1] for p, r in errors):
                 break
         corrected = solve(check, targets)
         report.passes += 1
-        for label, names in write_solutions(corrected, samples.frames).items():
-            written[label] = sorted(set(written[label]) | set(names))
+        for label, fits in write_solutions(corrected, samples.frames, settings).items():
+            done_paths = {(f.path, f.index) for f in fits}
+            kept = [f for f in written[label] if (f.path, f.index) not in done_paths]
+            written[label] = kept + fits
         solutions.update({s.ref: s for s in corrected})
+        yield len(refs) + len(risky), total
         if not chained:
             break
     for c, ref in enumerate(refs):
@@ -301,3 +428,15 @@ def bake_every_frame(
         if len(folded):
             report.folded_frames[label] = samples.frames[folded].astype(int).tolist()
     return report
+
+
+def bake_warp(context, warp: WarpSolution, settings: BakeSettings = BakeSettings(), progress=None):
+    """``bake_steps`` run to the end; ``progress(done, total)`` after each step."""
+    steps = bake_steps(context, warp, settings)
+    while True:
+        try:
+            done, total = next(steps)
+        except StopIteration as stop:
+            return stop.value
+        if progress is not None:
+            progress(done, total)

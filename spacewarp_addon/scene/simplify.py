@@ -22,7 +22,7 @@ class SimplifyResult:
 
 
 def sample_frames(first: float, last: float) -> np.ndarray:
-    count = int(round((last - first) * SAMPLES_PER_FRAME)) + 1
+    count = round((last - first) * SAMPLES_PER_FRAME) + 1
     return np.linspace(first, last, count)
 
 

@@ -15,10 +15,11 @@ from bpy.props import (
 import numpy as np
 
 from ..kernel import Lattice, cell_stretch
-from ..scene.bake import bake_every_frame, check_writable
+from ..scene.bake import BakeSettings, bake_steps, bake_warp, check_writable
 from ..scene.capture import SampleSet, capture
 from ..scene.controls import ControlError, ControlRef, ordered, selected_controls
 from ..scene.lattice_object import SAMPLES_KEY, create_lattice_object, kernel_lattice
+from ..scene.sources import ensure_sources, forget_sources, restore_sources
 from ..scene.warp import WarpSolution, lattices_at, solve, warp_targets
 from .properties import (
     INTERPOLATION_ITEMS,
@@ -203,8 +204,20 @@ def warp_of(context, ob) -> WarpSolution:
     return WarpSolution(samples, solve(samples, targets), folded, outside, lattices[0].diagonal)
 
 
+def _lattice_missing(operator, name):
+    what = f"'{name}'" if name else "The active object"
+    operator.report(
+        {"ERROR"}, f"{what} is not a Spacewarp lattice: build one with Build Spacewarp Lattice"
+    )
+    return {"CANCELLED"}
+
+
 class SPACEWARP_OT_bake(bpy.types.Operator):
-    """Write the warped motion of the lattice's controls into their F-curves"""
+    """Write the warped motion of the lattice's controls into their F-curves.
+
+    The first bake keeps an untouched copy of each source action; every bake
+    starts again from it
+    """
 
     bl_idname = "spacewarp.bake"
     bl_label = "Bake Spacewarp"
@@ -215,22 +228,46 @@ class SPACEWARP_OT_bake(bpy.types.Operator):
     )
     mode: EnumProperty(
         name="Mode",
-        items=(("ALL_FRAMES", "All Frames", "Key every frame of the range"),),
-        default="ALL_FRAMES",
+        items=(
+            (
+                "KEEP_KEYS",
+                "Keep Keys",
+                "Keep the existing keys at their frames and change their values and handles; "
+                "fall back where that misses the tolerance",
+            ),
+            ("ALL_FRAMES", "All Frames", "Key every frame of the range"),
+        ),
+        default="KEEP_KEYS",
+    )
+    fallback: EnumProperty(
+        name="Fallback",
+        items=(
+            ("REFINE", "Refine", "Insert the fewest extra keys where the error is largest"),
+            ("CHANNEL", "Channel", "Bake the whole channel on every frame, then simplify it"),
+        ),
+        default="REFINE",
+    )
+    simplify: BoolProperty(
+        name="Simplify",
+        description="With All Frames, reduce the baked keys within the tolerances",
+        default=False,
     )
     location_tolerance: FloatProperty(
         name="Location Tolerance",
-        description="Largest acceptable position error, in scene units",
+        description="Largest acceptable position error",
         default=0.001,
         min=0.0,
         unit="LENGTH",
     )
     rotation_tolerance: FloatProperty(
         name="Rotation Tolerance",
-        description="Largest acceptable rotation error, in degrees",
+        description="Largest acceptable rotation error, in degrees, as the angle of the rotation",
         default=0.1,
         min=0.0,
     )
+
+    _steps = None
+    _timer = None
 
     @classmethod
     def poll(cls, context):
@@ -239,34 +276,136 @@ class SPACEWARP_OT_bake(bpy.types.Operator):
             return False
         return True
 
-    def execute(self, context):
+    def _settings(self, context) -> BakeSettings:
+        # Scene units to Blender units: a 1 mm tolerance is 1 mm at any unit scale.
+        unit = context.scene.unit_settings.scale_length or 1.0
+        return BakeSettings(
+            self.mode,
+            self.fallback,
+            self.location_tolerance / unit,
+            self.rotation_tolerance,
+            self.simplify,
+        )
+
+    def _prepare(self, context):
+        """The lattice, its warp and the source copies made now; reports and
+        returns None when nothing may be baked (and nothing changed)."""
         ob = spacewarp_lattice(context, self.lattice)
-        if ob is not None and ob.mode == "EDIT":
+        if ob is None:
+            _lattice_missing(self, self.lattice)
+            return None
+        if ob.mode == "EDIT":
             # Points moved in edit mode reach the lattice data only when flushed.
             ob.update_from_editmode()
-        if ob is None:
-            what = f"'{self.lattice}'" if self.lattice else "The active object"
-            self.report(
-                {"ERROR"},
-                f"{what} is not a Spacewarp lattice: build one with Build Spacewarp Lattice",
-            )
-            return {"CANCELLED"}
         try:
             warp = warp_of(context, ob)
         except (ValueError, ControlError) as error:
             self.report({"ERROR"}, str(error))
-            return {"CANCELLED"}
+            return None
         problem = check_writable(warp.samples.controls)
         if problem:
             self.report({"ERROR"}, f"Nothing baked: {problem}")
-            return {"CANCELLED"}
-        unit = context.scene.unit_settings.scale_length or 1.0
-        report = bake_every_frame(
-            context, warp, self.location_tolerance / unit, self.rotation_tolerance
-        )
+            return None
+        owners = list(dict.fromkeys(ref.object() for ref in warp.samples.controls))
+        created = ensure_sources(ob.spacewarp, owners)
+        return ob, warp, created
+
+    def _undo(self, ob, created):
+        restore_sources(ob.spacewarp)
+        forget_sources(ob.spacewarp, created)
+
+    def _finish(self, ob, report):
         ob.spacewarp.report = report.as_text()
         level = "WARNING" if (report.outside_frames or report.folded_frames) else "INFO"
         self.report({level}, report.summary())
+        return {"FINISHED"}
+
+    def execute(self, context):
+        prepared = self._prepare(context)
+        if prepared is None:
+            return {"CANCELLED"}
+        ob, warp, created = prepared
+        wm = context.window_manager
+        wm.progress_begin(0, len(warp.controls))
+        try:
+            # Every bake starts again from the source, never from a warped result.
+            restore_sources(ob.spacewarp)
+            report = bake_warp(
+                context, warp, self._settings(context), lambda d, _t: wm.progress_update(d)
+            )
+        except Exception:
+            # Transactional: an error leaves every action exactly as it was.
+            self._undo(ob, created)
+            raise
+        finally:
+            wm.progress_end()
+        return self._finish(ob, report)
+
+    def invoke(self, context, event):
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        prepared = self._prepare(context)
+        if prepared is None:
+            return {"CANCELLED"}
+        self._ob, warp, self._created = prepared
+        restore_sources(self._ob.spacewarp)
+        self._steps = bake_steps(context, warp, self._settings(context))
+        wm = context.window_manager
+        wm.progress_begin(0, len(warp.controls))
+        self._timer = wm.event_timer_add(0.001, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        wm = context.window_manager
+        if event.type == "ESC":
+            self._stop(context)
+            self._undo(self._ob, self._created)
+            self.report({"WARNING"}, "Bake cancelled: every action is as it was")
+            return {"CANCELLED"}
+        if event.type != "TIMER":
+            return {"RUNNING_MODAL"}
+        try:
+            done, _ = next(self._steps)
+            wm.progress_update(done)
+        except StopIteration as stop:
+            self._stop(context)
+            return self._finish(self._ob, stop.value)
+        except Exception:
+            self._stop(context)
+            self._undo(self._ob, self._created)
+            raise
+        return {"RUNNING_MODAL"}
+
+    def _stop(self, context):
+        wm = context.window_manager
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+
+
+class SPACEWARP_OT_revert(bpy.types.Operator):
+    """Give the lattice's controls their source animation back, exactly as it was
+    before the first bake"""
+
+    bl_idname = "spacewarp.revert"
+    bl_label = "Revert Spacewarp Bake"
+    bl_options = {"REGISTER", "UNDO"}
+
+    lattice: StringProperty(
+        name="Lattice", description="Spacewarp lattice object (default: the active object)"
+    )
+
+    def execute(self, context):
+        ob = spacewarp_lattice(context, self.lattice)
+        if ob is None:
+            return _lattice_missing(self, self.lattice)
+        if not len(ob.spacewarp.sources):
+            self.report({"INFO"}, f"'{ob.name}' has not baked anything: nothing to revert")
+            return {"CANCELLED"}
+        restore_sources(ob.spacewarp)
+        self.report(
+            {"INFO"}, f"Restored the source animation of {len(ob.spacewarp.sources)} objects"
+        )
         return {"FINISHED"}
 
 
@@ -349,6 +488,11 @@ def _select_points_of_cells(ob, cell_mask):
         bpy.ops.object.mode_set(mode="EDIT")
 
 
-_CLASSES = (SPACEWARP_OT_build_lattice, SPACEWARP_OT_bake, SPACEWARP_OT_check_lattice)
+_CLASSES = (
+    SPACEWARP_OT_build_lattice,
+    SPACEWARP_OT_bake,
+    SPACEWARP_OT_revert,
+    SPACEWARP_OT_check_lattice,
+)
 
 register, unregister = bpy.utils.register_classes_factory(_CLASSES)

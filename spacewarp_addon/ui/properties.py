@@ -70,6 +70,14 @@ class SpacewarpControl(bpy.types.PropertyGroup):
         return f"{name}:{self.bone}" if self.bone else name
 
 
+class SpacewarpSource(bpy.types.PropertyGroup):
+    """The untouched source action of one warped object, kept by the first bake."""
+
+    target: PointerProperty(name="Object", type=bpy.types.Object)
+    source: PointerProperty(name="Source Action", type=bpy.types.Action)
+    action: PointerProperty(name="Baked Action", type=bpy.types.Action)
+
+
 class SpacewarpSettings(bpy.types.PropertyGroup):
     """What a Spacewarp lattice warps and how; stored on the lattice object."""
 
@@ -85,6 +93,7 @@ class SpacewarpSettings(bpy.types.PropertyGroup):
     orientation: EnumProperty(name="Orientation", items=ORIENTATION_ITEMS, default="WORLD")
     resolution: IntVectorProperty(name="Resolution", size=3, default=(4, 4, 4), min=2, max=64)
     report: StringProperty(name="Last Report", description="What the last bake did")
+    sources: CollectionProperty(type=SpacewarpSource)
 
 
 class SpacewarpPreferences(bpy.types.AddonPreferences):
@@ -123,7 +132,7 @@ def stretch_thresholds(context) -> StretchThresholds:
     return StretchThresholds(prefs.shrink_threshold, prefs.stretch_threshold)
 
 
-_CLASSES = (SpacewarpControl, SpacewarpSettings, SpacewarpPreferences)
+_CLASSES = (SpacewarpControl, SpacewarpSource, SpacewarpSettings, SpacewarpPreferences)
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(_CLASSES)
 
 

@@ -1,0 +1,173 @@
+"""Writing one warped channel into its F-curve: keeping the animator's keys where
+that is enough, falling back where it is not.
+
+``KEEP_KEYS``: the keys inside the range keep their frames and get the warped
+values; if the curve then misses the target somewhere, their Bezier handles are
+fitted by least squares; if it still misses, ``REFINE`` inserts the fewest extra
+keys where the error is largest, ``CHANNEL`` bakes the channel on every frame
+and simplifies it. Errors are measured on the curve as Blender evaluates it, at
+every frame of the range and half-way between frames (there against a cubic
+through the per-frame targets).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..kernel.curves import evaluate as evaluate_spline
+from ..kernel.curves import finite_difference_slopes, fit, refine, simplify
+from .actions import _enum_value, _read_keys, _write_keys, rewrite_range
+from .simplify import simplify_fcurve, write_curve
+
+
+@dataclass
+class ChannelFit:
+    """What happened to one channel component."""
+
+    path: str
+    index: int
+    keys_before: int
+    keys_after: int
+    error: float
+    method: str  # "values", "handles", "refine", "channel", "all frames", "new"
+
+    @property
+    def fell_back(self) -> bool:
+        return self.method in ("refine", "channel")
+
+
+def half_frame_samples(frames: np.ndarray, targets: np.ndarray):
+    """Sample frames at every frame and half frame of the range, and the targets
+    there (a cubic through the per-frame targets between frames)."""
+    samples = np.linspace(frames[0], frames[-1], 2 * len(frames) - 1)
+    slopes = finite_difference_slopes(frames, targets)
+    return samples, evaluate_spline(frames, targets, slopes, samples)
+
+
+def curve_error(fcurve, samples: np.ndarray, targets: np.ndarray) -> float:
+    values = np.array([fcurve.evaluate(f) for f in samples])
+    return float(np.abs(values - targets).max())
+
+
+def _is_cyclic(fcurve) -> bool:
+    return any(m.type == "CYCLES" and not m.mute for m in fcurve.modifiers)
+
+
+def _inside(keys, first, last):
+    frames = keys["co"][0::2]
+    return (frames >= first - 1e-4) & (frames <= last + 1e-4)
+
+
+def _set_inside(keys, inside, values, handles=None):
+    """Key dict with the inside keys' values (and handles) replaced."""
+    out = {k: v.copy() for k, v in keys.items()}
+    co = out["co"].reshape(-1, 2)
+    left = out["handle_left"].reshape(-1, 2)
+    right = out["handle_right"].reshape(-1, 2)
+    shift = values - co[inside, 1]
+    co[inside, 1] = values
+    if handles is None:
+        # Keep each handle's shape: move it with its key (Blender recomputes
+        # automatic handles anyway).
+        left[inside, 1] += shift
+        right[inside, 1] += shift
+    else:
+        left[inside] = handles[0]
+        right[inside] = handles[1]
+        aligned = _enum_value("handle_left_type", "ALIGNED")
+        out["handle_left_type"][inside] = aligned
+        out["handle_right_type"][inside] = aligned
+    return out
+
+
+def write_every_frame(fcurve, frames, targets, path, index, simplify_tolerance=None):
+    """Key every frame; with ``simplify_tolerance``, simplify the result after."""
+    before = len(fcurve.keyframe_points)
+    rewrite_range(fcurve, frames, targets, frames[0], frames[-1])
+    samples, wanted = half_frame_samples(frames, targets)
+    if simplify_tolerance is not None:
+        simplify_fcurve(fcurve, simplify_tolerance, frames[0], frames[-1])
+    return ChannelFit(
+        path,
+        index,
+        before,
+        len(fcurve.keyframe_points),
+        curve_error(fcurve, samples, wanted),
+        "all frames",
+    )
+
+
+def new_channel(fcurve, frames, targets, tolerance, path, index) -> ChannelFit:
+    """A channel that had no keys in the range: few keys, in the spirit of KEEP_KEYS."""
+    samples, wanted = half_frame_samples(frames, targets)
+    curve = simplify(samples, wanted, tolerance, frames)
+    write_curve(fcurve, curve, frames[0], frames[-1])
+    return ChannelFit(
+        path, index, 0, len(fcurve.keyframe_points), curve_error(fcurve, samples, wanted), "new"
+    )
+
+
+def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> ChannelFit:
+    """Fit ``targets`` (F,) at ``frames`` (F,) into ``fcurve`` keeping its keys."""
+    original = _read_keys(fcurve)
+    before = len(fcurve.keyframe_points)
+    first, last = float(frames[0]), float(frames[-1])
+    inside = _inside(original, first, last)
+    if not inside.any():
+        return new_channel(fcurve, frames, targets, tolerance, path, index)
+    samples, wanted = half_frame_samples(frames, targets)
+    key_frames = original["co"][0::2][inside].astype(float)
+    slopes = finite_difference_slopes(frames, targets)
+    values = evaluate_spline(frames, targets, slopes, key_frames)
+    cyclic = _is_cyclic(fcurve) and inside[0] and inside[-1] and len(key_frames) > 1
+    if cyclic:
+        # A cycle stays a cycle: its first and last keys agree.
+        values[0] = values[-1] = (values[0] + values[-1]) / 2.0
+
+    # 1. The keys' own values at their frames, their own handles.
+    _write_keys(fcurve, _set_inside(original, inside, values))
+    error = curve_error(fcurve, samples, wanted)
+    if error <= tolerance:
+        return ChannelFit(path, index, before, before, error, "values")
+
+    # 2. Least-squares handles (Bezier keys only), values kept.
+    bezier = _enum_value("interpolation", "BEZIER")
+    if (original["interpolation"][inside] == bezier).all() and len(key_frames) > 1:
+        span = (samples >= key_frames[0]) & (samples <= key_frames[-1])
+        curve = fit(key_frames, samples[span], wanted[span], values=values)
+        handle_slopes = curve.slopes.copy()
+        if cyclic:
+            handle_slopes[0] = handle_slopes[-1] = (handle_slopes[0] + handle_slopes[-1]) / 2
+        curve = type(curve)(curve.knots, curve.values, handle_slopes)
+        _write_keys(fcurve, _set_inside(original, inside, values, curve.handles()))
+        error = curve_error(fcurve, samples, wanted)
+        if error <= tolerance:
+            return ChannelFit(path, index, before, before, error, "handles")
+
+    # 3. The fallback the user chose.
+    _write_keys(fcurve, original)
+    if fallback == "REFINE":
+        knots = np.unique(np.concatenate([[first, last], key_frames]))
+        curve, _ = refine(knots, samples, wanted, tolerance * 0.9, candidates=frames)
+        if cyclic:
+            curve.values[-1] = curve.values[0]
+            curve.slopes[-1] = curve.slopes[0]
+        rewrite_range(
+            fcurve,
+            curve.knots,
+            curve.values,
+            first,
+            last,
+            handles=curve.handles(),
+            handle_type="ALIGNED",
+        )
+        error = curve_error(fcurve, samples, wanted)
+        if error <= tolerance:
+            return ChannelFit(path, index, before, len(fcurve.keyframe_points), error, "refine")
+        _write_keys(fcurve, original)
+    rewrite_range(fcurve, frames, targets, first, last)
+    simplify_fcurve(fcurve, tolerance * 0.9, first, last)
+    error = curve_error(fcurve, samples, wanted)
+    return ChannelFit(path, index, before, len(fcurve.keyframe_points), error, "channel")
