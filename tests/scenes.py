@@ -189,3 +189,60 @@ def fcurve_snapshot(ob) -> dict:
     if bag is None:
         return {}
     return {(fc.data_path, fc.array_index): key_values(fc) for fc in bag.fcurves}
+
+
+def make_rigify_cycle(bpy, path: str, length: int = 48) -> None:
+    """Rigify's basic human with an in-place walk cycle keyed by hand: torso, IK
+    feet and hands, a key every 12 frames, Bezier, the last key equal to the
+    first, and a Cycles modifier on every F-curve. Saved to ``path``."""
+    from spacewarp_addon.scene.actions import channelbag
+
+    rig = rigify_basic_human(bpy, length + 1)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="POSE")
+    bones = rig.pose.bones
+    for f in range(1, length + 2, 12):
+        phase = (f - 1) / length * 2 * np.pi
+        bones["torso"].location = (0.0, 0.03 * np.cos(2 * phase), 0.0)
+        bones["torso"].rotation_quaternion = (
+            np.cos(0.05 * np.sin(phase)),
+            0,
+            0,
+            np.sin(0.05 * np.sin(phase)),
+        )
+        bones["torso"].keyframe_insert("location", frame=f)
+        bones["torso"].keyframe_insert("rotation_quaternion", frame=f)
+        for side, sign in (("L", 1.0), ("R", -1.0)):
+            foot = bones[f"foot_ik.{side}"]
+            foot.location = (0.0, -sign * 0.3 * np.cos(phase), 0.1 * max(0.0, sign * np.sin(phase)))
+            foot.keyframe_insert("location", frame=f)
+            hand = bones[f"hand_ik.{side}"]
+            hand.location = (0.0, sign * 0.2 * np.cos(phase), 0.0)
+            hand.keyframe_insert("location", frame=f)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    for fcurve in channelbag(rig, create=False).fcurves:
+        fcurve.modifiers.new("CYCLES")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+
+
+def control_fcurves(ob, bone_names) -> dict:
+    """{(data_path, index): fcurve} of the named bones' transform channels."""
+    from spacewarp_addon.scene.actions import channelbag
+
+    bag = channelbag(ob, create=False)
+    return {
+        (fc.data_path, fc.array_index): fc
+        for fc in bag.fcurves
+        if any(f'"{name}"' in fc.data_path for name in bone_names)
+    }
+
+
+def world_errors(bpy, lattice_ob):
+    """(F, C) position errors (scene units) and rotation errors (degrees) of the
+    controls against the warp of their source, as Blender evaluates them now."""
+    expected, actual, _, _ = expected_and_actual(bpy, lattice_ob)
+    position = np.linalg.norm(actual[..., :3, 3] - expected[..., :3, 3], axis=-1)
+    a = actual[..., :3, :3] / np.linalg.norm(actual[..., :3, :3], axis=-2)[..., None, :]
+    e = expected[..., :3, :3] / np.linalg.norm(expected[..., :3, :3], axis=-2)[..., None, :]
+    cos = (np.trace(np.swapaxes(a, -1, -2) @ e, axis1=-2, axis2=-1) - 1) / 2
+    return position, np.degrees(np.arccos(np.clip(cos, -1, 1)))

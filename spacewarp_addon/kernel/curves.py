@@ -9,6 +9,7 @@ Shapes: K knots (key frames), S samples.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -109,18 +110,13 @@ def finite_difference_slopes(knots: np.ndarray, values: np.ndarray) -> np.ndarra
 _REGULARIZATION = 1e-6
 
 
-def fit(
-    knots,
-    frames,
-    targets,
-    values=None,
-    fixed_slopes: dict[int, float] | None = None,
-) -> HermiteCurve:
+def fit(knots, frames, targets, values=None, periodic: bool = False) -> HermiteCurve:
     """Least-squares spline through ``targets`` (S,) sampled at ``frames`` (S,).
 
     With ``values`` (K,) given they are kept and only the slopes are fitted (the
     paper's "change only the values of existing key frames", plus handles);
-    otherwise values and slopes are fitted together.
+    otherwise values and slopes are fitted together. ``periodic`` ties the last
+    knot's slope (and value) to the first one's, for cycles.
     """
     knots = np.asarray(knots, float)
     frames = np.asarray(frames, float)
@@ -142,8 +138,16 @@ def fit(
     reg_rhs = prior * (_REGULARIZATION * scale)
     system = np.vstack([a, reg_rows])
     rhs_all = np.concatenate([rhs, reg_rhs])
-    normal = system.T @ system
-    solution = np.linalg.solve(normal, system.T @ rhs_all)
+    # Tied unknowns: the last slope (and value) is the first one.
+    tie = np.eye(system.shape[1])
+    if periodic and k > 1:
+        groups = [(k - 1, 0)] if not fit_values else [(k - 1, 0), (2 * k - 1, k)]
+        for last, first in groups:
+            tie[last, first] = 1.0
+        keep = [j for j in range(system.shape[1]) if j not in {g[0] for g in groups}]
+        tie = tie[:, keep]
+    reduced = system @ tie
+    solution = tie @ np.linalg.solve(reduced.T @ reduced, reduced.T @ rhs_all)
     if fit_values:
         return HermiteCurve(knots, solution[:k], solution[k:])
     return HermiteCurve(knots, np.asarray(values, float).copy(), solution)
@@ -159,48 +163,51 @@ def refine(
     targets,
     tolerance: float,
     candidates=None,
-    fit_values: bool = False,
-    max_knots: int | None = None,
+    periodic: bool = False,
+    fit_values: bool = True,
 ):
-    """Insert the fewest knots (greedily, where the error is largest) until the
-    fitted spline is within ``tolerance`` of ``targets`` at every sample.
+    """Insert the fewest knots, where the error is largest, until the least-squares
+    spline on the knots is within ``tolerance`` at every sample; then take out
+    again every inserted knot the curve can do without. The given knots always stay.
 
-    ``candidates`` are the frames a new knot may take (default: the sample
-    frames that are whole numbers). With ``fit_values`` False, knot values are
-    the targets there (linearly interpolated between samples). Returns the
-    curve and the inserted knots.
+    With ``fit_values`` the knot values are fitted with the slopes (they may move
+    off the targets, within the tolerance), otherwise they are the targets there.
+    ``candidates`` are the frames a new knot may take (default: the whole-numbered
+    sample frames). Returns the curve and the inserted knots.
     """
     frames = np.asarray(frames, float)
     targets = np.asarray(targets, float)
-    knots = np.unique(np.asarray(knots, float))
+    given = np.unique(np.asarray(knots, float))
     if candidates is None:
         candidates = frames[np.isclose(frames, np.round(frames))]
-    candidates = np.asarray(candidates, float)
-    inserted = []
-    limit = max_knots or len(candidates) + len(knots)
-    while True:
-        values = None if fit_values else np.interp(knots, frames, targets)
-        curve = fit(knots, frames, targets, values)
+    free = np.setdiff1d(np.asarray(candidates, float), given)
+
+    def fitted(knot_set):
+        if fit_values:
+            return fit(knot_set, frames, targets, periodic=periodic)
+        values = np.interp(knot_set, frames, targets)
+        if periodic:
+            values[0] = values[-1] = (values[0] + values[-1]) / 2.0
+        return fit(knot_set, frames, targets, values, periodic=periodic)
+
+    knot_set = given
+    curve = fitted(knot_set)
+    while len(free):
         error = np.abs(curve(frames) - targets)
-        if error.max() <= tolerance or len(knots) >= limit:
-            return curve, np.array(inserted)
-        # One new knot per segment that is out of tolerance: its worst frame.
-        segment = np.clip(np.searchsorted(knots, frames, side="right") - 1, 0, len(knots) - 2)
-        worst = {}
-        for s, e, f in zip(segment, error, frames, strict=True):
-            if e > tolerance and (s not in worst or e > worst[s][0]):
-                worst[s] = (e, f)
-        added = False
-        for _, frame in worst.values():
-            free = candidates[~np.isin(candidates, knots)]
-            if len(free) == 0:
-                continue
-            nearest = free[np.argmin(np.abs(free - frame))]
-            knots = np.sort(np.append(knots, nearest))
-            inserted.append(nearest)
-            added = True
-        if not added:
-            return curve, np.array(inserted)
+        if error.max() <= tolerance:
+            break
+        worst = frames[np.argmax(error)]
+        nearest = free[np.argmin(np.abs(free - worst))]
+        free = free[free != nearest]
+        knot_set = np.sort(np.append(knot_set, nearest))
+        curve = fitted(knot_set)
+    # Greedy insertion overshoots: drop inserted knots that are not needed.
+    for knot in [k for k in knot_set if k not in given]:
+        trial = knot_set[knot_set != knot]
+        candidate = fitted(trial)
+        if max_error(candidate, frames, targets) <= tolerance:
+            knot_set, curve = trial, candidate
+    return curve, np.setdiff1d(knot_set, given)
 
 
 def _segment_slopes(a, b, value_a, value_b, frames, targets):
@@ -223,17 +230,121 @@ def _segment_slopes(a, b, value_a, value_b, frames, targets):
     return slope_a, slope_b, error
 
 
+def _cover(frames, targets, candidates, value_at, tolerance, first: int, last: int):
+    """Greedy cover of candidate indices first..last by cubic segments within
+    ``tolerance`` (end values fixed, end slopes fitted); then every knot whose two
+    segments fit as one is taken out. Returns the chosen indices and, per
+    segment, its (slope out, slope in)."""
+    order = np.searchsorted(frames, candidates)
+
+    def segment(i, j):
+        lo, hi = order[i], np.searchsorted(frames, candidates[j], side="right")
+        return _segment_slopes(
+            candidates[i], candidates[j], value_at[i], value_at[j], frames[lo:hi], targets[lo:hi]
+        )
+
+    chosen = [first]
+    i = first
+    while i < last:
+        best = i + 1
+        step = 1
+        # Exponential search for a segment that does not fit, then bisection.
+        while best + step <= last:
+            if segment(i, best + step)[2] > tolerance:
+                break
+            best += step
+            step *= 2
+        low, high = best, min(best + step, last + 1)
+        while high - low > 1:
+            mid = (low + high) // 2
+            if segment(i, mid)[2] <= tolerance:
+                low = mid
+            else:
+                high = mid
+        chosen.append(low)
+        i = low
+    # A greedy cover can overshoot a knot and pay for it later: take out every
+    # knot whose two segments fit as one.
+    removed = True
+    while removed and len(chosen) > 2:
+        removed = False
+        j = 1
+        while j < len(chosen) - 1:
+            if segment(chosen[j - 1], chosen[j + 1])[2] <= tolerance:
+                del chosen[j]
+                removed = True
+            else:
+                j += 1
+    slopes = [segment(a, b)[:2] for a, b in itertools.pairwise(chosen)]
+    return chosen, slopes
+
+
+def _assemble(knots, values, segment_slopes) -> HermiteCurve:
+    """A spline from per-segment (slope out, slope in) pairs: smooth (C1) when
+    they agree at every knot, else with broken tangents."""
+    out = np.array([*(s[0] for s in segment_slopes), segment_slopes[-1][1]])
+    into = np.array([segment_slopes[0][0], *(s[1] for s in segment_slopes)])
+    if np.allclose(out, into, rtol=0, atol=1e-12):
+        return HermiteCurve(knots, values, out)
+    return HermiteCurve(knots, values, out, into)
+
+
+def refine_spans(knots, frames, targets, tolerance: float, candidates=None) -> HermiteCurve:
+    """Keep ``knots``, and insert the fewest knots where the error is largest:
+    the smooth least-squares spline on the knots (values at the targets) is kept
+    on every span between knots where it is within ``tolerance``; each span that
+    misses is covered anew by cubics that fit. The result is refitted smooth
+    where that stays within tolerance, else keeps its broken tangents."""
+    frames = np.asarray(frames, float)
+    targets = np.asarray(targets, float)
+    knots = np.unique(np.asarray(knots, float))
+    if candidates is None:
+        candidates = frames[np.isclose(frames, np.round(frames))]
+    candidates = np.unique(np.concatenate([np.asarray(candidates, float), knots]))
+    candidates = candidates[(candidates >= knots[0]) & (candidates <= knots[-1])]
+    inside = (frames >= knots[0]) & (frames <= knots[-1])
+    frames, targets = frames[inside], targets[inside]
+    value_at = np.interp(candidates, frames, targets)
+    smooth = fit(knots, frames, targets, values=np.interp(knots, frames, targets))
+    error = np.abs(smooth(frames) - targets)
+    if error.max() <= tolerance:
+        return smooth
+    index = np.searchsorted(candidates, knots)
+    chosen, segment_slopes = [index[0]], []
+    for a, b in itertools.pairwise(index):
+        span = (frames >= candidates[a]) & (frames <= candidates[b])
+        if error[span].max() <= tolerance:
+            chosen.append(b)
+            segment_slopes.append(
+                (
+                    smooth.slopes[np.searchsorted(knots, candidates[a])],
+                    smooth.slopes[np.searchsorted(knots, candidates[b])],
+                )
+            )
+            continue
+        picked, slopes = _cover(frames, targets, candidates, value_at, tolerance, a, b)
+        chosen.extend(picked[1:])
+        segment_slopes.extend(slopes)
+    new_knots = candidates[chosen]
+    values = value_at[chosen]
+    again = fit(new_knots, frames, targets, values=values)
+    if max_error(again, frames, targets) <= tolerance:
+        return again
+    return _assemble(new_knots, values, segment_slopes)
+
+
 def simplify(frames, targets, tolerance: float, candidates=None) -> HermiteCurve:
     """Few knots whose spline stays within ``tolerance`` of ``targets`` (S,) at
     every sample frame (S,), for instance every frame and quarter frame.
 
     Knot values are the targets there. From each knot the next one goes as far
     as a single cubic, with its two end slopes fitted by least squares, stays
-    within tolerance (a greedy cover, which is optimal when a segment that fits
-    has sub-segments that fit). The result is then refitted as one smooth curve
-    (values and slopes together); where that fails the tolerance, the segments
-    keep their own slopes (broken tangents). Candidate knot frames default to the
-    whole-numbered sample frames; the first and last always stay.
+    within tolerance (a greedy cover), and knots whose neighbours' segments fit as
+    one are taken out again. The result is then refitted as one smooth curve
+    (values and slopes together, or slopes alone); where that fails the
+    tolerance, the segments keep their own slopes (broken tangents). Candidate
+    knot frames default to the whole-numbered sample frames; the first and last
+    always stay.
     """
     frames = np.asarray(frames, float)
     targets = np.asarray(targets, float)
@@ -243,51 +354,17 @@ def simplify(frames, targets, tolerance: float, candidates=None) -> HermiteCurve
     inside = (frames >= candidates[0]) & (frames <= candidates[-1])
     frames, targets = frames[inside], targets[inside]
     value_at = np.interp(candidates, frames, targets)
-    order = np.searchsorted(frames, candidates)
-
-    def segment(i, j):
-        lo, hi = order[i], np.searchsorted(frames, candidates[j], side="right")
-        return _segment_slopes(
-            candidates[i], candidates[j], value_at[i], value_at[j], frames[lo:hi], targets[lo:hi]
-        )
-
-    last = len(candidates) - 1
-    chosen, slopes_out, slopes_in = [0], [], []
-    i = 0
-    while i < last:
-        best = i + 1
-        fit_best = segment(i, best)
-        step = 1
-        # Exponential search for a segment that does not fit, then bisection.
-        while best + step <= last:
-            trial = segment(i, best + step)
-            if trial[2] > tolerance:
-                break
-            best, fit_best = best + step, trial
-            step *= 2
-        low, high = best, min(best + step, last + 1)
-        while high - low > 1:
-            mid = (low + high) // 2
-            trial = segment(i, mid)
-            if trial[2] <= tolerance:
-                low, fit_best = mid, trial
-            else:
-                high = mid
-        best = low
-        slopes_out.append(fit_best[0])
-        slopes_in.append(fit_best[1])
-        chosen.append(best)
-        i = best
+    if len(candidates) < 2:
+        return HermiteCurve(candidates, value_at, np.zeros(len(candidates)))
+    chosen, segment_slopes = _cover(
+        frames, targets, candidates, value_at, tolerance, 0, len(candidates) - 1
+    )
     knots = candidates[chosen]
     values = value_at[chosen]
-    out = np.array([*slopes_out, slopes_in[-1] if slopes_in else 0.0])
-    into = np.array([slopes_out[0] if slopes_out else 0.0, *slopes_in])
-    broken = HermiteCurve(knots, values, out, into)
-    if len(knots) > 1:
-        smooth = fit(knots, frames, targets)
-        if max_error(smooth, frames, targets) <= tolerance:
-            return smooth
-        tangent = fit(knots, frames, targets, values=values)
-        if max_error(tangent, frames, targets) <= tolerance:
-            return tangent
-    return broken
+    smooth = fit(knots, frames, targets)
+    if max_error(smooth, frames, targets) <= tolerance:
+        return smooth
+    tangent = fit(knots, frames, targets, values=values)
+    if max_error(tangent, frames, targets) <= tolerance:
+        return tangent
+    return _assemble(knots, values, segment_slopes)

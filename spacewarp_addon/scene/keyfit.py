@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..kernel.curves import evaluate as evaluate_spline
-from ..kernel.curves import finite_difference_slopes, fit, refine, simplify
+from ..kernel.curves import finite_difference_slopes, fit, refine_spans, simplify
 from .actions import _enum_value, _read_keys, _write_keys, rewrite_range
 from .simplify import simplify_fcurve, write_curve
 
@@ -136,11 +136,7 @@ def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> Chan
     bezier = _enum_value("interpolation", "BEZIER")
     if (original["interpolation"][inside] == bezier).all() and len(key_frames) > 1:
         span = (samples >= key_frames[0]) & (samples <= key_frames[-1])
-        curve = fit(key_frames, samples[span], wanted[span], values=values)
-        handle_slopes = curve.slopes.copy()
-        if cyclic:
-            handle_slopes[0] = handle_slopes[-1] = (handle_slopes[0] + handle_slopes[-1]) / 2
-        curve = type(curve)(curve.knots, curve.values, handle_slopes)
+        curve = fit(key_frames, samples[span], wanted[span], values=values, periodic=cyclic)
         _write_keys(fcurve, _set_inside(original, inside, values, curve.handles()))
         error = curve_error(fcurve, samples, wanted)
         if error <= tolerance:
@@ -150,19 +146,8 @@ def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> Chan
     _write_keys(fcurve, original)
     if fallback == "REFINE":
         knots = np.unique(np.concatenate([[first, last], key_frames]))
-        curve, _ = refine(knots, samples, wanted, tolerance * 0.9, candidates=frames)
-        if cyclic:
-            curve.values[-1] = curve.values[0]
-            curve.slopes[-1] = curve.slopes[0]
-        rewrite_range(
-            fcurve,
-            curve.knots,
-            curve.values,
-            first,
-            last,
-            handles=curve.handles(),
-            handle_type="ALIGNED",
-        )
+        curve = refine_spans(knots, samples, wanted, tolerance * 0.9, candidates=frames)
+        write_curve(fcurve, curve, first, last)
         error = curve_error(fcurve, samples, wanted)
         if error <= tolerance:
             return ChannelFit(path, index, before, len(fcurve.keyframe_points), error, "refine")

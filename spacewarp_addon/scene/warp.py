@@ -177,25 +177,20 @@ def _shifted(original: Channels, wanted: Channels, base: Channels) -> Channels:
     scale and Euler angles move by the change from ``base`` to ``wanted``: the
     float32 round-off of the capture cancels out (an undeformed lattice changes no
     value at all) and every frame keeps the original's own turns of 360 degrees.
-    Quaternions and axis-angles take the wanted rotation on the original's side
-    (hemisphere, axis direction) and with its length, since Blender normalizes
-    them and the original may be unnormalized between keys.
+    Quaternions and axis-angles are the wanted rotation, continuous from frame to
+    frame from the original's first frame (its hemisphere, its axis side), with
+    the original's length (Blender normalizes them, and an interpolated original
+    is slightly shorter between keys).
     """
     rotation = original.rotation + (wanted.rotation - base.rotation)
     mode = original.rotation_mode
     if mode == "QUATERNION":
-        side = np.sign(np.einsum("fi,fi->f", original.rotation, wanted.rotation))
-        side[side == 0] = 1.0
         length = np.linalg.norm(original.rotation, axis=1)
-        rotation = wanted.rotation * (side * length)[:, None]
+        rotation = wanted.rotation * length[:, None]
     elif mode == "AXIS_ANGLE":
-        side = np.sign(np.einsum("fi,fi->f", original.rotation[:, 1:], wanted.rotation[:, 1:]))
-        side[side == 0] = 1.0
-        angle = side * wanted.rotation[:, 0]
-        turns = np.round((original.rotation[:, 0] - angle) / (2 * np.pi))
         length = np.linalg.norm(original.rotation[:, 1:], axis=1)
         rotation = np.column_stack(
-            [angle + 2 * np.pi * turns, wanted.rotation[:, 1:] * (side * length)[:, None]]
+            [wanted.rotation[:, 0], wanted.rotation[:, 1:] * length[:, None]]
         )
     return Channels(
         original.location + (wanted.location - base.location),

@@ -409,6 +409,109 @@ class SPACEWARP_OT_revert(bpy.types.Operator):
         return {"FINISHED"}
 
 
+def _value_tolerance(fcurve, tolerance: float, rotation_tolerance: float) -> float:
+    """A curve's value tolerance: scene units, or radians from degrees for rotations
+    (quaternion and axis components change about half as much as the angle)."""
+    path = fcurve.data_path
+    angle = np.radians(rotation_tolerance)
+    if path.endswith("rotation_euler"):
+        return angle
+    if path.endswith("rotation_quaternion"):
+        return angle / 4.0
+    if path.endswith("rotation_axis_angle"):
+        return angle / 2.0 if fcurve.array_index == 0 else angle / 4.0
+    return tolerance
+
+
+class SPACEWARP_OT_simplify(bpy.types.Operator):
+    """Reduce keys to the fewest Bezier keys whose curve stays within the given
+    error at every frame and quarter frame"""
+
+    bl_idname = "spacewarp.simplify"
+    bl_label = "Simplify Curves"
+    bl_options = {"REGISTER", "UNDO"}
+
+    scope: EnumProperty(
+        name="Curves",
+        items=(
+            (
+                "AUTO",
+                "Automatic",
+                "Selected Graph Editor curves, else the active Spacewarp "
+                "lattice's baked channels, else the active object's curves",
+            ),
+            ("SELECTED", "Selected", "The F-curves selected in the Graph Editor"),
+            ("LATTICE", "Baked Channels", "The channels the active Spacewarp lattice baked"),
+            ("OBJECT", "Active Object", "Every F-curve of the active object's action"),
+        ),
+        default="AUTO",
+    )
+    lattice: StringProperty(name="Lattice", description="Spacewarp lattice for Baked Channels")
+    tolerance: FloatProperty(
+        name="Max Error",
+        description="Largest value change allowed (scene units for locations)",
+        default=0.001,
+        min=1e-7,
+        unit="LENGTH",
+    )
+    rotation_tolerance: FloatProperty(
+        name="Max Rotation Error",
+        description="In degrees, for rotation curves",
+        default=0.1,
+        min=1e-5,
+    )
+
+    def _fcurves(self, context):
+        scope = self.scope
+        selected = getattr(context, "selected_editable_fcurves", None)
+        if scope == "SELECTED" or (scope == "AUTO" and selected):
+            return list(selected or []), None
+        warp = spacewarp_lattice(context, self.lattice)
+        if scope == "LATTICE" or (scope == "AUTO" and warp is not None):
+            if warp is None:
+                return None, "No Spacewarp lattice to take the baked channels from"
+            from ..scene.bake import transform_fcurves
+
+            refs = [ControlRef(c.target.name, c.bone) for c in warp.spacewarp.controls if c.target]
+            curves = [fc for ref in refs for fc in transform_fcurves(ref)]
+            return curves, (warp.spacewarp.frame_start, warp.spacewarp.frame_end)
+        ob = context.active_object
+        adt = ob.animation_data if ob is not None else None
+        if adt is None or adt.action is None:
+            return None, "The active object has no animation to simplify"
+        from ..scene.actions import channelbag
+
+        bag = channelbag(ob, create=False)
+        return (list(bag.fcurves) if bag else []), None
+
+    def execute(self, context):
+        from ..scene.simplify import simplify_fcurve
+
+        curves, extra = self._fcurves(context)
+        if curves is None:
+            self.report({"ERROR"}, extra)
+            return {"CANCELLED"}
+        first, last = extra if isinstance(extra, tuple) else (None, None)
+        editable = [fc for fc in curves if fc.id_data.library is None and not fc.lock]
+        if not editable:
+            self.report({"ERROR"}, "No editable F-curves to simplify")
+            return {"CANCELLED"}
+        before = after = 0
+        worst = 0.0
+        for fcurve in editable:
+            tolerance = _value_tolerance(fcurve, self.tolerance, self.rotation_tolerance)
+            result = simplify_fcurve(fcurve, tolerance, first, last)
+            before += result.keys_before
+            after += result.keys_after
+            worst = max(worst, result.max_error / tolerance if tolerance else 0.0)
+        self.report(
+            {"INFO"},
+            f"Simplified {len(editable)} curves: {before} keys to {after} "
+            f"({1 - after / max(before, 1):.0%} fewer)",
+        )
+        return {"FINISHED"}
+
+
 class SPACEWARP_OT_check_lattice(bpy.types.Operator):
     """Measure how much the lattice stretches, shrinks or folds space in each cell.
 
@@ -492,6 +595,7 @@ _CLASSES = (
     SPACEWARP_OT_build_lattice,
     SPACEWARP_OT_bake,
     SPACEWARP_OT_revert,
+    SPACEWARP_OT_simplify,
     SPACEWARP_OT_check_lattice,
 )
 

@@ -32,6 +32,8 @@ class VIEW3D_PT_spacewarp(bpy.types.Panel):
             if settings.interpolation == "LINEAR":
                 column.label(text="Linear: orientations pop at cell faces", icon="INFO")
             column.operator("spacewarp.bake", icon="REC")
+            column.operator("spacewarp.revert", icon="LOOP_BACK")
+            column.operator("spacewarp.simplify", icon="IPO_BEZIER")
             column.operator("spacewarp.check_lattice", icon="VIEWZOOM")
             for line in settings.report.splitlines()[:12]:
                 column.label(text=line)

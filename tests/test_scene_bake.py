@@ -1,0 +1,302 @@
+"""The bake that keeps the animator's keys, its fallbacks, revert, safety, and simplify."""
+
+import numpy as np
+import pytest
+from conftest import ROOT
+from scenes import (
+    RIGIFY_CONTROLS,
+    bend_lattice,
+    control_fcurves,
+    fcurve_snapshot,
+    keyed_empty,
+    make_rigify_cycle,
+    world_errors,
+)
+
+from spacewarp_addon.scene.actions import channelbag, key_values
+from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
+
+CYCLE_CONTROLS = RIGIFY_CONTROLS
+#: World distance allowed by the default 1 mm per-channel location tolerance.
+LOCATION_BOUND = 1e-3 * np.sqrt(3) * 1.01
+
+
+@pytest.fixture(scope="session")
+def rigify_cycle_file(addon, tmp_path_factory):
+    import bpy
+
+    path = str(tmp_path_factory.mktemp("cycle") / "cycle.blend")
+    make_rigify_cycle(bpy, path)
+    return path
+
+
+@pytest.fixture
+def rigify_cycle(rigify_cycle_file):
+    import bpy
+
+    bpy.ops.wm.open_mainfile(filepath=rigify_cycle_file)
+    return bpy.data.objects["rig"]
+
+
+def _build(bpy, controls, **options):
+    assert bpy.ops.spacewarp.build_lattice(controls=";".join(controls), **options) == {"FINISHED"}
+    return [ob for ob in bpy.data.objects if ob.type == "LATTICE" and ob.spacewarp.is_warp][-1]
+
+
+def _keys(curves):
+    return {key: key_values(fc) for key, fc in curves.items()}
+
+
+def test_keep_keys_on_a_hand_keyed_cycle(rigify_cycle):
+    import bpy
+
+    rig = rigify_cycle
+    curves = control_fcurves(rig, CYCLE_CONTROLS)
+    before = _keys(curves)
+    lattice = _build(bpy, [f"rig:{n}" for n in CYCLE_CONTROLS])
+    bend_lattice(lattice, np.random.default_rng(20), amount=0.15)
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}  # KEEP_KEYS, REFINE
+    after = _keys(control_fcurves(rig, CYCLE_CONTROLS))
+    changed = 0
+    for key, keys in before.items():
+        np.testing.assert_array_equal(after[key][:, 0], keys[:, 0])  # same frames, no new key
+        changed += not np.allclose(after[key][:, 1], keys[:, 1], atol=1e-6)
+        # A cycle stays a cycle.
+        assert after[key][0, 1] == pytest.approx(after[key][-1, 1], abs=1e-6)
+        assert curves[key].modifiers[0].type == "CYCLES"
+    assert changed > 0
+    position, rotation = world_errors(bpy, lattice)
+    # The location tolerance holds per channel: a world distance of up to sqrt(3) of it.
+    assert position.max() <= LOCATION_BOUND
+    assert rotation.max() <= 0.1 * 1.05
+    report = lattice.spacewarp.report
+    assert "fell back" not in report
+
+
+def test_sharp_deformation_falls_back_and_both_fallbacks_meet_the_tolerance(rigify_cycle):
+    import bpy
+
+    rig = rigify_cycle
+    source_frames = {k: v[:, 0] for k, v in _keys(control_fcurves(rig, CYCLE_CONTROLS)).items()}
+    lattice = _build(
+        bpy, [f"rig:{n}" for n in CYCLE_CONTROLS], resolution=(10, 10, 10), interpolation="BSPLINE"
+    )
+    rest = kernel_lattice(lattice)
+    offsets = np.zeros(rest.points.shape)
+    offsets[4:6, :2, :2] = [0.8, -0.8, 0.8] * rest.box_size / 9  # a sharp bump under the feet
+    write_points(lattice, rest.with_displacements(offsets))
+    total = {}
+    for fallback in ("REFINE", "CHANNEL"):
+        assert bpy.ops.spacewarp.bake(lattice=lattice.name, fallback=fallback) == {"FINISHED"}
+        report = lattice.spacewarp.report
+        method = fallback.lower()
+        assert "rig:foot_ik.L: keys" in report and f"location[0]: {method}" in report
+        position, rotation = world_errors(bpy, lattice)
+        assert position.max() <= LOCATION_BOUND, fallback
+        assert rotation.max() <= 0.1 * 1.05, fallback
+        curves = control_fcurves(rig, CYCLE_CONTROLS)
+        total[fallback] = sum(len(fc.keyframe_points) for fc in curves.values())
+        if fallback == "REFINE":
+            # Every one of the animator's keys is still there, where it was.
+            for key, frames in source_frames.items():
+                assert np.isin(frames, key_values(curves[key])[:, 0]).all(), key
+    # Both keep the channels light (measured: REFINE needs a few keys more than a
+    # free simplify, since it must keep the animator's keys).
+    assert total["REFINE"] <= 1.15 * total["CHANNEL"]
+    assert total["CHANNEL"] < 0.5 * 49 * len(source_frames)
+
+
+def test_undeformed_lattice_changes_no_value_handle_or_count(rigify_cycle):
+    import bpy
+
+    rig = rigify_cycle
+    from spacewarp_addon.scene.actions import _read_keys
+
+    bag = channelbag(rig, create=False)
+    before = {(fc.data_path, fc.array_index): _read_keys(fc) for fc in bag.fcurves}
+    lattice = _build(bpy, [f"rig:{n}" for n in CYCLE_CONTROLS])
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    after = {(fc.data_path, fc.array_index): _read_keys(fc) for fc in bag.fcurves}
+    assert after.keys() == before.keys()
+    for key, keys in before.items():
+        for name, values in keys.items():
+            np.testing.assert_array_equal(after[key][name], values, err_msg=f"{key} {name}")
+
+
+def _twist(lattice_ob, turns_degrees):
+    """Turn each slice of the lattice along its first axis about that axis,
+    progressively from 0 to ``turns_degrees``: a control travelling along it
+    turns by that much over the range."""
+    rest = kernel_lattice(lattice_ob)
+    points = rest.rest_points.copy()
+    center = rest.box_center
+    axis = rest.matrix_world[:3, 0] / np.linalg.norm(rest.matrix_world[:3, 0])
+    count = rest.resolution[0]
+    for i in range(count):
+        angle = np.radians(turns_degrees) * i / (count - 1)
+        c, s = np.cos(angle), np.sin(angle)
+        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        rotation = np.eye(3) + s * k + (1 - c) * k @ k
+        points[i] = (points[i] - center) @ rotation.T + center
+    write_points(lattice_ob, rest.with_points(points))
+
+
+@pytest.mark.parametrize("mode", ["KEEP_KEYS", "ALL_FRAMES"])
+def test_no_flips_through_a_turn_of_more_than_180_degrees(empty_scene, mode):
+    import bpy
+
+    scene = bpy.context.scene
+    scene.frame_end = 60
+    names = []
+    for order in ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX", "QUATERNION"):
+        rotation = (1.0, 0.0, 0.0, 0.0) if order == "QUATERNION" else (0.1, 0.2, 0.3)
+        keys = [(f, (f / 10.0, 0.0, 0.0), rotation) for f in (1, 20, 40, 60)]
+        keyed_empty(bpy, f"Prop{order}", keys, order)
+        names.append(f"Prop{order}")
+    lattice = _build(bpy, names, resolution=(8, 3, 3), padding=0.3)
+    _twist(lattice, 270.0)
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode=mode) == {"FINISHED"}
+    _, rotation = world_errors(bpy, lattice)
+    assert rotation.max() <= 0.1 * 1.05
+    for name in names:
+        ob = bpy.data.objects[name]
+        bag = channelbag(ob, create=False)
+        path = "rotation_quaternion" if ob.rotation_mode == "QUATERNION" else "rotation_euler"
+        values = np.array(
+            [
+                [bag.fcurves.find(path, index=i).evaluate(f) for f in range(1, 61)]
+                for i in range(4 if path == "rotation_quaternion" else 3)
+            ]
+        )
+        # No flip: the channel values move a little from frame to frame.
+        assert np.abs(np.diff(values, axis=1)).max() < (0.3 if path.endswith("quaternion") else 0.5)
+
+
+def test_revert_after_one_and_several_bakes_gives_back_the_keys(rigify_cycle):
+    import bpy
+
+    from spacewarp_addon.scene.actions import _read_keys
+
+    rig = rigify_cycle
+    bag = channelbag(rig, create=False)
+    before = {(fc.data_path, fc.array_index): _read_keys(fc) for fc in bag.fcurves}
+    lattice = _build(bpy, [f"rig:{n}" for n in CYCLE_CONTROLS])
+    for bakes in (1, 3):
+        for seed in range(bakes):
+            bend_lattice(lattice, np.random.default_rng(30 + seed), amount=0.3)
+            mode = "ALL_FRAMES" if seed % 2 else "KEEP_KEYS"
+            assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode=mode) == {"FINISHED"}
+        assert bpy.ops.spacewarp.revert(lattice=lattice.name) == {"FINISHED"}
+        after = {(fc.data_path, fc.array_index): _read_keys(fc) for fc in bag.fcurves}
+        assert after.keys() == before.keys()
+        for key, keys in before.items():
+            for name, values in keys.items():
+                np.testing.assert_array_equal(after[key][name], values, err_msg=f"{key} {name}")
+    source = lattice.spacewarp.sources[0].source
+    assert source.use_fake_user and source.name.endswith(".spacewarp_source")
+
+
+def test_an_error_in_the_middle_of_a_bake_leaves_every_action_as_it_was(
+    rigify_cycle, monkeypatch, addon
+):
+    import bpy
+
+    rig = rigify_cycle
+    before = fcurve_snapshot(rig)
+    actions = sorted(a.name for a in bpy.data.actions)
+    lattice = _build(bpy, [f"rig:{n}" for n in CYCLE_CONTROLS])
+    bend_lattice(lattice, np.random.default_rng(40), amount=0.3)
+    import sys
+
+    bake_module = sys.modules[addon.__name__ + ".scene.bake"]
+    original = bake_module.write_solutions
+    calls = []
+
+    def failing(solutions, frames, settings):
+        calls.append(1)
+        if len(calls) == 3:
+            raise RuntimeError("injected failure")
+        return original(solutions, frames, settings)
+
+    monkeypatch.setattr(bake_module, "write_solutions", failing)
+    with pytest.raises(RuntimeError, match="injected failure"):
+        bpy.ops.spacewarp.bake(lattice=lattice.name)
+    assert len(calls) == 3
+    after = fcurve_snapshot(rig)
+    assert after.keys() == before.keys()
+    for key, keys in before.items():
+        np.testing.assert_array_equal(after[key], keys)
+    assert sorted(a.name for a in bpy.data.actions) == actions
+    assert len(lattice.spacewarp.sources) == 0
+
+
+def _slopes(curve, frames, h=1e-5):
+    """Derivative by differences, one-sided at the ends (the spline is flat beyond them)."""
+    low = np.maximum(frames - h, frames[0])
+    high = np.minimum(frames + h, frames[-1])
+    return (curve(high) - curve(low)) / (high - low)
+
+
+def test_simplify_finds_a_known_answer(empty_scene):
+    import bpy
+
+    from spacewarp_addon.kernel.curves import evaluate
+
+    ob = bpy.data.objects.new("Dense", None)
+    bpy.context.scene.collection.objects.link(ob)
+    knots = np.array([1.0, 15.0, 40.0, 52.0, 80.0])
+    values = np.array([0.0, 1.5, -0.5, 0.7, 0.2])
+    slopes = np.array([0.1, 0.0, -0.05, 0.08, 0.0])
+    frames = np.arange(1, 81)
+    ob.animation_data_create()
+    from spacewarp_addon.scene.actions import channelbag as bag_of
+
+    bag = bag_of(ob, create=True)
+    fcurve = bag.fcurves.ensure("location", index=0)
+    # A key on every frame, its handles on the known spline: the dense curve is it.
+    from spacewarp_addon.kernel.curves import HermiteCurve, fit
+
+    dense = fit(
+        knots, np.arange(1, 80.25, 0.25), evaluate(knots, values, slopes, np.arange(1, 80.25, 0.25))
+    )
+    exact = HermiteCurve(frames.astype(float), dense(frames), _slopes(dense, frames))
+    from spacewarp_addon.scene.simplify import write_curve
+
+    write_curve(fcurve, exact, 1, 80)
+    bpy.context.view_layer.objects.active = ob
+    assert bpy.ops.spacewarp.simplify(scope="OBJECT", tolerance=1e-3) == {"FINISHED"}
+    assert len(fcurve.keyframe_points) <= len(knots)
+    got = np.array([fcurve.evaluate(f) for f in np.arange(1, 80.25, 0.25)])
+    want = evaluate(knots, values, slopes, np.arange(1, 80.25, 0.25))
+    assert np.abs(got - want).max() <= 1e-3
+
+
+def test_simplify_meets_its_bound_on_a_mocap_clip(empty_scene):
+    import bpy
+
+    from spacewarp_addon.scene.simplify import sample_frames
+
+    bpy.ops.import_anim.bvh(filepath=str(ROOT / "tests" / "data" / "cmu_12_03_walk.bvh"))
+    rig = bpy.context.active_object
+    bag = channelbag(rig, create=False)
+    curves = [fc for fc in bag.fcurves if "Hips" in fc.data_path or "LeftFoot" in fc.data_path]
+    for fc in list(bag.fcurves):
+        if fc not in curves:
+            bag.fcurves.remove(fc)
+    references = []
+    for fc in curves:
+        keys = key_values(fc)
+        frames = sample_frames(keys[0, 0], keys[-1, 0])
+        references.append((frames, np.array([fc.evaluate(f) for f in frames])))
+    before = sum(len(fc.keyframe_points) for fc in curves)
+    assert bpy.ops.spacewarp.simplify(scope="OBJECT", tolerance=0.01, rotation_tolerance=0.5) == {
+        "FINISHED"
+    }
+    after = sum(len(fc.keyframe_points) for fc in curves)
+    assert after < 0.3 * before
+    for fc, (frames, reference) in zip(curves, references, strict=True):
+        bound = (
+            0.01 if fc.data_path == "location" or "location" in fc.data_path else np.radians(0.5)
+        )
+        error = np.abs(np.array([fc.evaluate(f) for f in frames]) - reference).max()
+        assert error <= bound * (1 + 1e-3) + 1e-6, fc.data_path
