@@ -300,3 +300,33 @@ def test_simplify_meets_its_bound_on_a_mocap_clip(empty_scene):
         )
         error = np.abs(np.array([fc.evaluate(f) for f in frames]) - reference).max()
         assert error <= bound * (1 + 1e-3) + 1e-6, fc.data_path
+
+
+def test_cancelling_a_bake_midway_restores_every_action(rigify_cycle, addon):
+    """What Esc does in the modal bake: stop the steps, restore the sources and
+    drop the copies this bake made."""
+    import sys
+
+    import bpy
+
+    rig = rigify_cycle
+    before = fcurve_snapshot(rig)
+    lattice = _build(bpy, [f"rig:{n}" for n in CYCLE_CONTROLS])
+    bend_lattice(lattice, np.random.default_rng(50), amount=0.3)
+    ops = sys.modules[addon.__name__ + ".ui.operators"]
+    bake = sys.modules[addon.__name__ + ".scene.bake"]
+    sources = sys.modules[addon.__name__ + ".scene.sources"]
+    warp = ops.warp_of(bpy.context, lattice)
+    created = sources.ensure_sources(lattice.spacewarp, [rig])
+    steps = bake.bake_steps(bpy.context, warp, bake.BakeSettings())
+    next(steps)
+    next(steps)
+    midway = fcurve_snapshot(rig)
+    assert any(not np.array_equal(midway[k], before[k]) for k in before)  # half baked
+    steps.close()
+    sources.restore_sources(lattice.spacewarp)
+    sources.forget_sources(lattice.spacewarp, created)
+    after = fcurve_snapshot(rig)
+    for key, keys in before.items():
+        np.testing.assert_array_equal(after[key], keys)
+    assert not any(a.name.endswith(".spacewarp_source") for a in bpy.data.actions)

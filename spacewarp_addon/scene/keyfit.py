@@ -83,20 +83,15 @@ def _set_inside(keys, inside, values, handles=None):
 
 
 def write_every_frame(fcurve, frames, targets, path, index, simplify_tolerance=None):
-    """Key every frame; with ``simplify_tolerance``, simplify the result after."""
+    """Key every frame (the curve then passes through every target); with
+    ``simplify_tolerance``, simplify the result after and measure its error."""
     before = len(fcurve.keyframe_points)
     rewrite_range(fcurve, frames, targets, frames[0], frames[-1])
-    samples, wanted = half_frame_samples(frames, targets)
+    error = 0.0
     if simplify_tolerance is not None:
         simplify_fcurve(fcurve, simplify_tolerance, frames[0], frames[-1])
-    return ChannelFit(
-        path,
-        index,
-        before,
-        len(fcurve.keyframe_points),
-        curve_error(fcurve, samples, wanted),
-        "all frames",
-    )
+        error = curve_error(fcurve, *half_frame_samples(frames, targets))
+    return ChannelFit(path, index, before, len(fcurve.keyframe_points), error, "all frames")
 
 
 def new_channel(fcurve, frames, targets, tolerance, path, index) -> ChannelFit:
