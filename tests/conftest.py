@@ -52,3 +52,45 @@ def empty_scene(addon):
 
     bpy.ops.wm.read_homefile(use_empty=True)
     return bpy.context.scene
+
+
+def _saved_scene(tmp_path_factory, make, name):
+    """Build a scene once per test session and save it; tests reopen the file."""
+    import bpy
+
+    path = str(tmp_path_factory.mktemp(name) / f"{name}.blend")
+    make(bpy, path)
+    return path
+
+
+def _reopen(path):
+    import bpy
+
+    bpy.ops.wm.open_mainfile(filepath=path)
+    return bpy.data.objects["rig"]
+
+
+@pytest.fixture(scope="session")
+def rigify_walk_file(addon, tmp_path_factory):
+    from scenes import make_rigify_walk
+
+    return _saved_scene(tmp_path_factory, make_rigify_walk, "walk")
+
+
+@pytest.fixture
+def rigify_walk(rigify_walk_file):
+    """Rigify's basic human with a keyed walk (see scenes.make_rigify_walk)."""
+    return _reopen(rigify_walk_file)
+
+
+@pytest.fixture(scope="session")
+def rigify_cycle_file(addon, tmp_path_factory):
+    from scenes import make_rigify_cycle
+
+    return _saved_scene(tmp_path_factory, make_rigify_cycle, "cycle")
+
+
+@pytest.fixture
+def rigify_cycle(rigify_cycle_file):
+    """Rigify's basic human with a hand-keyed walk cycle (see scenes.make_rigify_cycle)."""
+    return _reopen(rigify_cycle_file)

@@ -9,7 +9,6 @@ from scenes import (
     control_fcurves,
     fcurve_snapshot,
     keyed_empty,
-    make_rigify_cycle,
     world_errors,
 )
 
@@ -19,23 +18,6 @@ from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
 CYCLE_CONTROLS = RIGIFY_CONTROLS
 #: World distance allowed by the default 1 mm per-channel location tolerance.
 LOCATION_BOUND = 1e-3 * np.sqrt(3) * 1.01
-
-
-@pytest.fixture(scope="session")
-def rigify_cycle_file(addon, tmp_path_factory):
-    import bpy
-
-    path = str(tmp_path_factory.mktemp("cycle") / "cycle.blend")
-    make_rigify_cycle(bpy, path)
-    return path
-
-
-@pytest.fixture
-def rigify_cycle(rigify_cycle_file):
-    import bpy
-
-    bpy.ops.wm.open_mainfile(filepath=rigify_cycle_file)
-    return bpy.data.objects["rig"]
 
 
 def _build(bpy, controls, **options):

@@ -11,28 +11,10 @@ from scenes import (
     chain_armature,
     fcurve_snapshot,
     keyed_empty,
-    make_rigify_walk,
     source_samples,
 )
 
 from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
-
-
-@pytest.fixture(scope="session")
-def rigify_walk_file(addon, tmp_path_factory):
-    import bpy
-
-    path = str(tmp_path_factory.mktemp("rigify") / "walk.blend")
-    make_rigify_walk(bpy, path)
-    return path
-
-
-@pytest.fixture
-def rigify_walk(rigify_walk_file):
-    import bpy
-
-    bpy.ops.wm.open_mainfile(filepath=rigify_walk_file)
-    return bpy.data.objects["rig"]
 
 
 def _latest_lattice(bpy):
