@@ -8,10 +8,11 @@ when the add-on registers, which keeps ``kernel`` importable without Blender.
 
 
 def _ui_modules():
-    from .ui import operators, panels, properties
+    from .ui import operators, panels, preview, properties
 
-    # Preferences and property groups first: operators and panels read them.
-    return (properties, operators, panels)
+    # Preferences and property groups first: operators, panels and the preview
+    # handlers read them.
+    return (properties, operators, panels, preview)
 
 
 def register():

@@ -108,7 +108,7 @@ class SampleSet:
 
     @classmethod
     def from_idprop(cls, data) -> SampleSet:
-        frames = np.asarray(data["frames"], dtype=float)
+        frames = np.array(data["frames"], dtype=float)  # a copy: ID property memory goes away
         f = len(frames)
         controls = [ControlRef.parse(s) for s in str(data["controls"]).split("\n") if s]
         samples = cls(frames, controls)
@@ -118,16 +118,16 @@ class SampleSet:
             samples.armatures[name] = ArmatureSamples(
                 name,
                 bones,
-                np.asarray(arm["world"], float).reshape(f, 4, 4),
-                np.asarray(arm["pose"], float).reshape(f, b, 4, 4),
-                {k: np.asarray(arm[k], float).reshape(f, b, w) for k, w in CHANNELS.items()},
+                np.array(arm["world"], float).reshape(f, 4, 4),
+                np.array(arm["pose"], float).reshape(f, b, 4, 4),
+                {k: np.array(arm[k], float).reshape(f, b, w) for k, w in CHANNELS.items()},
             )
         for name, ob in data["objects"].items():
             samples.objects[name] = ObjectSamples(
                 name,
-                np.asarray(ob["world"], float).reshape(f, 4, 4),
-                np.asarray(ob["basis"], float).reshape(f, 4, 4),
-                {k: np.asarray(ob[k], float).reshape(f, w) for k, w in CHANNELS.items()},
+                np.array(ob["world"], float).reshape(f, 4, 4),
+                np.array(ob["basis"], float).reshape(f, 4, 4),
+                {k: np.array(ob[k], float).reshape(f, w) for k, w in CHANNELS.items()},
             )
         return samples
 
@@ -145,11 +145,14 @@ def bones_with_ancestors(armature_object, bone_names) -> list[str]:
 
 
 @contextlib.contextmanager
-def evaluating_only(scene, objects, view_layer=None):
+def evaluating_only(scene, objects):
     """Within the block, the depsgraph evaluates only ``objects`` and what they
     depend on: every other object is disabled in viewports, which Blender skips
     unless something visible depends on it (a skinned body, props). Restores
-    every visibility flag and the current frame on exit."""
+    every visibility flag and the current frame on exit. No live preview reacts
+    to the frames set within."""
+    from .preview import suspended  # preview builds on capture: import when used
+
     keep = {ob.name for ob in objects}
     changed = []
     for ob in scene.objects:
@@ -158,12 +161,13 @@ def evaluating_only(scene, objects, view_layer=None):
             changed.append((ob, ob.hide_viewport))
             ob.hide_viewport = want_hidden
     frame, subframe = scene.frame_current, scene.frame_subframe
-    try:
-        yield
-    finally:
-        for ob, hidden in changed:
-            ob.hide_viewport = hidden
-        scene.frame_set(frame, subframe=subframe)
+    with suspended():
+        try:
+            yield
+        finally:
+            for ob, hidden in changed:
+                ob.hide_viewport = hidden
+            scene.frame_set(frame, subframe=subframe)
 
 
 _BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]')

@@ -239,65 +239,103 @@ def _driven(ob) -> set:
     return set() if adt is None else {(d.data_path, d.array_index) for d in adt.drivers}
 
 
+def _sliced(channels: Channels, frames) -> Channels:
+    return Channels(
+        channels.location[frames],
+        channels.rotation[frames],
+        channels.scale[frames],
+        channels.rotation_mode,
+    )
+
+
+class Solver:
+    """Turns target world matrices of a sample set's controls into channels.
+
+    Everything that depends only on the captured motion (rest data, locks, the
+    baseline conversion of the captured poses) is prepared once, so solving for
+    new targets (a lattice edit, one frame of a live preview) costs only the
+    chain through the warped poses.
+    """
+
+    def __init__(self, samples: SampleSet):
+        self.samples = samples
+        self.column = {ref: c for c, ref in enumerate(samples.controls)}
+        self.armatures = {}
+        for name, arm in samples.armatures.items():
+            ob = bpy.data.objects[name]
+            rests = _bone_rests(ob, arm.bones)
+            driven = _driven(ob)
+            meta = {}
+            for ref in samples.controls:
+                if ref.object_name != name:
+                    continue
+                b = arm.bones.index(ref.bone_name)
+                pb = ob.pose.bones[ref.bone_name]
+                original = _captured_channels(
+                    {k: v[:, b] for k, v in arm.channels.items()}, pb.rotation_mode
+                )
+                prefix = f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].'
+                connected = pb.bone.use_connect and pb.bone.parent is not None
+                writable = _locks(pb, pb.rotation_mode, connected, driven, prefix)
+                driven_any = any(p.startswith(prefix) for p, _ in driven)
+                notes = _notes(writable, pb, connected, driven_any)
+                meta[b] = (ref, pb.rotation_mode, original, writable, notes)
+            # Baseline: the captured poses through the same conversion.
+            _, base_basis = solve_chain(rests, arm.pose, {b: arm.pose[:, b] for b in meta})
+            base = {
+                b: decompose_basis(base_basis[:, b], mode, original.rotation[0])
+                for b, (_, mode, original, _, _) in meta.items()
+            }
+            self.armatures[name] = (arm, rests, meta, base, affine_inverse(arm.world))
+
+    def solve(self, targets: np.ndarray, frames=None) -> list[ControlSolution]:
+        """Channels for targets (F', C, 4, 4) at ``frames`` (indices into the sample
+        frames, default all of them)."""
+        frames = slice(None) if frames is None else np.asarray(frames)
+        solutions: dict[ControlRef, ControlSolution] = {}
+        for arm, rests, meta, base, arm_inverse in self.armatures.values():
+            pose = arm.pose[frames]
+            world = arm.world[frames]
+            targets_by_bone = {
+                b: arm_inverse[frames] @ targets[:, self.column[m[0]]] for b, m in meta.items()
+            }
+            settled = {}
+
+            def settle(b, wanted_basis, meta=meta, base=base, out=settled):
+                _, mode, original, writable, _ = meta[b]
+                original = _sliced(original, frames)
+                wanted = decompose_basis(wanted_basis, mode, original.rotation[0])
+                out[b] = _settled(
+                    _shifted(original, wanted, _sliced(base[b], frames)), original, writable
+                )
+                return compose_basis(out[b])
+
+            new_pose, _ = solve_chain(rests, pose, targets_by_bone, settle)
+            for b, (ref, _, original, writable, notes) in meta.items():
+                solutions[ref] = ControlSolution(
+                    ref,
+                    settled[b],
+                    _sliced(original, frames),
+                    writable,
+                    targets[:, self.column[ref]],
+                    world @ new_pose[:, b],
+                    notes,
+                )
+        for ref in self.samples.controls:
+            if not ref.is_bone:
+                solutions[ref] = _solve_object(
+                    ref, self.samples, targets, self.column, solutions, frames
+                )
+        return [solutions[ref] for ref in self.samples.controls]
+
+
 def solve(samples: SampleSet, targets: np.ndarray) -> list[ControlSolution]:
     """Channels that bring every control to its target world matrix (F, C, 4, 4).
 
     The channels are the captured ones moved by the change the targets make:
     the conversion of the captured motion itself is the baseline.
     """
-    solutions: dict[ControlRef, ControlSolution] = {}
-    column = {ref: c for c, ref in enumerate(samples.controls)}
-
-    for name, arm in samples.armatures.items():
-        ob = bpy.data.objects[name]
-        rests = _bone_rests(ob, arm.bones)
-        driven = _driven(ob)
-        arm_inverse = affine_inverse(arm.world)
-        targets_by_bone = {}
-        meta = {}
-        for ref in samples.controls:
-            if ref.object_name != name:
-                continue
-            b = arm.bones.index(ref.bone_name)
-            pb = ob.pose.bones[ref.bone_name]
-            targets_by_bone[b] = arm_inverse @ targets[:, column[ref]]
-            original = _captured_channels(
-                {k: v[:, b] for k, v in arm.channels.items()}, pb.rotation_mode
-            )
-            prefix = f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].'
-            connected = pb.bone.use_connect and pb.bone.parent is not None
-            writable = _locks(pb, pb.rotation_mode, connected, driven, prefix)
-            driven_any = any(p.startswith(prefix) for p, _ in driven)
-            meta[b] = (ref, pb, original, writable, _notes(writable, pb, connected, driven_any))
-
-        # Baseline: the captured poses through the same conversion.
-        _, base_basis = solve_chain(rests, arm.pose, {b: arm.pose[:, b] for b in meta})
-        settled_channels = {}
-
-        def settle(b, wanted_basis, meta=meta, base_basis=base_basis, out=settled_channels):
-            _, pb, original, writable, _ = meta[b]
-            start = original.rotation[0]
-            wanted = decompose_basis(wanted_basis, pb.rotation_mode, start)
-            base = decompose_basis(base_basis[:, b], pb.rotation_mode, start)
-            out[b] = _settled(_shifted(original, wanted, base), original, writable)
-            return compose_basis(out[b])
-
-        new_pose, _ = solve_chain(rests, arm.pose, targets_by_bone, settle)
-        for b, (ref, _, original, writable, notes) in meta.items():
-            solutions[ref] = ControlSolution(
-                ref,
-                settled_channels[b],
-                original,
-                writable,
-                targets[:, column[ref]],
-                arm.world @ new_pose[:, b],
-                notes,
-            )
-
-    for ref in samples.controls:
-        if not ref.is_bone:
-            solutions[ref] = _solve_object(ref, samples, targets, column, solutions)
-    return [solutions[ref] for ref in samples.controls]
+    return Solver(samples).solve(targets)
 
 
 def _object_delta(ob):
@@ -323,15 +361,22 @@ def _strip_deltas(basis, d_rot, d_loc, d_scale):
     return plain
 
 
-def _solve_object(ref, samples, targets, column, solved) -> ControlSolution:
+def _solve_object(ref, samples, targets, column, solved, frames=slice(None)) -> ControlSolution:
     ob = bpy.data.objects[ref.object_name]
-    data = samples.objects[ref.object_name]
+    full = samples.objects[ref.object_name]
+    data = type(full)(
+        full.name,
+        full.world[frames],
+        full.basis[frames],
+        {k: v[frames] for k, v in full.channels.items()},
+    )
     # world = parent world @ matrix_parent_inverse @ basis: all but the basis.
     parent_space = data.world @ affine_inverse(data.basis)
     parent_ref = ControlRef(ob.parent.name) if ob.parent is not None else None
     if parent_ref in solved and ob.parent_type == "OBJECT":
         # The parent is warped too: the parent space moves with it.
-        moved = solved[parent_ref].achieved @ affine_inverse(samples.objects[ob.parent.name].world)
+        parent_world = samples.objects[ob.parent.name].world[frames]
+        moved = solved[parent_ref].achieved @ affine_inverse(parent_world)
         parent_space = moved @ parent_space
     target = targets[:, column[ref]]
     d_rot, d_loc, d_scale = _object_delta(ob)

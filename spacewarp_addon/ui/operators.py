@@ -15,6 +15,7 @@ from bpy.props import (
 import numpy as np
 
 from ..kernel import Lattice, cell_stretch
+from ..scene import preview
 from ..scene.bake import BakeSettings, bake_steps, bake_warp, check_writable
 from ..scene.capture import SampleSet, capture
 from ..scene.controls import ControlError, ControlRef, ordered, selected_controls
@@ -328,11 +329,12 @@ class SPACEWARP_OT_bake(bpy.types.Operator):
         wm = context.window_manager
         wm.progress_begin(0, len(warp.controls))
         try:
-            # Every bake starts again from the source, never from a warped result.
-            restore_sources(ob.spacewarp)
-            report = bake_warp(
-                context, warp, self._settings(context), lambda d, _t: wm.progress_update(d)
-            )
+            with preview.paused(context):
+                # Every bake starts again from the source, never from a warped result.
+                restore_sources(ob.spacewarp)
+                report = bake_warp(
+                    context, warp, self._settings(context), lambda d, _t: wm.progress_update(d)
+                )
         except Exception:
             # Transactional: an error leaves every action exactly as it was.
             self._undo(ob, created)

@@ -94,6 +94,19 @@ class SpacewarpSettings(bpy.types.PropertyGroup):
     resolution: IntVectorProperty(name="Resolution", size=3, default=(4, 4, 4), min=2, max=64)
     report: StringProperty(name="Last Report", description="What the last bake did")
     sources: CollectionProperty(type=SpacewarpSource)
+    preview: BoolProperty(
+        name="Live Preview",
+        description="Play and scrub the controls as warped while the lattice is edited "
+        "(their F-curves stay untouched until Bake)",
+        default=False,
+        update=lambda self, context: _toggle_preview(self, context),
+    )
+
+
+def _toggle_preview(settings, context):
+    from .preview import toggle
+
+    toggle(settings, context)
 
 
 class SpacewarpPreferences(bpy.types.AddonPreferences):

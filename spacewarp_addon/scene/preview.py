@@ -1,0 +1,195 @@
+"""Live preview: while it is on, the controls of a Spacewarp lattice play and
+scrub as warped, and follow every edit of the lattice, without touching their
+F-curves. The warped channels of the whole range are cached and recomputed when
+the lattice changes (the samples never move and the FFD is linear in its points,
+so an edit costs one small product per chunk plus the channel solve); each frame
+change then only sets the cached values.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import bpy
+
+import numpy as np
+
+from ..kernel import MatrixWarp
+from .actions import channelbag
+from .bake import changed_components
+from .capture import SampleSet
+from .lattice_object import SAMPLES_KEY, is_animated, kernel_lattice
+from .warp import Solver, lattices_at, warp_targets
+
+_suspended = 0
+
+
+@contextlib.contextmanager
+def suspended():
+    """No preview reacts within the block (frame loops of capture and bake)."""
+    global _suspended
+    _suspended += 1
+    try:
+        yield
+    finally:
+        _suspended -= 1
+
+
+def is_suspended() -> bool:
+    return _suspended > 0
+
+
+def _lattice_key(lattice) -> bytes:
+    return lattice.matrix_world.tobytes() + lattice.points.tobytes()
+
+
+class Preview:
+    """The live preview of one Spacewarp lattice object."""
+
+    def __init__(self, lattice_object):
+        self.name = lattice_object.name
+        settings = lattice_object.spacewarp
+        self.options = {
+            "interpolation": settings.interpolation,
+            "outside": settings.outside,
+            "falloff": settings.falloff,
+        }
+        from ..ui.properties import KEEP_AXIS
+
+        self.keep_axis = KEEP_AXIS[settings.orthogonalize]
+        self.samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
+        self.frames = self.samples.frames
+        self.world = self.samples.world_matrices()
+        self.solver = Solver(self.samples)
+        self._warp = None
+        self._key = None
+        self.solutions = None
+        self._static = self._static_values()
+
+    @property
+    def lattice_object(self):
+        return bpy.data.objects.get(self.name)
+
+    def _static_values(self) -> dict:
+        """Current values of every channel component without an F-curve, which a
+        preview may set and must give back."""
+        out = {}
+        for ref in self.samples.controls:
+            owner = ref.transform_owner()
+            ob = ref.object()
+            bag = channelbag(ob, create=False)
+            prefix = owner.path_from_id() + "." if ref.is_bone else ""
+            for name in (
+                "location",
+                "rotation_quaternion",
+                "rotation_euler",
+                "rotation_axis_angle",
+                "scale",
+            ):
+                for i, value in enumerate(getattr(owner, name)):
+                    if bag is None or bag.fcurves.find(prefix + name, index=i) is None:
+                        out[(ref, name, i)] = value
+        return out
+
+    def refresh(self, context) -> None:
+        """Recompute the warped channels if the lattice changed since last time.
+        An animated lattice is read at the current frame only."""
+        ob = self.lattice_object
+        if ob is None:
+            return
+        if is_animated(ob):
+            frame = context.scene.frame_current
+            index = self.frame_index(frame)
+            if index is None:
+                self.solutions = None
+                return
+            lattice = lattices_at(context, ob, [frame], **self.options)
+            targets, _, _ = warp_targets(lattice, self.world[index : index + 1], self.keep_axis)
+            self.solutions = (index, self.solver.solve(targets, [index]))
+            self._key = None
+            return
+        lattice = kernel_lattice(ob, context.evaluated_depsgraph_get(), **self.options)
+        key = _lattice_key(lattice)
+        if key == self._key and self.solutions is not None:
+            return
+        if self._warp is None:
+            self._warp = MatrixWarp(lattice, self.world.reshape(-1, 4, 4), self.keep_axis)
+        try:
+            warped = self._warp.warp(lattice).matrices
+        except ValueError:  # the rest lattice changed (resolution, object's rest box)
+            self._warp = MatrixWarp(lattice, self.world.reshape(-1, 4, 4), self.keep_axis)
+            warped = self._warp.warp(lattice).matrices
+        self.solutions = (None, self.solver.solve(warped.reshape(self.world.shape)))
+        self._key = key
+
+    def frame_index(self, frame: float) -> int | None:
+        """Index of ``frame`` in the captured frames; None outside the range."""
+        if frame < self.frames[0] - 1e-6 or frame > self.frames[-1] + 1e-6:
+            return None
+        return int(np.argmin(np.abs(self.frames - frame)))
+
+    def apply(self, context) -> None:
+        """Set the controls' channels to their warped values at the current frame."""
+        if self.solutions is None:
+            return
+        frame = context.scene.frame_current + context.scene.frame_subframe
+        index = self.frame_index(frame)
+        if index is None:
+            return
+        start, solutions = self.solutions
+        row = 0 if start is not None else index
+        if start is not None and start != index:
+            return
+        for solution in solutions:
+            owner = solution.ref.transform_owner()
+            for name, i, values in changed_components(solution):
+                getattr(owner, name)[i] = values[row]
+
+    def restore(self, context) -> None:
+        """Give every control its source state: static channels their values,
+        animated ones what their F-curves say at the current frame."""
+        for (ref, name, i), value in self._static.items():
+            with contextlib.suppress(ReferenceError, ValueError):
+                getattr(ref.transform_owner(), name)[i] = value
+        scene = context.scene
+        with suspended():
+            scene.frame_set(scene.frame_current, subframe=scene.frame_subframe)
+
+
+#: Running previews, by lattice object name.
+running: dict[str, Preview] = {}
+
+
+def start(context, lattice_object) -> Preview:
+    preview = running.get(lattice_object.name)
+    if preview is None:
+        preview = running[lattice_object.name] = Preview(lattice_object)
+    preview.refresh(context)
+    preview.apply(context)
+    return preview
+
+
+def stop(context, name: str) -> None:
+    preview = running.pop(name, None)
+    if preview is not None:
+        preview.restore(context)
+
+
+def stop_all(context) -> None:
+    for name in list(running):
+        stop(context, name)
+
+
+@contextlib.contextmanager
+def paused(context):
+    """Every preview off (source state) within the block, back on after it."""
+    names = list(running)
+    stop_all(context)
+    try:
+        with suspended():
+            yield
+    finally:
+        for name in names:
+            ob = bpy.data.objects.get(name)
+            if ob is not None and ob.spacewarp.preview:
+                start(context, ob)

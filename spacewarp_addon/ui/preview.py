@@ -1,0 +1,90 @@
+"""Handlers that keep the live preview in step with frame changes, lattice
+edits, saving and loading."""
+
+import bpy
+from bpy.app.handlers import persistent
+
+from ..scene import preview
+
+
+def _lattice_ids(name):
+    ob = bpy.data.objects.get(name)
+    return {ob.name, ob.data.name} if ob is not None and ob.data is not None else set()
+
+
+@persistent
+def _on_frame_change(scene, depsgraph=None):
+    if preview.is_suspended():
+        return
+    context = bpy.context
+    for p in list(preview.running.values()):
+        p.refresh(context)
+        p.apply(context)
+
+
+@persistent
+def _on_depsgraph_update(scene, depsgraph):
+    if preview.is_suspended() or not preview.running:
+        return
+    updated = {u.id.original.name for u in depsgraph.updates if u.id is not None}
+    context = bpy.context
+    for name, p in list(preview.running.items()):
+        if updated & _lattice_ids(name):
+            with preview.suspended():
+                p.refresh(context)
+                p.apply(context)
+
+
+@persistent
+def _on_save_pre(*_):
+    # Never save a half-warped scene: the file holds the source or baked state.
+    context = bpy.context
+    for p in preview.running.values():
+        p.restore(context)
+
+
+@persistent
+def _on_save_post(*_):
+    context = bpy.context
+    for p in preview.running.values():
+        p.apply(context)
+
+
+@persistent
+def _on_load_post(*_):
+    preview.running.clear()
+    context = bpy.context
+    for ob in bpy.data.objects:
+        if ob.type == "LATTICE" and ob.spacewarp.is_warp and ob.spacewarp.preview:
+            preview.start(context, ob)
+
+
+_HANDLERS = (
+    (bpy.app.handlers.frame_change_post, _on_frame_change),
+    (bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update),
+    (bpy.app.handlers.save_pre, _on_save_pre),
+    (bpy.app.handlers.save_post, _on_save_post),
+    (bpy.app.handlers.load_post, _on_load_post),
+)
+
+
+def toggle(settings, context):
+    """Update callback of ``SpacewarpSettings.preview``."""
+    ob = settings.id_data
+    if settings.preview:
+        preview.start(context, ob)
+    else:
+        preview.stop(context, ob.name)
+
+
+def register():
+    for handlers, function in _HANDLERS:
+        if function not in handlers:
+            handlers.append(function)
+
+
+def unregister():
+    preview.stop_all(bpy.context)
+    for handlers, function in _HANDLERS:
+        if function in handlers:
+            handlers.remove(function)

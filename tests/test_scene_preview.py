@@ -1,0 +1,140 @@
+"""Live preview in real Blender: it follows frames and lattice edits, never
+touches F-curves, and always leaves the source (or baked) state behind."""
+
+import numpy as np
+from scenes import bend_lattice, chain_armature, fcurve_snapshot, keyed_empty, source_samples
+
+from spacewarp_addon.kernel import warp_matrices
+from spacewarp_addon.scene.lattice_object import kernel_lattice
+
+
+def _scene(bpy):
+    rng = np.random.default_rng(60)
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 40
+    rig = chain_armature(bpy, "Rig", rng)
+    prop = keyed_empty(bpy, "Prop", [(1, (0, 0, 0), (0, 0, 0)), (40, (2, 1, 0.5), (0.3, 0.2, 1.0))])
+    prop.rotation_euler = (0.3, 0.2, 1.0)  # keyed channels; scale stays static
+    assert bpy.ops.spacewarp.build_lattice(controls="Rig:bone1;Rig:bone2;Prop") == {"FINISHED"}
+    lattice = next(ob for ob in bpy.data.objects if ob.type == "LATTICE")
+    return rig, prop, lattice
+
+
+def _world_now(bpy, refs):
+    bpy.context.view_layer.update()
+    out = []
+    for ref in refs:
+        ob = ref.object()
+        if ref.is_bone:
+            out.append(np.array(ob.matrix_world) @ np.array(ob.pose.bones[ref.bone_name].matrix))
+        else:
+            out.append(np.array(ob.matrix_world))
+    return np.array(out)
+
+
+def _at(bpy, frame, refs):
+    bpy.context.scene.frame_set(frame)
+    return _world_now(bpy, refs)
+
+
+def _expected(bpy, lattice, frame_index):
+    samples = source_samples(lattice)
+    kernel = kernel_lattice(lattice, bpy.context.evaluated_depsgraph_get(), interpolation="BEZIER")
+    return warp_matrices(kernel, samples.world_matrices()[frame_index]).matrices
+
+
+def _assert_close(actual, expected, diagonal):
+    np.testing.assert_allclose(actual[:, :3, 3], expected[:, :3, 3], atol=1e-4 * diagonal)
+    np.testing.assert_allclose(actual[:, :3, :3], expected[:, :3, :3], atol=1e-4)
+
+
+def test_preview_follows_frames_and_edits_and_turns_off_cleanly(empty_scene):
+    import bpy
+
+    rig, prop, lattice = _scene(bpy)
+    samples = source_samples(lattice)
+    refs, source = samples.controls, samples.world_matrices()
+    curves = {ob.name: fcurve_snapshot(ob) for ob in (rig, prop)}
+    diagonal = kernel_lattice(lattice).diagonal
+    bend_lattice(lattice, np.random.default_rng(61), amount=0.3)
+    lattice.spacewarp.preview = True
+    for frame in (1, 17, 40):
+        _assert_close(_at(bpy, frame, refs), _expected(bpy, lattice, frame - 1), diagonal)
+    # An edit of the points, then a move of the lattice object, at the current frame.
+    bend_lattice(lattice, np.random.default_rng(62), amount=0.3)
+    bpy.context.view_layer.update()
+    _assert_close(_world_now(bpy, refs), _expected(bpy, lattice, 39), diagonal)
+    lattice.location = np.array(lattice.location) + [0.2, 0.0, -0.1]
+    bpy.context.view_layer.update()
+    _assert_close(_at(bpy, 25, refs), _expected(bpy, lattice, 24), diagonal)
+    # The F-curves never changed.
+    for ob in (rig, prop):
+        assert fcurve_snapshot(ob).keys() == curves[ob.name].keys()
+        for key, keys in curves[ob.name].items():
+            np.testing.assert_array_equal(fcurve_snapshot(ob)[key], keys)
+    lattice.spacewarp.preview = False
+    for frame in (1, 25, 40):
+        np.testing.assert_allclose(_at(bpy, frame, refs), source[frame - 1], atol=1e-5)
+
+
+def test_undo_with_preview_on_returns_to_a_consistent_state(empty_scene):
+    import bpy
+
+    _, _, lattice = _scene(bpy)
+    samples = source_samples(lattice)
+    refs, source = samples.controls, samples.world_matrices()
+    diagonal = kernel_lattice(lattice).diagonal
+    lattice.spacewarp.preview = True
+    name = lattice.name
+    bpy.ops.ed.undo_push(message="preview on")
+    bend_lattice(lattice, np.random.default_rng(63), amount=0.3)
+    bpy.ops.ed.undo_push(message="bent")
+    bpy.ops.ed.undo()
+    lattice = bpy.data.objects[name]
+    # Undone to the unbent lattice: the preview shows the identity warp.
+    _assert_close(_at(bpy, 12, refs), source[11], diagonal)
+    bend_lattice(lattice, np.random.default_rng(64), amount=0.3)
+    bpy.context.view_layer.update()
+    _assert_close(_at(bpy, 30, refs), _expected(bpy, lattice, 29), diagonal)
+    lattice.spacewarp.preview = False
+    np.testing.assert_allclose(_at(bpy, 30, refs), source[29], atol=1e-5)
+
+
+def test_saving_with_preview_on_saves_the_source_and_reopening_resumes(empty_scene, tmp_path):
+    import bpy
+
+    from spacewarp_addon.scene.capture import capture
+
+    _, _, lattice = _scene(bpy)
+    samples = source_samples(lattice)
+    refs, source = samples.controls, samples.world_matrices()
+    diagonal = kernel_lattice(lattice).diagonal
+    bend_lattice(lattice, np.random.default_rng(65), amount=0.3)
+    lattice.spacewarp.preview = True
+    bpy.context.scene.frame_set(20)
+    path = str(tmp_path / "preview.blend")
+    name = lattice.name
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    # Still previewing after the save.
+    _assert_close(_world_now(bpy, refs), _expected(bpy, lattice, 19), diagonal)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    lattice = bpy.data.objects[name]
+    assert lattice.spacewarp.preview
+    _assert_close(_at(bpy, 20, refs), _expected(bpy, lattice, 19), diagonal)
+    # What was saved is the source: with the preview off, the source motion.
+    lattice.spacewarp.preview = False
+    np.testing.assert_allclose(
+        capture(bpy.context, refs, samples.frames).world_matrices(), source, atol=1e-5
+    )
+
+
+def test_bake_with_preview_on_bakes_the_warp_not_a_compound(empty_scene):
+    import bpy
+
+    from scenes import assert_bake_matches_warp
+
+    _, _, lattice = _scene(bpy)
+    bend_lattice(lattice, np.random.default_rng(66), amount=0.3)
+    lattice.spacewarp.preview = True
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
+    lattice.spacewarp.preview = False
+    assert_bake_matches_warp(bpy, lattice)
