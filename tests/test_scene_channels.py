@@ -174,7 +174,8 @@ def test_solve_chain_hits_targets_and_carries_children():
     target[:, :3, 3] += [0.5, -0.2, 0.1]
     new_pose, new_basis = solve_chain(rests, old, {1: target})
     np.testing.assert_allclose(new_pose[:, 1], target, atol=1e-12)
-    np.testing.assert_allclose(new_basis[:, 0], basis[:, 0], atol=1e-12)
+    np.testing.assert_array_equal(new_pose[:, 0], old[:, 0])  # the parent does not move
+    assert np.isnan(new_basis[:, 0]).all()  # ... so its basis is not even computed
     np.testing.assert_allclose(new_basis[:, 2], basis[:, 2], atol=1e-12)  # child keeps channels
     np.testing.assert_allclose(
         new_pose[:, 2, :3, 3] - old[:, 2, :3, 3], [[0.5, -0.2, 0.1]] * 5, atol=1e-12

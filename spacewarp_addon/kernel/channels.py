@@ -41,6 +41,8 @@ class BoneRest:
         matrix_local: (4, 4) rest matrix, armature space (``Bone.matrix_local``).
         parent: index of the parent in the same bone list, or -1 for none.
         inherit_rotation, inherit_scale, local_location: the bone's settings.
+        offset: (4, 4) rest matrix in the parent's rest space (set by
+            ``with_offsets``; computed on the fly when None).
     """
 
     matrix_local: np.ndarray
@@ -48,6 +50,19 @@ class BoneRest:
     inherit_rotation: bool = True
     inherit_scale: str = "FULL"
     local_location: bool = True
+    offset: np.ndarray | None = None
+
+
+def with_offsets(bones: list[BoneRest]) -> list[BoneRest]:
+    """The bones with their rest offsets from their parents precomputed."""
+    from dataclasses import replace
+
+    return [
+        replace(b, offset=affine_inverse(bones[b.parent].matrix_local) @ b.matrix_local)
+        if b.parent >= 0
+        else b
+        for b in bones
+    ]
 
 
 @dataclass(frozen=True)
@@ -87,7 +102,9 @@ def parent_transform(
             loc[:, :3, :3] = np.eye(3)
         return ParentTransform(rotscale, loc, post_scale)
 
-    offset = affine_inverse(parent_rest) @ bone.matrix_local
+    offset = bone.offset
+    if offset is None:
+        offset = affine_inverse(parent_rest) @ bone.matrix_local
     mode = bone.inherit_scale
     full = bone.inherit_rotation and mode == "FULL"
     if full:
@@ -152,13 +169,18 @@ def solve_chain(
     (F, 4, 4) pose. Bones without a target keep their own basis and follow their
     (possibly moved) parents. ``settle(index, basis)`` may turn the basis a
     targeted bone needs into the one it can have (locked channels); its children
-    then follow the settled pose. Returns new poses and bases, both (F, B, 4, 4).
+    then follow the settled pose. Returns new poses and bases, both (F, B, 4, 4);
+    the basis is NaN for bones that neither move nor hang below one that does.
     """
     frames = old_pose.shape[0]
     new_pose = old_pose.copy()
-    basis = np.empty_like(old_pose)
+    basis = np.full_like(old_pose, np.nan)
+    moved = np.zeros(len(bones), dtype=bool)
     for index, bone in enumerate(bones):
         p = bone.parent
+        moved[index] = index in targets or (p >= 0 and moved[p])
+        if not moved[index]:
+            continue  # nothing above it moves: it keeps its pose (basis not needed)
         if p >= 0:
             old_t = parent_transform(bone, bones[p].matrix_local, old_pose[:, p], frames)
             new_t = parent_transform(bone, bones[p].matrix_local, new_pose[:, p], frames)

@@ -43,6 +43,9 @@ def affine_inverse(matrices) -> np.ndarray:
     through the 3x3 adjugate: a vectorized closed form, much faster than LAPACK
     on stacks of small matrices."""
     m = np.asarray(matrices, dtype=float)
+    if m.size <= 16 * 32:
+        # A few matrices: LAPACK's per-matrix cost is below NumPy's per-call cost here.
+        return np.linalg.inv(m)
     a = m[..., :3, :3]
     cof = np.empty_like(a)
     for r in range(3):

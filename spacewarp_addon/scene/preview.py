@@ -91,26 +91,32 @@ class Preview:
                         out[(ref, name, i)] = value
         return out
 
-    def refresh(self, context) -> None:
-        """Recompute the warped channels if the lattice changed since last time.
-        An animated lattice is read at the current frame only."""
+    def refresh(self, context, whole_range: bool = True) -> None:
+        """Recompute the warped channels if the lattice changed since last time:
+        of the whole range (cached for scrubbing), or with ``whole_range`` False
+        of the current frame only (what an edit must show at once; the range
+        follows at the next frame change). An animated lattice is always read
+        at the current frame only."""
         ob = self.lattice_object
         if ob is None:
             return
-        if is_animated(ob):
-            frame = context.scene.frame_current
-            index = self.frame_index(frame)
+        frame = context.scene.frame_current
+        index = self.frame_index(frame)
+        if is_animated(ob) or not whole_range:
             if index is None:
-                self.solutions = None
                 return
-            lattice = lattices_at(context, ob, [frame], **self.options)
-            targets, _, _ = warp_targets(lattice, self.world[index : index + 1], self.keep_axis)
+            if is_animated(ob):
+                lattices = lattices_at(context, ob, [frame], **self.options)
+            else:
+                lattice = kernel_lattice(ob, context.evaluated_depsgraph_get(), **self.options)
+                lattices = [lattice]
+                self._key = None  # the whole range is stale now
+            targets, _, _ = warp_targets(lattices, self.world[index : index + 1], self.keep_axis)
             self.solutions = (index, self.solver.solve(targets, [index]))
-            self._key = None
             return
         lattice = kernel_lattice(ob, context.evaluated_depsgraph_get(), **self.options)
         key = _lattice_key(lattice)
-        if key == self._key and self.solutions is not None:
+        if key == self._key and self.solutions is not None and self.solutions[0] is None:
             return
         if self._warp is None:
             self._warp = MatrixWarp(lattice, self.world.reshape(-1, 4, 4), self.keep_axis)

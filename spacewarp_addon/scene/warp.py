@@ -22,6 +22,7 @@ from ..kernel.channels import (
     compose_basis,
     decompose_basis,
     solve_chain,
+    with_offsets,
 )
 from ..kernel.rotation import affine_inverse
 from .capture import SampleSet, evaluating_only
@@ -263,7 +264,7 @@ class Solver:
         self.armatures = {}
         for name, arm in samples.armatures.items():
             ob = bpy.data.objects[name]
-            rests = _bone_rests(ob, arm.bones)
+            rests = with_offsets(_bone_rests(ob, arm.bones))
             driven = _driven(ob)
             meta = {}
             for ref in samples.controls:

@@ -31,7 +31,8 @@ def _on_depsgraph_update(scene, depsgraph):
     for name, p in list(preview.running.items()):
         if updated & _lattice_ids(name):
             with preview.suspended():
-                p.refresh(context)
+                # The current frame at once; the whole range at the next frame change.
+                p.refresh(context, whole_range=False)
                 p.apply(context)
 
 

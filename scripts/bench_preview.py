@@ -1,0 +1,116 @@
+"""Timings of the live preview's own update path, measured headless, side by side
+with a plain ``frame_set`` of the same scene as reference.
+
+Scene: Rigify's basic human with every one of its control bones warped (the
+bones an animator can select: not ORG-, DEF-, MCH- or VIS_) over 250 frames.
+Measured, after a lattice edit: the update of the current frame (warp, channels,
+setting them, and the rig's evaluation that shows them), and of the whole range
+(what scrubbing then reads); and a ``frame_set`` of the scene with the preview
+off. Each figure is the median of ``--repeat`` edits.
+
+Usage: .venv/bin/python scripts/bench_preview.py [--frames 250] [--repeat 15]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="spacewarp-bench-"))
+
+import bpy
+
+import addon_utils
+import numpy as np
+from scenes import rigify_basic_human
+
+from spacewarp_addon.scene import preview
+from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
+
+SKIP = ("ORG-", "DEF-", "MCH-", "VIS_")
+
+
+def build(frames: int):
+    rig = rigify_basic_human(bpy, frames)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="POSE")
+    rng = np.random.default_rng(0)
+    for f in range(1, frames + 1, 25):
+        for name in ("torso", "foot_ik.L", "foot_ik.R", "hand_ik.L", "hand_ik.R"):
+            pb = rig.pose.bones[name]
+            pb.location = rng.normal(scale=0.1, size=3)
+            pb.keyframe_insert("location", frame=f)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    controls = [pb.name for pb in rig.pose.bones if not pb.name.startswith(SKIP)]
+    bpy.ops.spacewarp.build_lattice(controls=";".join(f"rig:{n}" for n in controls))
+    lattice = next(ob for ob in bpy.data.objects if ob.type == "LATTICE")
+    return rig, lattice, controls
+
+
+def median_time(run, repeat):
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        run()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=250)
+    parser.add_argument("--repeat", type=int, default=15)
+    args = parser.parse_args(argv)
+    addon_utils.enable("spacewarp_addon", default_set=True)
+    _, lattice, controls = build(args.frames)
+    context = bpy.context
+    scene = context.scene
+    scene.frame_set(args.frames // 2)
+    reference = median_time(lambda: scene.frame_set(args.frames // 2), args.repeat)
+    rest = kernel_lattice(lattice)
+    rng = np.random.default_rng(1)
+    cell = (rest.box_size / 3).min()
+
+    def edit():
+        write_points(
+            lattice, rest.with_displacements(rng.uniform(-0.2, 0.2, rest.points.shape) * cell)
+        )
+
+    p = preview.start(context, lattice)
+
+    def current_frame():
+        edit()
+        p.refresh(context, whole_range=False)
+        p.apply(context)
+        context.view_layer.update()
+
+    def whole_range():
+        edit()
+        p.refresh(context, whole_range=True)
+        p.apply(context)
+        context.view_layer.update()
+
+    current_frame()
+    whole_range()
+    current = median_time(current_frame, args.repeat)
+    full = median_time(whole_range, args.repeat)
+    preview.stop(context, lattice.name)
+    print(
+        f"Rigify basic human, {len(controls)} controls warped, {args.frames} frames "
+        f"({len(controls) * args.frames} samples)"
+    )
+    print(f"  plain frame_set of the scene (reference): {reference * 1e3:7.2f} ms")
+    print(f"  preview, lattice edit -> current frame:    {current * 1e3:7.2f} ms (goal 16 ms)")
+    print(f"  preview, lattice edit -> whole range:      {full * 1e3:7.2f} ms (goal 100 ms)")
+    print(f"  ratios to frame_set: {current / reference:.1f}x and {full / reference:.1f}x")
+
+
+if __name__ == "__main__":
+    main()
