@@ -8,11 +8,11 @@ when the add-on registers, which keeps ``kernel`` importable without Blender.
 
 
 def _ui_modules():
-    from .ui import operators, panels, preview, properties
+    from .ui import operators, overlay, panels, preview, properties
 
-    # Preferences and property groups first: operators, panels and the preview
-    # handlers read them.
-    return (properties, operators, panels, preview)
+    # Preferences and property groups first: operators, panels, the preview
+    # handlers and the overlay read them.
+    return (properties, operators, panels, preview, overlay)
 
 
 def register():

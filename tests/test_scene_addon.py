@@ -142,11 +142,18 @@ class _RecordingLayout:
     def column(self, **_):
         return self
 
+    def row(self, **_):
+        return self
+
     def label(self, text="", **_):
         self.calls.append(("label", text))
 
+    def prop(self, _data, name, **_):
+        self.calls.append(("prop", name))
+
     def operator(self, idname, **_):
         self.calls.append(("operator", idname))
+        return type("Properties", (), {})()
 
 
 class _Panel:

@@ -138,3 +138,45 @@ def test_bake_with_preview_on_bakes_the_warp_not_a_compound(empty_scene):
     assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
     lattice.spacewarp.preview = False
     assert_bake_matches_warp(bpy, lattice)
+
+
+def test_warning_geometry_and_warnings_of_a_stretched_warp(empty_scene):
+    import bpy
+
+    from spacewarp_addon.kernel import StretchThresholds
+    from spacewarp_addon.kernel.overlay import BEYOND, DEFAULT_COLORS
+    from spacewarp_addon.scene.lattice_object import write_points
+    from spacewarp_addon.scene.overlay_data import warning_geometry, warnings
+
+    _, _, lattice = _scene(bpy)
+    samples = source_samples(lattice)
+    rest = kernel_lattice(lattice)
+    thresholds = StretchThresholds()
+    assert warnings(bpy.context, lattice, thresholds) == {}
+    # Stretch the whole cage 2.5 times along its first axis.
+    center = rest.box_center
+    axis = rest.matrix_world[:3, 0] / np.linalg.norm(rest.matrix_world[:3, 0])
+    points = rest.rest_points + 1.5 * ((rest.rest_points - center) @ axis)[..., None] * axis
+    write_points(lattice, rest.with_points(points))
+    found = warnings(bpy.context, lattice, thresholds)
+    assert found["stretch"][0] == 1 and found["stretch"][-1] == 40
+    cells, paths = warning_geometry(bpy.context, lattice, thresholds)
+    assert (cells.line_colors == DEFAULT_COLORS[BEYOND]).all()
+    frames, controls = len(samples.frames), len(samples.controls)
+    assert paths.point_positions.shape == (frames * controls, 3)
+    assert paths.lines.shape == (2 * controls * (frames - 1), 2)
+    # Cached until the lattice changes.
+    assert warning_geometry(bpy.context, lattice, thresholds)[0] is cells
+
+
+def test_panel_offers_the_preview_and_the_warnings(empty_scene):
+    import bpy
+
+    from test_scene_addon import _Panel
+
+    _, _, lattice = _scene(bpy)
+    bpy.context.view_layer.objects.active = lattice
+    panel = _Panel()
+    bpy.types.VIEW3D_PT_spacewarp.draw(panel, bpy.context)
+    assert ("prop", "preview") in panel.calls
+    assert ("label", "No warnings: no cell stretches, shrinks or folds") in panel.calls

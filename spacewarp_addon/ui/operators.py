@@ -411,6 +411,19 @@ class SPACEWARP_OT_revert(bpy.types.Operator):
         return {"FINISHED"}
 
 
+class SPACEWARP_OT_jump_to_frame(bpy.types.Operator):
+    """Go to a frame where the warp warns"""
+
+    bl_idname = "spacewarp.jump_to_frame"
+    bl_label = "Jump to Frame"
+
+    frame: IntProperty(name="Frame")
+
+    def execute(self, context):
+        context.scene.frame_set(self.frame)
+        return {"FINISHED"}
+
+
 def _value_tolerance(fcurve, tolerance: float, rotation_tolerance: float) -> float:
     """A curve's value tolerance: scene units, or radians from degrees for rotations
     (quaternion and axis components change about half as much as the angle)."""
@@ -599,6 +612,7 @@ _CLASSES = (
     SPACEWARP_OT_revert,
     SPACEWARP_OT_simplify,
     SPACEWARP_OT_check_lattice,
+    SPACEWARP_OT_jump_to_frame,
 )
 
 register, unregister = bpy.utils.register_classes_factory(_CLASSES)

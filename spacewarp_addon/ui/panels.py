@@ -10,6 +10,30 @@ def _active_spacewarp_lattice(context):
     return None
 
 
+def _draw_warnings(layout, context, warp):
+    """Each warning kind with its first frames, a jump button per frame and, for
+    cells, a button that selects the offending lattice points."""
+    from ..scene.lattice_object import SAMPLES_KEY
+    from ..scene.overlay_data import warnings
+    from .properties import stretch_thresholds
+
+    if SAMPLES_KEY not in warp:
+        return
+    found = warnings(context, warp, stretch_thresholds(context))
+    if not found:
+        layout.label(text="No warnings: no cell stretches, shrinks or folds", icon="CHECKMARK")
+        return
+    for kind, frames in found.items():
+        row = layout.row(align=True)
+        row.label(text=f"{kind}: frames {frames[0]} to {frames[-1]}", icon="ERROR")
+        for frame in frames[:3]:
+            row.operator("spacewarp.jump_to_frame", text=str(frame)).frame = frame
+        if kind in ("stretch", "shrink", "fold"):
+            row.operator(
+                "spacewarp.check_lattice", text="", icon="RESTRICT_SELECT_OFF"
+            ).select = True
+
+
 class VIEW3D_PT_spacewarp(bpy.types.Panel):
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
@@ -31,6 +55,9 @@ class VIEW3D_PT_spacewarp(bpy.types.Panel):
                 column.label(text=item.label, icon="BONE_DATA" if item.bone else "OBJECT_DATA")
             if settings.interpolation == "LINEAR":
                 column.label(text="Linear: orientations pop at cell faces", icon="INFO")
+            column.prop(settings, "preview")
+            column.prop(settings, "show_warnings")
+            _draw_warnings(column, context, warp)
             column.operator("spacewarp.bake", icon="REC")
             column.operator("spacewarp.revert", icon="LOOP_BACK")
             column.operator("spacewarp.simplify", icon="IPO_BEZIER")

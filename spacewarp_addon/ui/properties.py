@@ -6,6 +6,7 @@ from bpy.props import (
     CollectionProperty,
     EnumProperty,
     FloatProperty,
+    FloatVectorProperty,
     IntProperty,
     IntVectorProperty,
     PointerProperty,
@@ -13,6 +14,7 @@ from bpy.props import (
 )
 
 from ..kernel import StretchThresholds
+from ..kernel.overlay import DEFAULT_COLORS
 
 #: The add-on's root package ("spacewarp_addon", or "bl_ext.<repo>.spacewarp" installed).
 ADDON_PACKAGE = __package__.rpartition(".")[0]
@@ -94,6 +96,12 @@ class SpacewarpSettings(bpy.types.PropertyGroup):
     resolution: IntVectorProperty(name="Resolution", size=3, default=(4, 4, 4), min=2, max=64)
     report: StringProperty(name="Last Report", description="What the last bake did")
     sources: CollectionProperty(type=SpacewarpSource)
+    show_warnings: BoolProperty(
+        name="Show Warnings",
+        description="Draw the lattice cells coloured by stretch and the controls' paths, "
+        "source and warped, with a dot per frame coloured by the stretch there",
+        default=True,
+    )
     preview: BoolProperty(
         name="Live Preview",
         description="Play and scrub the controls as warped while the lattice is edited "
@@ -127,12 +135,46 @@ class SpacewarpPreferences(bpy.types.AddonPreferences):
         max=100.0,
     )
 
+    color_ok: FloatVectorProperty(
+        name="Within Limits",
+        subtype="COLOR",
+        size=4,
+        min=0,
+        max=1,
+        default=tuple(DEFAULT_COLORS[0]),
+    )
+    color_warning: FloatVectorProperty(
+        name="Warning", subtype="COLOR", size=4, min=0, max=1, default=tuple(DEFAULT_COLORS[1])
+    )
+    color_beyond: FloatVectorProperty(
+        name="Beyond", subtype="COLOR", size=4, min=0, max=1, default=tuple(DEFAULT_COLORS[2])
+    )
+    color_folded: FloatVectorProperty(
+        name="Folded", subtype="COLOR", size=4, min=0, max=1, default=tuple(DEFAULT_COLORS[3])
+    )
+
     def draw(self, context):
         layout = self.layout
         layout.use_property_split = True
         column = layout.column(heading="Warnings")
         column.prop(self, "shrink_threshold")
         column.prop(self, "stretch_threshold")
+        column = layout.column(heading="Colours")
+        for name in ("color_ok", "color_warning", "color_beyond", "color_folded"):
+            column.prop(self, name)
+
+
+def overlay_colors(context):
+    """(4, 4) RGBA per severity (within limits, warning, beyond, folded)."""
+    import numpy as np
+
+    addon = context.preferences.addons.get(ADDON_PACKAGE)
+    if addon is None or addon.preferences is None:
+        return DEFAULT_COLORS
+    prefs = addon.preferences
+    return np.array(
+        [prefs.color_ok, prefs.color_warning, prefs.color_beyond, prefs.color_folded], float
+    )
 
 
 def stretch_thresholds(context) -> StretchThresholds:
