@@ -94,23 +94,43 @@ def parent_transform(
     ``parent_rest`` is the parent's (4, 4) ``matrix_local``; ``parent_pose`` its
     (F, 4, 4) pose matrices, armature space. Both None for a root bone.
     """
-    post_scale = np.ones((frames, 3))
+    offset = None if bone.offset is None else bone.offset[None]
+    t = parent_transforms(
+        bone,
+        bone.matrix_local[None],
+        offset,
+        None if parent_rest is None else np.asarray(parent_rest)[None],
+        None if parent_pose is None else parent_pose[:, None],
+        frames,
+    )
+    return ParentTransform(t.rotscale[:, 0], t.loc[:, 0], t.post_scale[:, 0])
+
+
+def parent_transforms(flags, matrix_local, offset, parent_rest, parent_pose, frames):
+    """Parent transforms of n bones that share ``flags`` (a BoneRest: inherit
+    rotation, inherit scale, local location), as (F, n, ...) arrays.
+
+    ``matrix_local`` (n, 4, 4) are the bones' rest matrices, ``offset`` (n, 4, 4)
+    their rest in their parents' rest space (None: computed), ``parent_rest``
+    (n, 4, 4) and ``parent_pose`` (F, n, 4, 4) their parents' (None for roots).
+    """
+    n = len(matrix_local)
+    post_scale = np.ones((frames, n, 3))
     if parent_pose is None:
-        rotscale = np.broadcast_to(bone.matrix_local, (frames, 4, 4)).copy()
+        rotscale = np.broadcast_to(matrix_local, (frames, n, 4, 4)).copy()
         loc = rotscale.copy()
-        if not bone.local_location:
-            loc[:, :3, :3] = np.eye(3)
+        if not flags.local_location:
+            loc[..., :3, :3] = np.eye(3)
         return ParentTransform(rotscale, loc, post_scale)
 
-    offset = bone.offset
     if offset is None:
-        offset = affine_inverse(parent_rest) @ bone.matrix_local
-    mode = bone.inherit_scale
-    full = bone.inherit_rotation and mode == "FULL"
+        offset = affine_inverse(parent_rest) @ matrix_local
+    mode = flags.inherit_scale
+    full = flags.inherit_rotation and mode == "FULL"
     if full:
         rotscale = parent_pose @ offset
     else:
-        if bone.inherit_rotation:
+        if flags.inherit_rotation:
             base = parent_pose.copy()
             if mode in ("NONE", "AVERAGE", "NONE_LEGACY"):
                 base = _normalized(base)
@@ -118,21 +138,21 @@ def parent_transform(
                 post_scale = _column_lengths(base)
                 base = _normalized(base)
         else:
-            base = np.broadcast_to(parent_rest, (frames, 4, 4)).copy()
+            base = np.broadcast_to(parent_rest, (frames, n, 4, 4)).copy()
             if mode in ("FULL", "FIX_SHEAR"):
-                base[:, :3, :3] *= _column_lengths(parent_pose)[:, None, :]
+                base[..., :3, :3] *= _column_lengths(parent_pose)[..., None, :]
             elif mode == "ALIGNED":
                 post_scale = _column_lengths(parent_pose)
         if mode == "AVERAGE":
-            volume = np.abs(np.linalg.det(parent_pose[:, :3, :3]))
-            base[:, :3, :3] *= np.cbrt(volume)[:, None, None]
+            volume = np.abs(np.linalg.det(parent_pose[..., :3, :3]))
+            base[..., :3, :3] *= np.cbrt(volume)[..., None, None]
         rotscale = base @ offset
 
-    if not bone.local_location:
-        loc = np.zeros((frames, 4, 4))
-        loc[:, :3, :3] = parent_pose[:, :3, :3]
-        loc[:, :3, 3] = (parent_pose @ offset[:, 3])[:, :3]
-        loc[:, 3, 3] = 1.0
+    if not flags.local_location:
+        loc = np.zeros((frames, n, 4, 4))
+        loc[..., :3, :3] = parent_pose[..., :3, :3]
+        loc[..., :3, 3] = (parent_pose @ offset[..., 3:])[..., :3, 0]
+        loc[..., 3, 3] = 1.0
     elif not full:
         loc = parent_pose @ offset
     else:
@@ -141,19 +161,23 @@ def parent_transform(
 
 
 def basis_to_pose(transform: ParentTransform, basis: np.ndarray) -> np.ndarray:
-    """Pose matrices (F, 4, 4) from bone-local ``matrix_basis`` (F, 4, 4)."""
+    """Pose matrices (..., 4, 4) from bone-local ``matrix_basis`` (..., 4, 4)."""
     pose = transform.rotscale @ basis
-    pose[:, :3, 3] = (transform.loc @ basis[:, :, 3:])[:, :3, 0]
-    pose[:, :3, :3] *= transform.post_scale[:, None, :]
+    pose[..., :3, 3] = (transform.loc @ basis[..., :, 3:])[..., :3, 0]
+    pose[..., :3, :3] *= transform.post_scale[..., None, :]
     return pose
 
 
 def pose_to_basis(transform: ParentTransform, pose: np.ndarray) -> np.ndarray:
-    """Bone-local ``matrix_basis`` (F, 4, 4) that gives pose matrices (F, 4, 4)."""
+    """Bone-local ``matrix_basis`` (..., 4, 4) that gives pose matrices (..., 4, 4)."""
     basis = affine_inverse(transform.rotscale) @ pose
-    basis[:, :3, 3] = (affine_inverse(transform.loc) @ pose[:, :, 3:])[:, :3, 0]
-    basis[:, :3, :3] /= transform.post_scale[:, None, :]
+    basis[..., :3, 3] = (affine_inverse(transform.loc) @ pose[..., :, 3:])[..., :3, 0]
+    basis[..., :3, :3] /= transform.post_scale[..., None, :]
     return basis
+
+
+def _flag_key(bone: BoneRest):
+    return (bone.parent >= 0, bone.inherit_rotation, bone.inherit_scale, bone.local_location)
 
 
 def solve_chain(
@@ -167,33 +191,63 @@ def solve_chain(
     ``bones`` lists the bones parents first; ``old_pose`` (F, B, 4, 4) is their
     captured pose, armature space; ``targets`` maps bone index to its new
     (F, 4, 4) pose. Bones without a target keep their own basis and follow their
-    (possibly moved) parents. ``settle(index, basis)`` may turn the basis a
-    targeted bone needs into the one it can have (locked channels); its children
-    then follow the settled pose. Returns new poses and bases, both (F, B, 4, 4);
-    the basis is NaN for bones that neither move nor hang below one that does.
+    (possibly moved) parents. ``settle(indices, bases)`` may turn the bases
+    (F, n, 4, 4) that targeted bones need into the ones they can have (locked
+    channels); their children then follow the settled poses. Bones are solved a
+    hierarchy level at a time, all bones of a level that share their inherit
+    settings in one go. Returns new poses and bases, both (F, B, 4, 4); the basis
+    is NaN for bones that neither move nor hang below one that does.
     """
     frames = old_pose.shape[0]
     new_pose = old_pose.copy()
     basis = np.full_like(old_pose, np.nan)
+    depth = np.zeros(len(bones), dtype=int)
     moved = np.zeros(len(bones), dtype=bool)
     for index, bone in enumerate(bones):
         p = bone.parent
+        depth[index] = depth[p] + 1 if p >= 0 else 0
         moved[index] = index in targets or (p >= 0 and moved[p])
-        if not moved[index]:
-            continue  # nothing above it moves: it keeps its pose (basis not needed)
-        if p >= 0:
-            old_t = parent_transform(bone, bones[p].matrix_local, old_pose[:, p], frames)
-            new_t = parent_transform(bone, bones[p].matrix_local, new_pose[:, p], frames)
-        else:
-            old_t = new_t = parent_transform(bone, None, None, frames)
-        if index in targets:
-            wanted = pose_to_basis(new_t, targets[index])
-            basis[:, index] = wanted if settle is None else settle(index, wanted)
-            new_pose[:, index] = basis_to_pose(new_t, basis[:, index])
-        else:
-            basis[:, index] = pose_to_basis(old_t, old_pose[:, index])
-            new_pose[:, index] = basis_to_pose(new_t, basis[:, index])
+    for level in np.unique(depth[moved]):
+        groups: dict = {}
+        for index in np.flatnonzero(moved & (depth == level)):
+            groups.setdefault(_flag_key(bones[index]), []).append(int(index))
+        for members in groups.values():
+            flags = bones[members[0]]
+            parents = [bones[i].parent for i in members]
+            rest = np.array([bones[i].matrix_local for i in members])
+            if flags.parent >= 0:
+                offsets = [bones[i].offset for i in members]
+                offset = None if any(o is None for o in offsets) else np.array(offsets)
+                parent_rest = np.array([bones[p].matrix_local for p in parents])
+                old_t = parent_transforms(
+                    flags, rest, offset, parent_rest, old_pose[:, parents], frames
+                )
+                new_t = parent_transforms(
+                    flags, rest, offset, parent_rest, new_pose[:, parents], frames
+                )
+            else:
+                old_t = new_t = parent_transforms(flags, rest, None, None, None, frames)
+            targeted = np.array([i in targets for i in members])
+            group_basis = np.empty((frames, len(members), 4, 4))
+            if targeted.any():
+                chosen = [i for i in members if i in targets]
+                sub = _take(new_t, targeted)
+                wanted = pose_to_basis(sub, np.stack([targets[i] for i in chosen], axis=1))
+                group_basis[:, targeted] = wanted if settle is None else settle(chosen, wanted)
+            if (~targeted).any():
+                others = [i for i in members if i not in targets]
+                group_basis[:, ~targeted] = pose_to_basis(
+                    _take(old_t, ~targeted), old_pose[:, others]
+                )
+            basis[:, members] = group_basis
+            new_pose[:, members] = basis_to_pose(new_t, group_basis)
     return new_pose, basis
+
+
+def _take(transform: ParentTransform, mask) -> ParentTransform:
+    return ParentTransform(
+        transform.rotscale[:, mask], transform.loc[:, mask], transform.post_scale[:, mask]
+    )
 
 
 # -- matrix_basis <-> channels ----------------------------------------------------------
@@ -226,13 +280,15 @@ def rotation_matrices(rotation: np.ndarray, rotation_mode: str) -> np.ndarray:
 
 
 def compose_basis(channels: Channels) -> np.ndarray:
-    """``matrix_basis`` (F, 4, 4) = T(location) @ R(rotation) @ S(scale)."""
-    frames = len(channels.location)
-    basis = np.zeros((frames, 4, 4))
-    basis[:, :3, :3] = rotation_matrices(channels.rotation, channels.rotation_mode)
-    basis[:, :3, :3] *= channels.scale[:, None, :]
-    basis[:, :3, 3] = channels.location
-    basis[:, 3, 3] = 1.0
+    """``matrix_basis`` (..., 4, 4) = T(location) @ R(rotation) @ S(scale), for
+    channels shaped (..., width)."""
+    lead = channels.location.shape[:-1]
+    rotation = channels.rotation.reshape(-1, channels.rotation.shape[-1])
+    basis = np.zeros((*lead, 4, 4))
+    basis[..., :3, :3] = rotation_matrices(rotation, channels.rotation_mode).reshape(*lead, 3, 3)
+    basis[..., :3, :3] *= channels.scale[..., None, :]
+    basis[..., :3, 3] = channels.location
+    basis[..., 3, 3] = 1.0
     return basis
 
 
@@ -243,20 +299,28 @@ def decompose_basis(basis: np.ndarray, rotation_mode: str, reference: np.ndarray
     control's own rotation channels there, (4,) or (3,)), each later frame
     nearest the one before (quaternion hemisphere, Euler branch, axis side).
     """
-    location = basis[:, :3, 3].copy()
+    many = decompose_many(basis[:, None], rotation_mode, np.asarray(reference, float)[None])
+    return Channels(many.location[:, 0], many.rotation[:, 0], many.scale[:, 0], rotation_mode)
+
+
+def decompose_many(basis: np.ndarray, rotation_mode: str, reference: np.ndarray) -> Channels:
+    """``decompose_basis`` of n controls at once: bases (F, n, 4, 4), references
+    (n, width); channels shaped (F, n, width)."""
+    f, n = basis.shape[:2]
+    location = basis[..., :3, 3].copy()
     scale = _column_lengths(basis)
-    negative = np.linalg.det(basis[:, :3, :3]) < 0
+    negative = np.linalg.det(basis[..., :3, :3]) < 0
     scale[negative] *= -1.0
     safe = np.where(scale != 0, scale, 1.0)
-    rotation = basis[:, :3, :3] / safe[:, None, :]
-    rotation = _nearest_rotation_if_needed(rotation)
-    reference = np.asarray(reference, dtype=float)[None]
+    rotation = basis[..., :3, :3] / safe[..., None, :]
+    rotation = _nearest_rotation_if_needed(rotation.reshape(-1, 3, 3)).reshape(f, n, 3, 3)
+    reference = np.asarray(reference, dtype=float)
     if rotation_mode == "QUATERNION":
-        values = quaternion_sequence(rotation[:, None], reference)[:, 0]
+        values = quaternion_sequence(rotation, reference)
     elif rotation_mode == "AXIS_ANGLE":
-        values = axis_angle_sequence(rotation[:, None], reference)[:, 0]
+        values = axis_angle_sequence(rotation, reference)
     else:
-        values = euler_sequence(rotation[:, None], rotation_mode, reference)[:, 0]
+        values = euler_sequence(rotation, rotation_mode, reference)
     return Channels(location, values, scale, rotation_mode)
 
 

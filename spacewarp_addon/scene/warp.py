@@ -21,6 +21,7 @@ from ..kernel.channels import (
     Channels,
     compose_basis,
     decompose_basis,
+    decompose_many,
     solve_chain,
     with_offsets,
 )
@@ -160,19 +161,24 @@ def _locks(owner, rotation_mode: str, connected: bool, driven: set, prefix: str)
 
 
 def _settled(wanted: Channels, original: Channels, writable) -> Channels:
-    """``wanted`` with every component that may not be written set back to ``original``."""
-    out = Channels(
-        wanted.location.copy(), wanted.rotation.copy(), wanted.scale.copy(), wanted.rotation_mode
-    )
+    """``wanted`` with every component that may not be written set back to
+    ``original``. Channels are (..., width); ``writable`` maps each channel path
+    to a (..., width) mask broadcast over the leading frames axis."""
     path = rotation_path(wanted.rotation_mode)
-    for name, attr in (("location", "location"), (path, "rotation"), ("scale", "scale")):
-        mask = writable[name]
-        getattr(out, attr)[:, ~mask] = getattr(original, attr)[:, ~mask]
-    return out
+
+    def pick(name, new, old):
+        return np.where(writable[name], new, old)
+
+    return Channels(
+        pick("location", wanted.location, original.location),
+        pick(path, wanted.rotation, original.rotation),
+        pick("scale", wanted.scale, original.scale),
+        wanted.rotation_mode,
+    )
 
 
 def _shifted(original: Channels, wanted: Channels, base: Channels) -> Channels:
-    """The ``wanted`` channels written the way ``original`` was.
+    """The ``wanted`` channels written the way ``original`` was; all (..., width).
 
     ``base`` is what the same conversion gives for the unwarped motion. Location,
     scale and Euler angles move by the change from ``base`` to ``wanted``: the
@@ -186,12 +192,12 @@ def _shifted(original: Channels, wanted: Channels, base: Channels) -> Channels:
     rotation = original.rotation + (wanted.rotation - base.rotation)
     mode = original.rotation_mode
     if mode == "QUATERNION":
-        length = np.linalg.norm(original.rotation, axis=1)
-        rotation = wanted.rotation * length[:, None]
+        length = np.linalg.norm(original.rotation, axis=-1)
+        rotation = wanted.rotation * length[..., None]
     elif mode == "AXIS_ANGLE":
-        length = np.linalg.norm(original.rotation[:, 1:], axis=1)
-        rotation = np.column_stack(
-            [wanted.rotation[:, 0], wanted.rotation[:, 1:] * length[:, None]]
+        length = np.linalg.norm(original.rotation[..., 1:], axis=-1)
+        rotation = np.concatenate(
+            [wanted.rotation[..., :1], wanted.rotation[..., 1:] * length[..., None]], axis=-1
         )
     return Channels(
         original.location + (wanted.location - base.location),
@@ -249,13 +255,33 @@ def _sliced(channels: Channels, frames) -> Channels:
     )
 
 
+def _stacked(channels: list[Channels]) -> Channels:
+    """n channel sets (F, width) as one (F, n, width)."""
+    return Channels(
+        np.stack([c.location for c in channels], axis=1),
+        np.stack([c.rotation for c in channels], axis=1),
+        np.stack([c.scale for c in channels], axis=1),
+        channels[0].rotation_mode,
+    )
+
+
+def _column(channels: Channels, j: int) -> Channels:
+    return Channels(
+        channels.location[:, j],
+        channels.rotation[:, j],
+        channels.scale[:, j],
+        channels.rotation_mode,
+    )
+
+
 class Solver:
     """Turns target world matrices of a sample set's controls into channels.
 
     Everything that depends only on the captured motion (rest data, locks, the
     baseline conversion of the captured poses) is prepared once, so solving for
     new targets (a lattice edit, one frame of a live preview) costs only the
-    chain through the warped poses.
+    chain through the warped poses, solved a hierarchy level at a time for all
+    controls of a level at once.
     """
 
     def __init__(self, samples: SampleSet):
@@ -283,10 +309,12 @@ class Solver:
                 meta[b] = (ref, pb.rotation_mode, original, writable, notes)
             # Baseline: the captured poses through the same conversion.
             _, base_basis = solve_chain(rests, arm.pose, {b: arm.pose[:, b] for b in meta})
-            base = {
-                b: decompose_basis(base_basis[:, b], mode, original.rotation[0])
-                for b, (_, mode, original, _, _) in meta.items()
-            }
+            base = {}
+            for mode in {m[1] for m in meta.values()}:
+                bones = [b for b, m in meta.items() if m[1] == mode]
+                reference = np.array([meta[b][2].rotation[0] for b in bones])
+                many = decompose_many(base_basis[:, bones], mode, reference)
+                base.update({b: _column(many, j) for j, b in enumerate(bones)})
             self.armatures[name] = (arm, rests, meta, base, affine_inverse(arm.world))
 
     def solve(self, targets: np.ndarray, frames=None) -> list[ControlSolution]:
@@ -302,14 +330,26 @@ class Solver:
             }
             settled = {}
 
-            def settle(b, wanted_basis, meta=meta, base=base, out=settled):
-                _, mode, original, writable, _ = meta[b]
-                original = _sliced(original, frames)
-                wanted = decompose_basis(wanted_basis, mode, original.rotation[0])
-                out[b] = _settled(
-                    _shifted(original, wanted, _sliced(base[b], frames)), original, writable
-                )
-                return compose_basis(out[b])
+            def settle(indices, wanted, meta=meta, base=base, out=settled):
+                result = np.empty_like(wanted)
+                for mode in {meta[b][1] for b in indices}:
+                    cols = [j for j, b in enumerate(indices) if meta[b][1] == mode]
+                    bones = [indices[j] for j in cols]
+                    original = _stacked([_sliced(meta[b][2], frames) for b in bones])
+                    reference = original.rotation[0]
+                    new = decompose_many(wanted[:, cols], mode, reference)
+                    shifted = _shifted(
+                        original, new, _stacked([_sliced(base[b], frames) for b in bones])
+                    )
+                    masks = {
+                        path: np.stack([meta[b][3][path] for b in bones])
+                        for path in meta[bones[0]][3]
+                    }
+                    final = _settled(shifted, original, masks)
+                    result[:, cols] = compose_basis(final)
+                    for j, b in enumerate(bones):
+                        out[b] = _column(final, j)
+                return result
 
             new_pose, _ = solve_chain(rests, pose, targets_by_bone, settle)
             for b, (ref, _, original, writable, notes) in meta.items():
