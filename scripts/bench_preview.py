@@ -31,7 +31,6 @@ import addon_utils
 import numpy as np
 from scenes import rigify_basic_human
 
-from spacewarp_addon.scene import preview
 from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
 
 SKIP = ("ORG-", "DEF-", "MCH-", "VIS_")
@@ -83,25 +82,24 @@ def main(argv=None):
             lattice, rest.with_displacements(rng.uniform(-0.2, 0.2, rest.points.shape) * cell)
         )
 
-    p = preview.start(context, lattice)
+    lattice.spacewarp.preview = True
 
+    # As in use: the preview's own handlers react to the edit and the frame change.
     def current_frame():
         edit()
-        p.refresh(context, whole_range=False)
-        p.apply(context)
-        context.view_layer.update()
+        context.view_layer.update()  # depsgraph handler: warp the current frame, set it
+        context.view_layer.update()  # the rig shows it
 
     def whole_range():
         edit()
-        p.refresh(context, whole_range=True)
-        p.apply(context)
+        scene.frame_set(scene.frame_current)  # frame handler: the whole range, then set
         context.view_layer.update()
 
     current_frame()
     whole_range()
     current = median_time(current_frame, args.repeat)
     full = median_time(whole_range, args.repeat)
-    preview.stop(context, lattice.name)
+    lattice.spacewarp.preview = False
     print(
         f"Rigify basic human, {len(controls)} controls warped, {args.frames} frames "
         f"({len(controls) * args.frames} samples)"

@@ -305,7 +305,8 @@ def decompose_basis(basis: np.ndarray, rotation_mode: str, reference: np.ndarray
 
 def decompose_many(basis: np.ndarray, rotation_mode: str, reference: np.ndarray) -> Channels:
     """``decompose_basis`` of n controls at once: bases (F, n, 4, 4), references
-    (n, width); channels shaped (F, n, width)."""
+    (n, width) for the first frame, or (F, n, width) per frame (Euler only: the
+    others take the first); channels shaped (F, n, width)."""
     f, n = basis.shape[:2]
     location = basis[..., :3, 3].copy()
     scale = _column_lengths(basis)
@@ -315,10 +316,11 @@ def decompose_many(basis: np.ndarray, rotation_mode: str, reference: np.ndarray)
     rotation = basis[..., :3, :3] / safe[..., None, :]
     rotation = _nearest_rotation_if_needed(rotation.reshape(-1, 3, 3)).reshape(f, n, 3, 3)
     reference = np.asarray(reference, dtype=float)
+    start = reference[0] if reference.ndim == 3 else reference
     if rotation_mode == "QUATERNION":
-        values = quaternion_sequence(rotation, reference)
+        values = quaternion_sequence(rotation, start)
     elif rotation_mode == "AXIS_ANGLE":
-        values = axis_angle_sequence(rotation, reference)
+        values = axis_angle_sequence(rotation, start)
     else:
         values = euler_sequence(rotation, rotation_mode, reference)
     return Channels(location, values, scale, rotation_mode)
@@ -328,7 +330,8 @@ def _nearest_rotation_if_needed(rotation: np.ndarray) -> np.ndarray:
     """Orthonormalize rotations that carry shear (conversions to Euler or
     quaternions go wrong on non-orthogonal input)."""
     error = np.abs(rotation @ rotation.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2))
-    bad = error > 1e-9
+    # float32 captures are orthogonal to about 1e-7 only; real shear is far more.
+    bad = error > 1e-5
     if bad.any():
         u, _, vt = np.linalg.svd(rotation[bad])
         rotation = rotation.copy()

@@ -282,14 +282,27 @@ def matrix_to_euler(rotations, order: str, reference=None) -> np.ndarray:
 def euler_sequence(rotations, order: str, start_reference) -> np.ndarray:
     """Continuous Euler angles (F, C, 3) of rotations (F, C, 3, 3) over F frames.
 
-    Frame 0 is taken nearest to ``start_reference`` (C, 3); each later frame
-    nearest to the one before, so no angle flips or jumps by a whole turn.
+    ``start_reference`` (C, 3) places frame 0, and each later frame is nearest
+    the one before, so no angle flips or jumps by a whole turn. A reference per
+    frame (F, C, 3), such as the animator's own curves, is used first, all frames
+    at once; where the result then jumps between frames anywhere, that control is
+    done frame after frame from its first reference instead.
     """
     rot = np.asarray(rotations, dtype=float)
-    out = np.empty((*rot.shape[:2], 3))
     reference = np.asarray(start_reference, dtype=float)
-    for f in range(len(rot)):
-        reference = out[f] = matrix_to_euler(rot[f], order, reference)
+    f, c = rot.shape[:2]
+    if reference.ndim == 3:
+        fast = matrix_to_euler(rot.reshape(-1, 3, 3), order, reference.reshape(-1, 3)).reshape(
+            f, c, 3
+        )
+        jumps = np.abs(np.diff(fast, axis=0)).max(axis=(0, 2)) if f > 1 else np.zeros(c)
+        slow = np.flatnonzero(jumps > np.radians(90.0))
+        if len(slow):
+            fast[:, slow] = euler_sequence(rot[:, slow], order, reference[0, slow])
+        return fast
+    out = np.empty((f, c, 3))
+    for frame in range(f):
+        reference = out[frame] = matrix_to_euler(rot[frame], order, reference)
     return out
 
 

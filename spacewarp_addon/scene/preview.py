@@ -112,7 +112,7 @@ class Preview:
                 lattices = [lattice]
                 self._key = None  # the whole range is stale now
             targets, _, _ = warp_targets(lattices, self.world[index : index + 1], self.keep_axis)
-            self.solutions = (index, self.solver.solve(targets, [index]))
+            self._set(index, self.solver.solve(targets, [index]))
             return
         lattice = kernel_lattice(ob, context.evaluated_depsgraph_get(), **self.options)
         key = _lattice_key(lattice)
@@ -125,8 +125,16 @@ class Preview:
         except ValueError:  # the rest lattice changed (resolution, object's rest box)
             self._warp = MatrixWarp(lattice, self.world.reshape(-1, 4, 4), self.keep_axis)
             warped = self._warp.warp(lattice).matrices
-        self.solutions = (None, self.solver.solve(warped.reshape(self.world.shape)))
+        self._set(None, self.solver.solve(warped.reshape(self.world.shape)))
         self._key = key
+
+    def _set(self, index, solutions) -> None:
+        """Keep the solutions and, per control, the components the warp changes."""
+        changes = [
+            (s.ref, [(name, i, values) for name, i, values in changed_components(s)])
+            for s in solutions
+        ]
+        self.solutions = (index, changes)
 
     def frame_index(self, frame: float) -> int | None:
         """Index of ``frame`` in the captured frames; None outside the range."""
@@ -142,13 +150,15 @@ class Preview:
         index = self.frame_index(frame)
         if index is None:
             return
-        start, solutions = self.solutions
+        start, changes = self.solutions
         row = 0 if start is not None else index
         if start is not None and start != index:
             return
-        for solution in solutions:
-            owner = solution.ref.transform_owner()
-            for name, i, values in changed_components(solution):
+        for ref, components in changes:
+            if not components:
+                continue
+            owner = ref.transform_owner()
+            for name, i, values in components:
                 getattr(owner, name)[i] = values[row]
 
     def restore(self, context) -> None:

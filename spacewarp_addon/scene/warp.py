@@ -25,7 +25,7 @@ from ..kernel.channels import (
     solve_chain,
     with_offsets,
 )
-from ..kernel.rotation import affine_inverse
+from ..kernel.rotation import EULER_ORDERS, affine_inverse
 from .capture import SampleSet, evaluating_only
 from .controls import ControlRef
 from .lattice_object import is_animated, kernel_lattice
@@ -288,6 +288,7 @@ class Solver:
         self.samples = samples
         self.column = {ref: c for c, ref in enumerate(samples.controls)}
         self.armatures = {}
+        self._groups = {}
         for name, arm in samples.armatures.items():
             ob = bpy.data.objects[name]
             rests = with_offsets(_bone_rests(ob, arm.bones))
@@ -317,6 +318,23 @@ class Solver:
                 base.update({b: _column(many, j) for j, b in enumerate(bones)})
             self.armatures[name] = (arm, rests, meta, base, affine_inverse(arm.world))
 
+    def _group(self, meta, base, bones: tuple):
+        """Stacked originals and baselines (F, n, width) and writable masks of a
+        group of controls, built once per group."""
+        key = (id(meta), bones)
+        cached = self._groups.get(key)
+        if cached is None:
+            masks = {
+                path: np.stack([meta[b][3][path] for b in bones]) for path in meta[bones[0]][3]
+            }
+            cached = (
+                _stacked([meta[b][2] for b in bones]),
+                _stacked([base[b] for b in bones]),
+                masks,
+            )
+            self._groups[key] = cached
+        return cached
+
     def solve(self, targets: np.ndarray, frames=None) -> list[ControlSolution]:
         """Channels for targets (F', C, 4, 4) at ``frames`` (indices into the sample
         frames, default all of them)."""
@@ -334,17 +352,13 @@ class Solver:
                 result = np.empty_like(wanted)
                 for mode in {meta[b][1] for b in indices}:
                     cols = [j for j, b in enumerate(indices) if meta[b][1] == mode]
-                    bones = [indices[j] for j in cols]
-                    original = _stacked([_sliced(meta[b][2], frames) for b in bones])
-                    reference = original.rotation[0]
+                    bones = tuple(indices[j] for j in cols)
+                    original, base_group, masks = self._group(meta, base, bones)
+                    original = _sliced(original, frames)
+                    # Euler: each frame on the animator's own branch first.
+                    reference = original.rotation if mode in EULER_ORDERS else original.rotation[0]
                     new = decompose_many(wanted[:, cols], mode, reference)
-                    shifted = _shifted(
-                        original, new, _stacked([_sliced(base[b], frames) for b in bones])
-                    )
-                    masks = {
-                        path: np.stack([meta[b][3][path] for b in bones])
-                        for path in meta[bones[0]][3]
-                    }
+                    shifted = _shifted(original, new, _sliced(base_group, frames))
                     final = _settled(shifted, original, masks)
                     result[:, cols] = compose_basis(final)
                     for j, b in enumerate(bones):
