@@ -180,11 +180,39 @@ def _flag_key(bone: BoneRest):
     return (bone.parent >= 0, bone.inherit_rotation, bone.inherit_scale, bone.local_location)
 
 
+def _levels(bones: list[BoneRest], targeted: frozenset):
+    """The moved bones level by level, grouped by inherit settings, with their
+    stacked rest data: [(members, flags, parents, rest, offset, parent_rest)]."""
+    depth = np.zeros(len(bones), dtype=int)
+    moved = np.zeros(len(bones), dtype=bool)
+    for index, bone in enumerate(bones):
+        p = bone.parent
+        depth[index] = depth[p] + 1 if p >= 0 else 0
+        moved[index] = index in targeted or (p >= 0 and moved[p])
+    plan = []
+    for level in np.unique(depth[moved]):
+        groups: dict = {}
+        for index in np.flatnonzero(moved & (depth == level)):
+            groups.setdefault(_flag_key(bones[index]), []).append(int(index))
+        for members in groups.values():
+            flags = bones[members[0]]
+            parents = [bones[i].parent for i in members]
+            rest = np.array([bones[i].matrix_local for i in members])
+            offset = parent_rest = None
+            if flags.parent >= 0:
+                offsets = [bones[i].offset for i in members]
+                offset = None if any(o is None for o in offsets) else np.array(offsets)
+                parent_rest = np.array([bones[p].matrix_local for p in parents])
+            plan.append((members, flags, parents, rest, offset, parent_rest))
+    return plan
+
+
 def solve_chain(
     bones: list[BoneRest],
     old_pose: np.ndarray,
     targets: dict[int, np.ndarray],
     settle=None,
+    cache: dict | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """New pose and basis matrices of an armature's bones when some get new poses.
 
@@ -195,52 +223,42 @@ def solve_chain(
     (F, n, 4, 4) that targeted bones need into the ones they can have (locked
     channels); their children then follow the settled poses. Bones are solved a
     hierarchy level at a time, all bones of a level that share their inherit
-    settings in one go. Returns new poses and bases, both (F, B, 4, 4); the basis
-    is NaN for bones that neither move nor hang below one that does.
+    settings in one go. ``cache`` (a dict kept by the caller for the same bones)
+    keeps that plan between calls. Returns new poses and bases, both
+    (F, B, 4, 4); the basis is NaN for bones that neither move nor hang below one
+    that does.
     """
     frames = old_pose.shape[0]
     new_pose = old_pose.copy()
     basis = np.full_like(old_pose, np.nan)
-    depth = np.zeros(len(bones), dtype=int)
-    moved = np.zeros(len(bones), dtype=bool)
-    for index, bone in enumerate(bones):
-        p = bone.parent
-        depth[index] = depth[p] + 1 if p >= 0 else 0
-        moved[index] = index in targets or (p >= 0 and moved[p])
-    for level in np.unique(depth[moved]):
-        groups: dict = {}
-        for index in np.flatnonzero(moved & (depth == level)):
-            groups.setdefault(_flag_key(bones[index]), []).append(int(index))
-        for members in groups.values():
-            flags = bones[members[0]]
-            parents = [bones[i].parent for i in members]
-            rest = np.array([bones[i].matrix_local for i in members])
-            if flags.parent >= 0:
-                offsets = [bones[i].offset for i in members]
-                offset = None if any(o is None for o in offsets) else np.array(offsets)
-                parent_rest = np.array([bones[p].matrix_local for p in parents])
-                old_t = parent_transforms(
-                    flags, rest, offset, parent_rest, old_pose[:, parents], frames
-                )
-                new_t = parent_transforms(
-                    flags, rest, offset, parent_rest, new_pose[:, parents], frames
-                )
-            else:
-                old_t = new_t = parent_transforms(flags, rest, None, None, None, frames)
-            targeted = np.array([i in targets for i in members])
-            group_basis = np.empty((frames, len(members), 4, 4))
-            if targeted.any():
-                chosen = [i for i in members if i in targets]
-                sub = _take(new_t, targeted)
-                wanted = pose_to_basis(sub, np.stack([targets[i] for i in chosen], axis=1))
-                group_basis[:, targeted] = wanted if settle is None else settle(chosen, wanted)
-            if (~targeted).any():
-                others = [i for i in members if i not in targets]
-                group_basis[:, ~targeted] = pose_to_basis(
-                    _take(old_t, ~targeted), old_pose[:, others]
-                )
-            basis[:, members] = group_basis
-            new_pose[:, members] = basis_to_pose(new_t, group_basis)
+    key = frozenset(targets)
+    plan = None if cache is None else cache.get(key)
+    if plan is None:
+        plan = _levels(bones, key)
+        if cache is not None:
+            cache[key] = plan
+    for members, flags, parents, rest, offset, parent_rest in plan:
+        if flags.parent >= 0:
+            old_t = parent_transforms(
+                flags, rest, offset, parent_rest, old_pose[:, parents], frames
+            )
+            new_t = parent_transforms(
+                flags, rest, offset, parent_rest, new_pose[:, parents], frames
+            )
+        else:
+            old_t = new_t = parent_transforms(flags, rest, None, None, None, frames)
+        targeted = np.array([i in targets for i in members])
+        group_basis = np.empty((frames, len(members), 4, 4))
+        if targeted.any():
+            chosen = [i for i in members if i in targets]
+            sub = _take(new_t, targeted)
+            wanted = pose_to_basis(sub, np.stack([targets[i] for i in chosen], axis=1))
+            group_basis[:, targeted] = wanted if settle is None else settle(chosen, wanted)
+        if (~targeted).any():
+            others = [i for i in members if i not in targets]
+            group_basis[:, ~targeted] = pose_to_basis(_take(old_t, ~targeted), old_pose[:, others])
+        basis[:, members] = group_basis
+        new_pose[:, members] = basis_to_pose(new_t, group_basis)
     return new_pose, basis
 
 

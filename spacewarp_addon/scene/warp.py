@@ -289,6 +289,7 @@ class Solver:
         self.column = {ref: c for c, ref in enumerate(samples.controls)}
         self.armatures = {}
         self._groups = {}
+        self._plans = {}
         for name, arm in samples.armatures.items():
             ob = bpy.data.objects[name]
             rests = with_offsets(_bone_rests(ob, arm.bones))
@@ -343,9 +344,10 @@ class Solver:
         for arm, rests, meta, base, arm_inverse in self.armatures.values():
             pose = arm.pose[frames]
             world = arm.world[frames]
-            targets_by_bone = {
-                b: arm_inverse[frames] @ targets[:, self.column[m[0]]] for b, m in meta.items()
-            }
+            bones_in_order = list(meta)
+            columns = [self.column[meta[b][0]] for b in bones_in_order]
+            local = arm_inverse[frames][:, None] @ targets[:, columns]
+            targets_by_bone = {b: local[:, j] for j, b in enumerate(bones_in_order)}
             settled = {}
 
             def settle(indices, wanted, meta=meta, base=base, out=settled):
@@ -365,7 +367,8 @@ class Solver:
                         out[b] = _column(final, j)
                 return result
 
-            new_pose, _ = solve_chain(rests, pose, targets_by_bone, settle)
+            plans = self._plans.setdefault(arm.name, {})
+            new_pose, _ = solve_chain(rests, pose, targets_by_bone, settle, plans)
             for b, (ref, _, original, writable, notes) in meta.items():
                 solutions[ref] = ControlSolution(
                     ref,
