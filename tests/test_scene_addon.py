@@ -151,8 +151,10 @@ class _RecordingLayout:
     def prop(self, _data, name, **_):
         self.calls.append(("prop", name))
 
-    def operator(self, idname, **_):
+    def operator(self, idname, text=None, **_):
         self.calls.append(("operator", idname))
+        if text is not None:
+            self.calls.append(("label", text))
         return type("Properties", (), {})()
 
 

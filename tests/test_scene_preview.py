@@ -180,3 +180,18 @@ def test_panel_offers_the_preview_and_the_warnings(empty_scene):
     bpy.types.VIEW3D_PT_spacewarp.draw(panel, bpy.context)
     assert ("prop", "preview") in panel.calls
     assert ("label", "No warnings: no cell stretches, shrinks or folds") in panel.calls
+
+
+def test_select_control_selects_the_bone_or_object(empty_scene):
+    import bpy
+
+    rig, prop, _ = _scene(bpy)
+    assert bpy.ops.spacewarp.select_control(control="Prop") == {"FINISHED"}
+    assert prop.select_get()
+    rig.pose.bones["bone1"].select = False
+    assert bpy.ops.spacewarp.select_control(control="Rig:bone1") == {"FINISHED"}
+    assert rig.pose.bones["bone1"].select
+    import pytest
+
+    with pytest.raises(RuntimeError, match="no bone 'nope'"):
+        bpy.ops.spacewarp.select_control(control="Rig:nope")

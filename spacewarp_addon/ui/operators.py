@@ -411,6 +411,36 @@ class SPACEWARP_OT_revert(bpy.types.Operator):
         return {"FINISHED"}
 
 
+class SPACEWARP_OT_select_control(bpy.types.Operator):
+    """Select this warped control (its bone in Pose Mode, or the object)"""
+
+    bl_idname = "spacewarp.select_control"
+    bl_label = "Select Control"
+    bl_options = {"REGISTER", "UNDO"}
+
+    control: StringProperty(name="Control", description="'Armature:bone' or 'Object'")
+
+    def execute(self, context):
+        ref = ControlRef.parse(self.control)
+        try:
+            owner = ref.transform_owner()
+        except ControlError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        ob = ref.object()
+        if ref.is_bone:
+            if context.mode == "POSE" and ob.mode == "POSE":
+                for pb in ob.pose.bones:
+                    pb.select = pb == owner
+            else:
+                owner.select = True
+        else:
+            ob.select_set(True)
+            if context.mode == "OBJECT":
+                context.view_layer.objects.active = ob
+        return {"FINISHED"}
+
+
 class SPACEWARP_OT_jump_to_frame(bpy.types.Operator):
     """Go to a frame where the warp warns"""
 
@@ -613,6 +643,7 @@ _CLASSES = (
     SPACEWARP_OT_simplify,
     SPACEWARP_OT_check_lattice,
     SPACEWARP_OT_jump_to_frame,
+    SPACEWARP_OT_select_control,
 )
 
 register, unregister = bpy.utils.register_classes_factory(_CLASSES)

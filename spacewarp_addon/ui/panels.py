@@ -52,7 +52,10 @@ class VIEW3D_PT_spacewarp(bpy.types.Panel):
                 icon="LATTICE_DATA",
             )
             for item in settings.controls:
-                column.label(text=item.label, icon="BONE_DATA" if item.bone else "OBJECT_DATA")
+                icon = "BONE_DATA" if item.bone else "OBJECT_DATA"
+                column.operator(
+                    "spacewarp.select_control", text=item.label, icon=icon
+                ).control = item.label
             if settings.interpolation == "LINEAR":
                 column.label(text="Linear: orientations pop at cell faces", icon="INFO")
             column.prop(settings, "preview")
