@@ -91,7 +91,7 @@ class Preview:
                         out[(ref, name, i)] = value
         return out
 
-    def refresh(self, context, whole_range: bool = True) -> None:
+    def refresh(self, context, whole_range: bool = True, depsgraph=None) -> None:
         """Recompute the warped channels if the lattice changed since last time:
         of the whole range (cached for scrubbing), or with ``whole_range`` False
         of the current frame only (what an edit must show at once; the range
@@ -108,13 +108,14 @@ class Preview:
             if is_animated(ob):
                 lattices = lattices_at(context, ob, [frame], **self.options)
             else:
-                lattice = kernel_lattice(ob, context.evaluated_depsgraph_get(), **self.options)
-                lattices = [lattice]
+                # Within a depsgraph handler its depsgraph is already evaluated.
+                graph = depsgraph or context.evaluated_depsgraph_get()
+                lattices = [kernel_lattice(ob, graph, **self.options)]
                 self._key = None  # the whole range is stale now
             targets, _, _ = warp_targets(lattices, self.world[index : index + 1], self.keep_axis)
             self._set(index, self.solver.solve(targets, [index]))
             return
-        lattice = kernel_lattice(ob, context.evaluated_depsgraph_get(), **self.options)
+        lattice = kernel_lattice(ob, depsgraph or context.evaluated_depsgraph_get(), **self.options)
         key = _lattice_key(lattice)
         if key == self._key and self.solutions is not None and self.solutions[0] is None:
             return

@@ -18,7 +18,7 @@ def _on_frame_change(scene, depsgraph=None):
         return
     context = bpy.context
     for p in list(preview.running.values()):
-        p.refresh(context)
+        p.refresh(context, depsgraph=depsgraph)
         p.apply(context)
 
 
@@ -32,7 +32,7 @@ def _on_depsgraph_update(scene, depsgraph):
         if updated & _lattice_ids(name):
             with preview.suspended():
                 # The current frame at once; the whole range at the next frame change.
-                p.refresh(context, whole_range=False)
+                p.refresh(context, whole_range=False, depsgraph=depsgraph)
                 p.apply(context)
 
 
