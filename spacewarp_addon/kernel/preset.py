@@ -1,0 +1,199 @@
+"""Warp presets: a versioned JSON document that describes a warp independently of
+any clip's size or length, so one warp applies to every clip and character.
+
+Offsets are in the lattice's normalised coordinates: fractions of the box along
+each of its axes, per control point, shape (l, m, n, 3). Keys, when present,
+are at normalised times (0 = first frame of the range, 1 = last). Presets are
+parsed as data only, and validated before anything runs.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from dataclasses import dataclass
+
+import numpy as np
+
+from .basis import INTERPOLATIONS
+from .lattice import Lattice
+
+FORMAT = "spacewarp-preset"
+VERSION = 1
+ORIENTATIONS = ("WORLD", "ARMATURE")
+
+
+class PresetError(ValueError):
+    """A preset field that is missing or wrong, named in the message."""
+
+
+@dataclass(frozen=True)
+class Preset:
+    resolution: tuple[int, int, int]
+    interpolation: str
+    padding: float
+    orientation: str
+    times: np.ndarray  # (K,) normalised times, increasing, in [0, 1]
+    offsets: np.ndarray  # (K, l, m, n, 3) box fractions
+
+    @property
+    def animated(self) -> bool:
+        return len(self.times) > 1
+
+    def offsets_at(self, time: float) -> np.ndarray:
+        """(l, m, n, 3) offsets at normalised ``time``, linear between keys."""
+        if not self.animated:
+            return self.offsets[0]
+        t = float(np.clip(time, self.times[0], self.times[-1]))
+        k = int(np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.times) - 2))
+        span = self.times[k + 1] - self.times[k]
+        w = 0.0 if span == 0 else (t - self.times[k]) / span
+        return (1 - w) * self.offsets[k] + w * self.offsets[k + 1]
+
+    def applied(self, lattice: Lattice, time: float = 0.0) -> Lattice:
+        """``lattice`` (undeformed, of the preset's resolution) with the preset's
+        offsets at ``time`` turned into world displacements."""
+        if lattice.resolution != self.resolution:
+            raise PresetError(
+                f"preset field 'resolution': the preset is {self.resolution}, "
+                f"the lattice {lattice.resolution}"
+            )
+        local = self.offsets_at(time) * lattice.box_extent_local
+        return lattice.with_displacements(local @ lattice.matrix_world[:3, :3].T)
+
+    # -- JSON ---------------------------------------------------------------------------
+
+    def to_dict(self) -> dict:
+        data = {
+            "format": FORMAT,
+            "version": VERSION,
+            "resolution": list(self.resolution),
+            "interpolation": self.interpolation,
+            "padding": self.padding,
+            "orientation": self.orientation,
+        }
+        if self.animated:
+            data["keys"] = [
+                {"time": float(t), "offsets": o.tolist()}
+                for t, o in zip(self.times, self.offsets, strict=True)
+            ]
+        else:
+            data["offsets"] = self.offsets[0].tolist()
+        return data
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1)
+
+    @classmethod
+    def from_json(cls, text: str) -> Preset:
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as error:
+            raise PresetError(f"the preset is not valid JSON: {error}") from None
+        return cls.from_dict(data)
+
+    @classmethod
+    def from_dict(cls, data) -> Preset:
+        if not isinstance(data, dict):
+            raise PresetError("the preset must be a JSON object")
+        if data.get("format") != FORMAT:
+            raise PresetError(
+                f"preset field 'format': expected '{FORMAT}', got {data.get('format')!r}"
+            )
+        version = _field(data, "version", int)
+        if version != VERSION:
+            raise PresetError(f"preset field 'version': expected {VERSION}, got {version!r}")
+        resolution = _field(data, "resolution", list)
+        if len(resolution) != 3 or not all(
+            isinstance(r, int) and not isinstance(r, bool) and r >= 2 for r in resolution
+        ):
+            raise PresetError(
+                f"preset field 'resolution': expected 3 integers >= 2, got {resolution!r}"
+            )
+        interpolation = _field(data, "interpolation", str)
+        if interpolation not in INTERPOLATIONS:
+            raise PresetError(
+                f"preset field 'interpolation': expected one of {INTERPOLATIONS}, "
+                f"got {interpolation!r}"
+            )
+        padding = _field(data, "padding", (int, float))
+        if not np.isfinite(padding) or padding < 0:
+            raise PresetError(f"preset field 'padding': expected a number >= 0, got {padding!r}")
+        orientation = _field(data, "orientation", str)
+        if orientation not in ORIENTATIONS:
+            raise PresetError(
+                f"preset field 'orientation': expected one of {ORIENTATIONS}, got {orientation!r}"
+            )
+        shape = (*resolution, 3)
+        if "keys" in data:
+            keys = data["keys"]
+            if not isinstance(keys, list) or len(keys) < 1:
+                raise PresetError("preset field 'keys': expected a list of at least one key")
+            times, offsets = [], []
+            for i, key in enumerate(keys):
+                if not isinstance(key, dict):
+                    raise PresetError(f"preset field 'keys[{i}]': expected an object")
+                time = _field(key, "time", (int, float), f"keys[{i}].time")
+                if not 0.0 <= time <= 1.0:
+                    raise PresetError(
+                        f"preset field 'keys[{i}].time': expected 0 to 1, got {time!r}"
+                    )
+                times.append(float(time))
+                offsets.append(_offsets(key.get("offsets"), shape, f"keys[{i}].offsets"))
+            if any(b <= a for a, b in itertools.pairwise(times)):
+                raise PresetError("preset field 'keys': times must increase")
+        elif "offsets" in data:
+            times, offsets = [0.0], [_offsets(data["offsets"], shape, "offsets")]
+        else:
+            raise PresetError("preset field 'offsets': missing (or give 'keys')")
+        return cls(
+            tuple(resolution),
+            interpolation,
+            float(padding),
+            orientation,
+            np.array(times),
+            np.array(offsets),
+        )
+
+    @classmethod
+    def from_lattices(
+        cls, lattices: list[Lattice], times, interpolation: str, padding: float, orientation: str
+    ) -> Preset:
+        """A preset from deformed lattices (one per normalised time)."""
+        offsets = []
+        for lattice in lattices:
+            inverse = np.linalg.inv(lattice.matrix_world[:3, :3])
+            local = lattice.displacements @ inverse.T
+            offsets.append(local / lattice.box_extent_local)
+        return cls(
+            lattices[0].resolution,
+            interpolation,
+            float(padding),
+            orientation,
+            np.asarray(times, float),
+            np.array(offsets),
+        )
+
+
+def _field(data: dict, name: str, kind, label: str | None = None):
+    label = label or name
+    if name not in data:
+        raise PresetError(f"preset field '{label}': missing")
+    value = data[name]
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    if isinstance(value, bool) or not isinstance(value, kinds):
+        names = " or ".join(k.__name__ for k in kinds)
+        raise PresetError(f"preset field '{label}': expected {names}, got {value!r}")
+    return value
+
+
+def _offsets(value, shape, label) -> np.ndarray:
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise PresetError(f"preset field '{label}': expected numbers shaped {shape}") from None
+    if array.shape != shape:
+        raise PresetError(f"preset field '{label}': expected shape {shape}, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise PresetError(f"preset field '{label}': holds non-finite numbers")
+    return array
