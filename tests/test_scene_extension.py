@@ -45,7 +45,8 @@ def test_manifest_follows_the_design_card():
     assert manifest["type"] == "add-on"
     assert manifest["blender_version_min"] == "4.2.0"
     assert manifest["license"] == ["SPDX:GPL-3.0-or-later"]
-    assert "permissions" not in manifest, "the add-on touches no files, network or devices"
+    # Files only, for presets: no network, clipboard or devices.
+    assert manifest["permissions"].keys() == {"files"}
     assert "GNU GENERAL PUBLIC LICENSE" in (ROOT / "LICENSE").read_text()[:200]
     assert "Version 3" in (ROOT / "LICENSE").read_text()[:200]
 

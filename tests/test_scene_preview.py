@@ -195,3 +195,36 @@ def test_select_control_selects_the_bone_or_object(empty_scene):
 
     with pytest.raises(RuntimeError, match="no bone 'nope'"):
         bpy.ops.spacewarp.select_control(control="Rig:nope")
+
+
+def test_save_and_load_preset_between_clips_of_different_size(empty_scene, tmp_path):
+    import bpy
+
+    from spacewarp_addon.kernel.preset import Preset
+
+    _, _, lattice = _scene(bpy)
+    bend_lattice(lattice, np.random.default_rng(70), amount=0.3)
+    path = str(tmp_path / "warp.json")
+    assert bpy.ops.spacewarp.save_preset(filepath=path, lattice=lattice.name) == {"FINISHED"}
+    preset = Preset.from_json(open(path).read())
+    assert preset.resolution == (4, 4, 4) and not preset.animated
+    # A second, bigger and longer clip gets the same relative warp.
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.context.scene.frame_end = 90
+    keyed_empty(bpy, "Big", [(1, (0, 0, 0), (0, 0, 0)), (90, (20, 8, 3), (1.0, 0.0, 0.5))])
+    assert bpy.ops.spacewarp.build_lattice(controls="Big") == {"FINISHED"}
+    other = next(ob for ob in bpy.data.objects if ob.type == "LATTICE")
+    assert bpy.ops.spacewarp.load_preset(filepath=path, lattice=other.name) == {"FINISHED"}
+    np.testing.assert_allclose(
+        Preset.from_lattices([kernel_lattice(other)], [0.0], "BEZIER", 0.1, "WORLD").offsets,
+        preset.offsets,
+        atol=1e-6,
+    )
+    # A malformed preset changes nothing and says which field is wrong.
+    (tmp_path / "bad.json").write_text('{"format": "spacewarp-preset", "version": 1}')
+    before = kernel_lattice(other).points.copy()
+    import pytest
+
+    with pytest.raises(RuntimeError, match="'resolution': missing"):
+        bpy.ops.spacewarp.load_preset(filepath=str(tmp_path / "bad.json"), lattice=other.name)
+    np.testing.assert_array_equal(kernel_lattice(other).points, before)

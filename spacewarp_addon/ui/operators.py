@@ -13,6 +13,7 @@ from bpy.props import (
 )
 
 import numpy as np
+from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..kernel import Lattice, cell_stretch
 from ..scene import preview
@@ -411,6 +412,65 @@ class SPACEWARP_OT_revert(bpy.types.Operator):
         return {"FINISHED"}
 
 
+class SPACEWARP_OT_save_preset(bpy.types.Operator, ExportHelper):
+    """Save the lattice's warp as a preset (box fractions, any clip size or length)"""
+
+    bl_idname = "spacewarp.save_preset"
+    bl_label = "Save Warp Preset"
+
+    filename_ext = ".json"
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
+    lattice: StringProperty(name="Lattice", description="Spacewarp lattice (default: active)")
+
+    def execute(self, context):
+        from ..scene.presets import preset_of
+
+        ob = spacewarp_lattice(context, self.lattice)
+        if ob is None:
+            return _lattice_missing(self, self.lattice)
+        text = preset_of(context, ob).to_json()
+        try:
+            with open(self.filepath, "w", encoding="utf-8") as handle:
+                handle.write(text)
+        except OSError as error:
+            self.report({"ERROR"}, f"Could not write the preset: {error}")
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Saved the warp of '{ob.name}' to {self.filepath}")
+        return {"FINISHED"}
+
+
+class SPACEWARP_OT_load_preset(bpy.types.Operator, ImportHelper):
+    """Warp the lattice by a preset (the preset's resolution must match)"""
+
+    bl_idname = "spacewarp.load_preset"
+    bl_label = "Load Warp Preset"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filename_ext = ".json"
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
+    lattice: StringProperty(name="Lattice", description="Spacewarp lattice (default: active)")
+
+    def execute(self, context):
+        from ..kernel.preset import Preset, PresetError
+        from ..scene.presets import apply_preset
+
+        ob = spacewarp_lattice(context, self.lattice)
+        if ob is None:
+            return _lattice_missing(self, self.lattice)
+        try:
+            with open(self.filepath, encoding="utf-8") as handle:
+                preset = Preset.from_json(handle.read())
+            apply_preset(ob, preset)
+        except OSError as error:
+            self.report({"ERROR"}, f"Could not read the preset: {error}")
+            return {"CANCELLED"}
+        except PresetError as error:
+            self.report({"ERROR"}, f"Preset not loaded: {error}")
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Loaded {self.filepath} onto '{ob.name}'")
+        return {"FINISHED"}
+
+
 class SPACEWARP_OT_select_control(bpy.types.Operator):
     """Select this warped control (its bone in Pose Mode, or the object)"""
 
@@ -644,6 +704,8 @@ _CLASSES = (
     SPACEWARP_OT_check_lattice,
     SPACEWARP_OT_jump_to_frame,
     SPACEWARP_OT_select_control,
+    SPACEWARP_OT_save_preset,
+    SPACEWARP_OT_load_preset,
 )
 
 register, unregister = bpy.utils.register_classes_factory(_CLASSES)

@@ -64,6 +64,9 @@ class VIEW3D_PT_spacewarp(bpy.types.Panel):
             column.operator("spacewarp.bake", icon="REC")
             column.operator("spacewarp.revert", icon="LOOP_BACK")
             column.operator("spacewarp.simplify", icon="IPO_BEZIER")
+            row = column.row(align=True)
+            row.operator("spacewarp.save_preset", icon="EXPORT")
+            row.operator("spacewarp.load_preset", icon="IMPORT")
             column.operator("spacewarp.check_lattice", icon="VIEWZOOM")
             for line in settings.report.splitlines()[:12]:
                 column.label(text=line)
