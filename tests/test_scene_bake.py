@@ -295,19 +295,16 @@ def test_cancelling_a_bake_midway_restores_every_action(rigify_cycle, addon):
     before = fcurve_snapshot(rig)
     lattice = _build(bpy, [f"rig:{n}" for n in CYCLE_CONTROLS])
     bend_lattice(lattice, np.random.default_rng(50), amount=0.3)
-    ops = sys.modules[addon.__name__ + ".ui.operators"]
+    session = sys.modules[addon.__name__ + ".scene.session"]
     bake = sys.modules[addon.__name__ + ".scene.bake"]
-    sources = sys.modules[addon.__name__ + ".scene.sources"]
-    warp = ops.warp_of(bpy.context, lattice)
-    created = sources.ensure_sources(lattice.spacewarp, [rig])
+    warp, created = session.prepare_bake(bpy.context, lattice)
     steps = bake.bake_steps(bpy.context, warp, bake.BakeSettings())
     next(steps)
     next(steps)
     midway = fcurve_snapshot(rig)
     assert any(not np.array_equal(midway[k], before[k]) for k in before)  # half baked
     steps.close()
-    sources.restore_sources(lattice.spacewarp)
-    sources.forget_sources(lattice.spacewarp, created)
+    session.cancel_bake(lattice, created)  # what Esc does
     after = fcurve_snapshot(rig)
     for key, keys in before.items():
         np.testing.assert_array_equal(after[key], keys)

@@ -15,17 +15,21 @@ from bpy.props import (
 import numpy as np
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
-from ..kernel import Lattice, cell_stretch
-from ..scene import preview
-from ..scene.bake import BakeSettings, bake_steps, bake_warp, check_writable
-from ..scene.capture import SampleSet, capture
-from ..scene.controls import ControlError, ControlRef, ordered, selected_controls
-from ..scene.lattice_object import SAMPLES_KEY, create_lattice_object, kernel_lattice
-from ..scene.sources import ensure_sources, forget_sources, restore_sources
-from ..scene.warp import WarpSolution, lattices_at, solve, warp_targets
+from ..kernel import cell_stretch
+from ..scene.bake import BakeSettings, bake_steps
+from ..scene.controls import ControlError, ControlRef, selected_controls
+from ..scene.lattice_object import kernel_lattice
+from ..scene.session import (
+    LatticeOptions,
+    SpacewarpError,
+    bake,
+    build_lattice,
+    cancel_bake,
+    prepare_bake,
+)
+from ..scene.sources import restore_sources
 from .properties import (
     INTERPOLATION_ITEMS,
-    KEEP_AXIS,
     ORIENTATION_ITEMS,
     ORTHOGONALIZE_ITEMS,
     OUTSIDE_ITEMS,
@@ -110,12 +114,6 @@ class SPACEWARP_OT_build_lattice(bpy.types.Operator):
         scene = context.scene
         try:
             refs = _parse_controls(self.controls) if self.controls else selected_controls(context)
-            if not refs:
-                self.report({"ERROR"}, "Nothing selected: select the pose bones or objects to warp")
-                return {"CANCELLED"}
-            for ref in refs:
-                ref.transform_owner()
-            refs = ordered(refs)
         except ControlError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
@@ -124,86 +122,30 @@ class SPACEWARP_OT_build_lattice(bpy.types.Operator):
             if self.use_scene_range
             else (self.frame_start, self.frame_end)
         )
-        if end <= start:
-            self.report(
-                {"ERROR"}, f"The frame range must span at least two frames (got {start} to {end})"
-            )
-            return {"CANCELLED"}
-        with _progress(context, end - start + 1) as progress:
-            samples = capture(context, refs, range(start, end + 1), progress=progress)
-        world = samples.world_matrices()
-        if np.ptp(world, axis=0).max() < 1e-9:
-            self.report(
-                {"ERROR"},
-                f"The selected controls do not move in frames {start} to {end}: nothing to warp",
-            )
-            return {"CANCELLED"}
-        orientation = None
-        if self.orientation == "ARMATURE":
-            armature = next((ref.object() for ref in refs if ref.object().type == "ARMATURE"), None)
-            if armature is None:
-                self.report({"ERROR"}, "Armature orientation needs an armature among the controls")
-                return {"CANCELLED"}
-            first = samples.armatures.get(armature.name)
-            matrix = first.world[0] if first else np.array(armature.matrix_world)
-            u, _, vt = np.linalg.svd(matrix[:3, :3])
-            orientation = u @ vt
-            if np.linalg.det(orientation) < 0:
-                orientation[:, 2] *= -1
-        lattice = Lattice.enclosing(
-            world[..., :3, 3].reshape(-1, 3),
-            orientation=orientation,
-            padding=self.padding,
-            resolution=tuple(self.resolution),
-            interpolation=self.interpolation,
+        options = LatticeOptions(
+            tuple(self.resolution),
+            self.padding,
+            self.orientation,
+            self.interpolation,
+            self.outside,
+            self.orthogonalize,
         )
-        ob = create_lattice_object(context.collection or scene.collection, lattice)
-        settings = ob.spacewarp
-        settings.is_warp = True
-        for ref in refs:
-            item = settings.controls.add()
-            item.target = ref.object()
-            item.bone = ref.bone_name
-        settings.frame_start, settings.frame_end = start, end
-        settings.interpolation = self.interpolation
-        settings.outside = self.outside
-        settings.orthogonalize = self.orthogonalize
-        settings.padding = self.padding
-        settings.orientation = self.orientation
-        settings.resolution = self.resolution
-        ob[SAMPLES_KEY] = samples.to_idprop()
+        try:
+            with _progress(context, max(end - start + 1, 1)) as progress:
+                ob = build_lattice(context, refs, start, end, options, progress)
+        except SpacewarpError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
         if context.mode == "OBJECT":
             for other in context.selected_objects:
                 other.select_set(False)
             ob.select_set(True)
             context.view_layer.objects.active = ob
+        count = len(ob.spacewarp.controls)
         self.report(
-            {"INFO"},
-            f"Built '{ob.name}' around {len(refs)} controls over frames {start} to {end}",
+            {"INFO"}, f"Built '{ob.name}' around {count} controls over frames {start} to {end}"
         )
         return {"FINISHED"}
-
-
-def warp_of(context, ob) -> WarpSolution:
-    """The warp of a Spacewarp lattice object's captured motion as the lattice is now."""
-    settings = ob.spacewarp
-    if SAMPLES_KEY not in ob:
-        raise ValueError(f"'{ob.name}' has no captured motion: build the lattice again")
-    samples = SampleSet.from_idprop(ob[SAMPLES_KEY])
-    for ref in samples.controls:
-        ref.transform_owner()
-    lattices = lattices_at(
-        context,
-        ob,
-        samples.frames,
-        interpolation=settings.interpolation,
-        outside=settings.outside,
-        falloff=settings.falloff,
-    )
-    targets, folded, outside = warp_targets(
-        lattices, samples.world_matrices(), KEEP_AXIS[settings.orthogonalize]
-    )
-    return WarpSolution(samples, solve(samples, targets), folded, outside, lattices[0].diagonal)
 
 
 def _lattice_missing(operator, name):
@@ -289,32 +231,29 @@ class SPACEWARP_OT_bake(bpy.types.Operator):
             self.simplify,
         )
 
+    def _lattice(self, context):
+        ob = spacewarp_lattice(context, self.lattice)
+        if ob is not None and ob.mode == "EDIT":
+            # Points moved in edit mode reach the lattice data only when flushed.
+            ob.update_from_editmode()
+        return ob
+
     def _prepare(self, context):
         """The lattice, its warp and the source copies made now; reports and
         returns None when nothing may be baked (and nothing changed)."""
-        ob = spacewarp_lattice(context, self.lattice)
+        ob = self._lattice(context)
         if ob is None:
             _lattice_missing(self, self.lattice)
             return None
-        if ob.mode == "EDIT":
-            # Points moved in edit mode reach the lattice data only when flushed.
-            ob.update_from_editmode()
         try:
-            warp = warp_of(context, ob)
-        except (ValueError, ControlError) as error:
+            warp, created = prepare_bake(context, ob)
+        except SpacewarpError as error:
             self.report({"ERROR"}, str(error))
             return None
-        problem = check_writable(warp.samples.controls)
-        if problem:
-            self.report({"ERROR"}, f"Nothing baked: {problem}")
-            return None
-        owners = list(dict.fromkeys(ref.object() for ref in warp.samples.controls))
-        created = ensure_sources(ob.spacewarp, owners)
         return ob, warp, created
 
     def _undo(self, ob, created):
-        restore_sources(ob.spacewarp)
-        forget_sources(ob.spacewarp, created)
+        cancel_bake(ob, created)
 
     def _finish(self, ob, report):
         ob.spacewarp.report = report.as_text()
@@ -323,23 +262,16 @@ class SPACEWARP_OT_bake(bpy.types.Operator):
         return {"FINISHED"}
 
     def execute(self, context):
-        prepared = self._prepare(context)
-        if prepared is None:
-            return {"CANCELLED"}
-        ob, warp, created = prepared
+        ob = self._lattice(context)
+        if ob is None:
+            return _lattice_missing(self, self.lattice)
         wm = context.window_manager
-        wm.progress_begin(0, len(warp.controls))
+        wm.progress_begin(0, len(ob.spacewarp.controls))
         try:
-            with preview.paused(context):
-                # Every bake starts again from the source, never from a warped result.
-                restore_sources(ob.spacewarp)
-                report = bake_warp(
-                    context, warp, self._settings(context), lambda d, _t: wm.progress_update(d)
-                )
-        except Exception:
-            # Transactional: an error leaves every action exactly as it was.
-            self._undo(ob, created)
-            raise
+            report = bake(context, ob, self._settings(context), lambda d, _t: wm.progress_update(d))
+        except SpacewarpError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
         finally:
             wm.progress_end()
         return self._finish(ob, report)
