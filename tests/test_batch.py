@@ -1,0 +1,309 @@
+"""The batch command, run in its own processes as a pipeline would."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+BATCH = ROOT / "scripts" / "spacewarp_batch.py"
+WALK = ROOT / "tests" / "data" / "cmu_12_03_walk.bvh"
+KICK = ROOT / "tests" / "data" / "cmu_10_01_soccer_kick.bvh"
+PRESET = ROOT / "demo" / "curve_walk.json"
+
+
+def batch(*args, timeout=300):
+    return subprocess.run(
+        [sys.executable, str(BATCH), *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def _comparable(report: dict) -> dict:
+    report = dict(report)
+    report.pop("timings")
+    report.pop("output")
+    report.pop("input")
+    return report
+
+
+def _hips_keys(bpy, path):
+    """(data_path, index) -> keys of the warped armature's action in a saved file."""
+    from spacewarp_addon.scene.actions import channelbag, key_values
+
+    bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False, use_scripts=False)
+    rig = next(ob for ob in bpy.data.objects if ob.type == "ARMATURE")
+    bag = channelbag(rig, create=False)
+    return {(fc.data_path, fc.array_index): key_values(fc) for fc in bag.fcurves}
+
+
+def test_help_documents_every_option():
+    result = batch("--help")
+    assert result.returncode == 0
+    for option in (
+        "--output",
+        "--controls",
+        "--lattice",
+        "--preset",
+        "--interpolation",
+        "--frames",
+        "--bake",
+        "--location-tolerance",
+        "--rotation-tolerance",
+        "--report",
+        "--plot",
+        "--export-bvh",
+        "--export-fbx",
+        "--jobs",
+        "--workers",
+    ):
+        assert option in result.stdout
+
+
+def test_a_bvh_clip_with_a_preset(tmp_path, addon):
+    import bpy
+
+    out = tmp_path / "walk.blend"
+    result = batch(
+        WALK,
+        "--preset",
+        PRESET,
+        "--frames",
+        "2:120",
+        "-o",
+        out,
+        "--report",
+        tmp_path / "report.json",
+        "--plot",
+        tmp_path / "plot.png",
+        "--export-bvh",
+        tmp_path / "walk.bvh",
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["settings"]["controls"] == ["cmu_12_03_walk:Hips"]
+    assert report["settings"]["frames"] == [2, 120]
+    control = report["controls"][0]
+    assert control["name"] == "cmu_12_03_walk:Hips"
+    assert {"keys_before", "keys_after", "fell_back", "max_location_error"} <= control.keys()
+    assert set(report["timings"]) == {"load", "controls", "lattice", "bake", "write"}
+    assert (tmp_path / "plot.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "walk.bvh").read_text().startswith("HIERARCHY")
+    assert not list(tmp_path.glob(".spacewarp-*"))
+    warped = _hips_keys(bpy, out)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.import_anim.bvh(filepath=str(WALK))
+    from spacewarp_addon.scene.actions import channelbag, key_values
+
+    source = {
+        (fc.data_path, fc.array_index): key_values(fc)
+        for fc in channelbag(bpy.context.active_object, create=False).fcurves
+    }
+    moved = warped[('pose.bones["Hips"].location', 0)][1:120, 1]
+    assert np.abs(moved - source[('pose.bones["Hips"].location', 0)][1:120, 1]).max() > 0.5
+    # Keys outside the range are the clip's own.
+    np.testing.assert_array_equal(
+        warped[('pose.bones["Hips"].location', 0)][200:],
+        source[('pose.bones["Hips"].location', 0)][200:],
+    )
+
+
+def test_blender_and_the_wheel_give_the_same_result(tmp_path, addon):
+    import bpy
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.import_anim.bvh(filepath=str(WALK), update_scene_duration=True)
+    clip = tmp_path / "clip.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(clip))
+    options = ["--preset", PRESET, "--frames", "2:100", "--bake", "all-frames"]
+    wheel = batch(clip, *options, "-o", tmp_path / "a.blend", "--report", tmp_path / "a.json")
+    assert wheel.returncode == 0, wheel.stderr[-3000:]
+    as_blender = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "tests" / "blender_jobs" / "as_blender.py"),
+            str(clip),
+            str(BATCH),
+            *map(str, options),
+            "-o",
+            str(tmp_path / "b.blend"),
+            "--report",
+            str(tmp_path / "b.json"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert as_blender.returncode == 0, as_blender.stderr[-3000:]
+    a = json.loads((tmp_path / "a.json").read_text())
+    b = json.loads((tmp_path / "b.json").read_text())
+    assert _comparable(a) == _comparable(b)
+    keys_a, keys_b = _hips_keys(bpy, tmp_path / "a.blend"), _hips_keys(bpy, tmp_path / "b.blend")
+    assert keys_a.keys() == keys_b.keys()
+    for key in keys_a:
+        np.testing.assert_array_equal(keys_a[key], keys_b[key])
+
+
+def test_one_preset_gives_the_same_relative_warp_on_clips_of_any_size(tmp_path, addon):
+    import bpy
+
+    from scenes import source_samples
+
+    from spacewarp_addon.kernel import deform
+    from spacewarp_addon.kernel.lattice import Lattice
+    from spacewarp_addon.kernel.preset import Preset
+    from spacewarp_addon.scene.capture import capture
+    from spacewarp_addon.scene.lattice_object import kernel_lattice
+
+    preset = Preset.from_json(PRESET.read_text())
+    unit = preset.applied(
+        Lattice.from_box(
+            [0.5, 0.5, 0.5],
+            [1, 1, 1],
+            resolution=preset.resolution,
+            interpolation=preset.interpolation,
+        )
+    )
+    for clip, frames in ((WALK, "2:150"), (KICK, "1:201")):
+        out = tmp_path / f"{clip.stem}.blend"
+        result = batch(
+            clip, "--preset", PRESET, "--frames", frames, "--bake", "all-frames", "-o", out
+        )
+        assert result.returncode == 0, result.stderr[-3000:]
+        bpy.ops.wm.open_mainfile(filepath=str(out), load_ui=False, use_scripts=False)
+        lattice_ob = next(ob for ob in bpy.data.objects if ob.type == "LATTICE")
+        samples = source_samples(lattice_ob)
+        box = kernel_lattice(lattice_ob)
+        rest = box.with_points(box.rest_points)
+
+        def normalised(points, rest=rest):
+            return rest.parameters(points) / (np.array(rest.resolution) - 1)
+
+        source = samples.world_matrices()[..., :3, 3].reshape(-1, 3)
+        warped = capture(bpy.context, samples.controls, samples.frames).world_matrices()
+        expected = deform(unit, normalised(source))
+        got = normalised(warped[..., :3, 3].reshape(-1, 3))
+        np.testing.assert_allclose(got, expected, atol=1e-4)
+
+
+@pytest.mark.parametrize(
+    ("case", "message"),
+    [
+        ("missing", "no file"),
+        ("control", "no object called 'Nobody'"),
+        ("preset", "'interpolation': expected one of"),
+        ("frames", "outside the clip"),
+        ("folder", "does not exist"),
+        ("overwrite", "never overwritten"),
+    ],
+)
+def test_bad_input_exits_2_and_writes_nothing(tmp_path, case, message):
+    out = tmp_path / "out.blend"
+    args = [WALK, "--preset", PRESET, "-o", out]
+    if case == "missing":
+        args[0] = tmp_path / "nope.bvh"
+    elif case == "control":
+        args += ["--controls", "Nobody"]
+    elif case == "preset":
+        bad = json.loads(PRESET.read_text())
+        bad["interpolation"] = "CUBIC"
+        (tmp_path / "bad.json").write_text(json.dumps(bad))
+        args[2] = tmp_path / "bad.json"
+    elif case == "frames":
+        args += ["--frames", "500:900"]
+    elif case == "folder":
+        args[-1] = tmp_path / "missing" / "out.blend"
+    elif case == "overwrite":
+        args[-1] = WALK
+    result = batch(*args)
+    assert result.returncode == 2, result.stderr[-2000:]
+    assert message in result.stderr
+    assert not out.exists() and not list(tmp_path.glob("**/*.blend"))
+
+
+@pytest.mark.parametrize(
+    "field", ["version", "resolution", "interpolation", "padding", "orientation", "offsets"]
+)
+def test_each_missing_preset_field_is_bad_input(tmp_path, field):
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import spacewarp_batch
+
+    data = json.loads(PRESET.read_text())
+    del data[field]
+    (tmp_path / "p.json").write_text(json.dumps(data))
+    args = spacewarp_batch.parser().parse_args(
+        [str(WALK), "--preset", str(tmp_path / "p.json"), "-o", str(tmp_path / "o.blend")]
+    )
+    with pytest.raises(spacewarp_batch.BadInput, match=f"'{field}': missing"):
+        spacewarp_batch.validate(args, blender=False)
+
+
+def test_scripts_of_a_blend_from_elsewhere_never_run(tmp_path, addon):
+    import bpy
+
+    marker_text, marker_driver = tmp_path / "text_ran", tmp_path / "driver_ran"
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.import_anim.bvh(filepath=str(WALK), update_scene_duration=True)
+    text = bpy.data.texts.new("on_load.py")
+    text.write(f"import pathlib\npathlib.Path({str(marker_text)!r}).touch()\n")
+    text.use_module = True  # registered: runs when the file loads with scripts allowed
+    empty = bpy.data.objects.new("Trap", None)
+    bpy.context.scene.collection.objects.link(empty)
+    driver = empty.driver_add("location", 0).driver
+    driver.expression = f"__import__('pathlib').Path({str(marker_driver)!r}).touch() or 1.0"
+    clip = tmp_path / "trap.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(clip))
+    result = batch(clip, "--preset", PRESET, "--frames", "2:40", "-o", tmp_path / "out.blend")
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert not marker_text.exists()
+    assert not marker_driver.exists()
+
+
+def test_jobs_in_parallel_give_the_files_of_the_jobs_one_by_one(tmp_path, addon):
+    import bpy
+
+    jobs = []
+    for i, (clip, frames) in enumerate(
+        ((WALK, "2:80"), (WALK, "100:160"), (KICK, "1:90"), (KICK, "50:150"))
+    ):
+        jobs.append(
+            {
+                "input": str(clip),
+                "preset": str(PRESET),
+                "frames": frames,
+                "bake": "all-frames",
+                "output": str(tmp_path / f"parallel{i}.blend"),
+                "report": str(tmp_path / f"parallel{i}.json"),
+            }
+        )
+    (tmp_path / "jobs.json").write_text(json.dumps(jobs))
+    result = batch("--jobs", tmp_path / "jobs.json", "--workers", 2)
+    assert result.returncode == 0, result.stdout + result.stderr[-3000:]
+    for i, job in enumerate(jobs):
+        single = batch(
+            job["input"],
+            "--preset",
+            job["preset"],
+            "--frames",
+            job["frames"],
+            "--bake",
+            "all-frames",
+            "-o",
+            tmp_path / f"single{i}.blend",
+            "--report",
+            tmp_path / f"single{i}.json",
+        )
+        assert single.returncode == 0, single.stderr[-3000:]
+        a = json.loads((tmp_path / f"parallel{i}.json").read_text())
+        b = json.loads((tmp_path / f"single{i}.json").read_text())
+        assert _comparable(a) == _comparable(b)
+        keys_a = _hips_keys(bpy, tmp_path / f"parallel{i}.blend")
+        keys_b = _hips_keys(bpy, tmp_path / f"single{i}.blend")
+        for key in keys_a:
+            np.testing.assert_array_equal(keys_a[key], keys_b[key])
+    printed = batch("--jobs", tmp_path / "jobs.json", "--print-jobs")
+    assert printed.returncode == 0 and printed.stdout.count("spacewarp_batch.py") == 4
