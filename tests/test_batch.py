@@ -307,3 +307,26 @@ def test_jobs_in_parallel_give_the_files_of_the_jobs_one_by_one(tmp_path, addon)
             np.testing.assert_array_equal(keys_a[key], keys_b[key])
     printed = batch("--jobs", tmp_path / "jobs.json", "--print-jobs")
     assert printed.returncode == 0 and printed.stdout.count("spacewarp_batch.py") == 4
+
+
+def test_an_fbx_clip(tmp_path, addon):
+    import bpy
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.import_anim.bvh(filepath=str(KICK), update_scene_duration=True)
+    clip = tmp_path / "kick.fbx"
+    assert bpy.ops.export_scene.fbx(filepath=str(clip), bake_anim=True) == {"FINISHED"}
+    result = batch(
+        clip,
+        "--preset",
+        PRESET,
+        "--frames",
+        "2:60",
+        "-o",
+        tmp_path / "kick.blend",
+        "--report",
+        tmp_path / "kick.json",
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = json.loads((tmp_path / "kick.json").read_text())
+    assert report["controls"] and report["controls"][0]["keys_after"] > 0
