@@ -344,15 +344,19 @@ class SPACEWARP_OT_revert(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class SPACEWARP_OT_save_preset(bpy.types.Operator, ExportHelper):
-    """Save the lattice's warp as a preset (box fractions, any clip size or length)"""
-
-    bl_idname = "spacewarp.save_preset"
-    bl_label = "Save Warp Preset"
+class _PresetFile:
+    """What the preset operators share: a .json file and the lattice it is for."""
 
     filename_ext = ".json"
     filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
     lattice: StringProperty(name="Lattice", description="Spacewarp lattice (default: active)")
+
+
+class SPACEWARP_OT_save_preset(_PresetFile, bpy.types.Operator, ExportHelper):
+    """Save the lattice's warp as a preset (box fractions, any clip size or length)"""
+
+    bl_idname = "spacewarp.save_preset"
+    bl_label = "Save Warp Preset"
 
     def execute(self, context):
         from ..scene.presets import preset_of
@@ -371,16 +375,12 @@ class SPACEWARP_OT_save_preset(bpy.types.Operator, ExportHelper):
         return {"FINISHED"}
 
 
-class SPACEWARP_OT_load_preset(bpy.types.Operator, ImportHelper):
+class SPACEWARP_OT_load_preset(_PresetFile, bpy.types.Operator, ImportHelper):
     """Warp the lattice by a preset (the preset's resolution must match)"""
 
     bl_idname = "spacewarp.load_preset"
     bl_label = "Load Warp Preset"
     bl_options = {"REGISTER", "UNDO"}
-
-    filename_ext = ".json"
-    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
-    lattice: StringProperty(name="Lattice", description="Spacewarp lattice (default: active)")
 
     def execute(self, context):
         from ..kernel.preset import Preset, PresetError
