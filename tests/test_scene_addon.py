@@ -199,3 +199,30 @@ def test_panel_offers_the_check_for_a_lattice_and_explains_otherwise(empty_scene
     draw(warp, bpy.context)
     assert ("operator", "spacewarp.bake") in warp.calls
     assert ("label", "Prop") in warp.calls
+
+
+def test_build_starts_from_the_preferences(empty_scene, addon):
+    import bpy
+
+    prefs = bpy.context.preferences.addons[ADDON_MODULE].preferences
+    prefs.resolution = (3, 5, 2)
+    prefs.interpolation = "LINEAR"
+    try:
+        prop = bpy.data.objects.new("Prop", None)
+        bpy.context.scene.collection.objects.link(prop)
+        prop.keyframe_insert("location", frame=1)
+        prop.location = (1, 2, 0)
+        prop.keyframe_insert("location", frame=10)
+        bpy.context.scene.frame_end = 10
+        assert bpy.ops.spacewarp.build_lattice(controls="Prop") == {"FINISHED"}
+        lattice = bpy.context.active_object
+        assert tuple(lattice.spacewarp.resolution) == (3, 5, 2)
+        assert lattice.spacewarp.interpolation == "LINEAR"
+        # A script's explicit values win over the preferences.
+        assert bpy.ops.spacewarp.build_lattice(controls="Prop", interpolation="BSPLINE") == {
+            "FINISHED"
+        }
+        assert bpy.context.active_object.spacewarp.interpolation == "BSPLINE"
+    finally:
+        prefs.resolution = (4, 4, 4)
+        prefs.interpolation = "BEZIER"

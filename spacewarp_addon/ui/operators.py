@@ -33,6 +33,7 @@ from .properties import (
     ORIENTATION_ITEMS,
     ORTHOGONALIZE_ITEMS,
     OUTSIDE_ITEMS,
+    preferences,
     stretch_thresholds,
 )
 
@@ -111,6 +112,12 @@ class SPACEWARP_OT_build_lattice(bpy.types.Operator):
         return True
 
     def execute(self, context):
+        # Settings not given start from the defaults in the add-on preferences.
+        prefs = preferences(context)
+        if prefs is not None:
+            for name in ("resolution", "interpolation", "padding", "orientation"):
+                if not self.properties.is_property_set(name):
+                    setattr(self, name, getattr(prefs, name))
         scene = context.scene
         try:
             refs = _parse_controls(self.controls) if self.controls else selected_controls(context)

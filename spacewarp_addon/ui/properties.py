@@ -120,6 +120,23 @@ def _toggle_preview(settings, context):
 class SpacewarpPreferences(bpy.types.AddonPreferences):
     bl_idname = ADDON_PACKAGE
 
+    resolution: IntVectorProperty(
+        name="Resolution",
+        description="Default lattice resolution",
+        size=3,
+        default=(4, 4, 4),
+        min=2,
+        max=64,
+    )
+    interpolation: EnumProperty(
+        name="Interpolation",
+        items=INTERPOLATION_ITEMS,
+        default="BEZIER",
+        description="Default interpolation of new lattices",
+    )
+    padding: FloatProperty(name="Padding", default=0.1, min=0.0, max=10.0)
+    orientation: EnumProperty(name="Orientation", items=ORIENTATION_ITEMS, default="WORLD")
+
     shrink_threshold: FloatProperty(
         name="Shrink Warning",
         description="Warn where the lattice squeezes space below this factor along some axis",
@@ -156,12 +173,21 @@ class SpacewarpPreferences(bpy.types.AddonPreferences):
     def draw(self, context):
         layout = self.layout
         layout.use_property_split = True
+        column = layout.column(heading="New Lattices")
+        for name in ("resolution", "interpolation", "padding", "orientation"):
+            column.prop(self, name)
         column = layout.column(heading="Warnings")
         column.prop(self, "shrink_threshold")
         column.prop(self, "stretch_threshold")
         column = layout.column(heading="Colours")
         for name in ("color_ok", "color_warning", "color_beyond", "color_folded"):
             column.prop(self, name)
+
+
+def preferences(context):
+    """The add-on preferences, or None when registered without them."""
+    addon = context.preferences.addons.get(ADDON_PACKAGE)
+    return None if addon is None else addon.preferences
 
 
 def overlay_colors(context):
