@@ -308,7 +308,8 @@ class Solver:
                 writable = _locks(pb, pb.rotation_mode, connected, driven, prefix)
                 driven_any = any(p.startswith(prefix) for p, _ in driven)
                 notes = _notes(writable, pb, connected, driven_any)
-                meta[b] = (ref, pb.rotation_mode, original, writable, notes)
+                free = all(mask.all() for mask in writable.values())
+                meta[b] = (ref, pb.rotation_mode, original, writable, notes, free)
             # Baseline: the captured poses through the same conversion.
             _, base_basis = solve_chain(rests, arm.pose, {b: arm.pose[:, b] for b in meta})
             base = {}
@@ -350,12 +351,13 @@ class Solver:
             targets_by_bone = {b: local[:, j] for j, b in enumerate(bones_in_order)}
             settled = {}
 
-            def settle(indices, wanted, meta=meta, base=base, out=settled):
+            def convert(bones, wanted, meta=meta, base=base, out=settled):
+                """Channels (and settled bases) of ``bones`` from their wanted bases."""
                 result = np.empty_like(wanted)
-                for mode in {meta[b][1] for b in indices}:
-                    cols = [j for j, b in enumerate(indices) if meta[b][1] == mode]
-                    bones = tuple(indices[j] for j in cols)
-                    original, base_group, masks = self._group(meta, base, bones)
+                for mode in {meta[b][1] for b in bones}:
+                    cols = [j for j, b in enumerate(bones) if meta[b][1] == mode]
+                    group = tuple(bones[j] for j in cols)
+                    original, base_group, masks = self._group(meta, base, group)
                     original = _sliced(original, frames)
                     # Euler: each frame on the animator's own branch first.
                     reference = original.rotation if mode in EULER_ORDERS else original.rotation[0]
@@ -363,13 +365,27 @@ class Solver:
                     shifted = _shifted(original, new, _sliced(base_group, frames))
                     final = _settled(shifted, original, masks)
                     result[:, cols] = compose_basis(final)
-                    for j, b in enumerate(bones):
+                    for j, b in enumerate(group):
                         out[b] = _column(final, j)
                 return result
 
+            def settle(indices, wanted, meta=meta):
+                # Only bones with channels they may not write change their pose
+                # (their children must follow the settled one); the others are
+                # converted all at once after the chain.
+                limited = [j for j, b in enumerate(indices) if not meta[b][5]]
+                if not limited:
+                    return wanted
+                result = wanted.copy()
+                result[:, limited] = convert([indices[j] for j in limited], wanted[:, limited])
+                return result
+
             plans = self._plans.setdefault(arm.name, {})
-            new_pose, _ = solve_chain(rests, pose, targets_by_bone, settle, plans)
-            for b, (ref, _, original, writable, notes) in meta.items():
+            new_pose, wanted = solve_chain(rests, pose, targets_by_bone, settle, plans)
+            free = [b for b in meta if meta[b][5]]
+            if free:
+                convert(free, wanted[:, free])
+            for b, (ref, _, original, writable, notes, _) in meta.items():
                 solutions[ref] = ControlSolution(
                     ref,
                     settled[b],
