@@ -123,11 +123,8 @@ def changed_components(solution: ControlSolution) -> list[tuple[str, int, np.nda
     path = rotation_path(new.rotation_mode)
     for name, attr in (("location", "location"), (path, "rotation"), ("scale", "scale")):
         values, before = getattr(new, attr), getattr(old, attr)
-        for i in range(values.shape[1]):
-            if not solution.writable[name][i]:
-                continue
-            if np.abs(values[:, i] - before[:, i]).max() > UNCHANGED:
-                out.append((name, i, values[:, i]))
+        changed = (np.abs(values - before) > UNCHANGED).any(axis=0) & solution.writable[name]
+        out.extend((name, int(i), values[:, i]) for i in np.flatnonzero(changed))
     return out
 
 

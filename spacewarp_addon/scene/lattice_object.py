@@ -35,7 +35,9 @@ def _grid_from_rest(rest_local: np.ndarray):
     return start, (corner - start) / counts
 
 
-def kernel_lattice(lattice_object, depsgraph=None, interpolation=None, **options) -> Lattice:
+def kernel_lattice(
+    lattice_object, depsgraph=None, interpolation=None, rest=None, **options
+) -> Lattice:
     """The kernel lattice of a Blender lattice object, as Blender evaluates it.
 
     With a ``depsgraph`` the evaluated object is read (animated points, shape
@@ -51,7 +53,8 @@ def kernel_lattice(lattice_object, depsgraph=None, interpolation=None, **options
             f"lattice '{lattice_object.name}' has {shape[0]} x {shape[1]} x {shape[2]} points: "
             "Spacewarp needs at least 2 along each axis"
         )
-    rest = _point_array(data.points, "co", shape)
+    if rest is None or rest.shape[:3] != shape:
+        rest = _point_array(data.points, "co", shape)
     deformed = _point_array(data.points, "co_deform", shape)
     matrix = np.array(ob.matrix_world, dtype=float)
     start, step = _grid_from_rest(rest)

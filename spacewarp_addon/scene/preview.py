@@ -62,6 +62,7 @@ class Preview:
         self.world = self.samples.world_matrices()
         self.solver = Solver(self.samples)
         self._warp = None
+        self._rest = None
         self._key = None
         self.solutions = None
         self._static = self._static_values()
@@ -110,12 +111,12 @@ class Preview:
             else:
                 # Within a depsgraph handler its depsgraph is already evaluated.
                 graph = depsgraph or context.evaluated_depsgraph_get()
-                lattices = [kernel_lattice(ob, graph, **self.options)]
+                lattices = [self._read(ob, graph)]
                 self._key = None  # the whole range is stale now
             targets, _, _ = warp_targets(lattices, self.world[index : index + 1], self.keep_axis)
             self._set(index, self.solver.solve(targets, [index]))
             return
-        lattice = kernel_lattice(ob, depsgraph or context.evaluated_depsgraph_get(), **self.options)
+        lattice = self._read(ob, depsgraph or context.evaluated_depsgraph_get())
         key = _lattice_key(lattice)
         if key == self._key and self.solutions is not None and self.solutions[0] is None:
             return
@@ -136,6 +137,16 @@ class Preview:
             for s in solutions
         ]
         self.solutions = (index, changes)
+
+    def _read(self, ob, depsgraph):
+        """The lattice as evaluated, its rest points read once."""
+        from .lattice_object import _point_array
+
+        data = ob.data
+        shape = (data.points_u, data.points_v, data.points_w)
+        if getattr(self, "_rest", None) is None or self._rest.shape[:3] != shape:
+            self._rest = _point_array(data.points, "co", shape)
+        return kernel_lattice(ob, depsgraph, rest=self._rest, **self.options)
 
     def frame_index(self, frame: float) -> int | None:
         """Index of ``frame`` in the captured frames; None outside the range."""
