@@ -343,7 +343,7 @@ def plot(context, lattice_ob, path: str) -> None:
     from spacewarp_addon.scene.overlay_data import warning_geometry
     from spacewarp_addon.ui.properties import overlay_colors, stretch_thresholds
 
-    cells, paths = warning_geometry(
+    cells, paths, risks = warning_geometry(
         context, lattice_ob, stretch_thresholds(context), overlay_colors(context)
     )
     figure, axes = plt.subplots(1, 2, figsize=(12, 6))
@@ -358,6 +358,15 @@ def plot(context, lattice_ob, path: str) -> None:
         source, warped = paths.line_positions[:half], paths.line_positions[half:]
         axis.scatter(source[:, a], source[:, b], s=2, color=(0.4, 0.4, 0.9), label="source")
         axis.scatter(warped[:, a], warped[:, b], s=4, c=paths.point_colors[:, :3], label="warped")
+        if len(risks.point_positions):
+            axis.scatter(
+                risks.point_positions[:, a],
+                risks.point_positions[:, b],
+                s=12,
+                marker="x",
+                c=risks.point_colors[:, :3],
+                label="foot-skate risk",
+            )
         axis.set_title(title)
         axis.set_aspect("equal", adjustable="datalim")
         axis.legend(loc="best", fontsize=8)

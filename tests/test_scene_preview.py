@@ -160,7 +160,7 @@ def test_warning_geometry_and_warnings_of_a_stretched_warp(empty_scene):
     write_points(lattice, rest.with_points(points))
     found = warnings(bpy.context, lattice, thresholds)
     assert found["stretch"][0] == 1 and found["stretch"][-1] == 40
-    cells, paths = warning_geometry(bpy.context, lattice, thresholds)
+    cells, paths, _ = warning_geometry(bpy.context, lattice, thresholds)
     assert (cells.line_colors == DEFAULT_COLORS[BEYOND]).all()
     frames, controls = len(samples.frames), len(samples.controls)
     assert paths.point_positions.shape == (frames * controls, 3)
@@ -228,3 +228,75 @@ def test_save_and_load_preset_between_clips_of_different_size(empty_scene, tmp_p
     with pytest.raises(RuntimeError, match="'resolution': missing"):
         bpy.ops.spacewarp.load_preset(filepath=str(tmp_path / "bad.json"), lattice=other.name)
     np.testing.assert_array_equal(kernel_lattice(other).points, before)
+
+
+def _leg(bpy, rng):
+    """A two-bone leg (hip at 1 m) with an IK constraint on the shin that follows
+    an unparented ``foot_ik`` control, walked back and forth."""
+    data = bpy.data.armatures.new("Leg")
+    ob = bpy.data.objects.new("Leg", data)
+    bpy.context.scene.collection.objects.link(ob)
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.object.mode_set(mode="EDIT")
+    thigh = data.edit_bones.new("thigh")
+    thigh.head, thigh.tail = (0, 0, 1.0), (0, 0.05, 0.5)
+    shin = data.edit_bones.new("shin")
+    shin.head, shin.tail = (0, 0.05, 0.5), (0, 0, 0.05)
+    shin.parent, shin.use_connect = thigh, True
+    foot = data.edit_bones.new("foot_ik")
+    foot.head, foot.tail = (0, 0, 0.15), (0, -0.1, 0.15)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    ik = ob.pose.bones["shin"].constraints.new("IK")
+    ik.target, ik.subtarget, ik.chain_count = ob, "foot_ik", 2
+    for frame, y in ((1, -0.2), (20, 0.2), (40, -0.2)):
+        ob.pose.bones["foot_ik"].location = (0, y, 0)
+        ob.pose.bones["foot_ik"].keyframe_insert("location", frame=frame)
+    return ob
+
+
+def test_ik_over_reach_is_warned(empty_scene):
+    import bpy
+
+    from spacewarp_addon.kernel import StretchThresholds
+    from spacewarp_addon.scene.lattice_object import write_points
+    from spacewarp_addon.scene.overlay_data import warning_geometry, warnings
+
+    bpy.context.scene.frame_end = 40
+    _leg(bpy, np.random.default_rng(80))
+    assert bpy.ops.spacewarp.build_lattice(controls="Leg:foot_ik") == {"FINISHED"}
+    lattice = next(ob for ob in bpy.data.objects if ob.type == "LATTICE")
+    thresholds = StretchThresholds()
+    assert "overreach" not in warnings(bpy.context, lattice, thresholds)
+    rest = kernel_lattice(lattice)
+    down = np.zeros(rest.points.shape)
+    low = rest.rest_points[..., 2] < rest.box_center[2]
+    down[low] = [0, 0, -0.3]  # the floor drops under the foot; the hip above stays
+    write_points(lattice, rest.with_displacements(down))
+    found = warnings(bpy.context, lattice, thresholds)
+    assert found["overreach"] == list(range(1, 41))  # a 0.95 m leg, the target 1.15 m away
+    risks = warning_geometry(bpy.context, lattice, thresholds)[2]
+    assert len(risks.point_positions) == 40
+
+
+def test_fk_feet_sliding_under_a_warped_root_are_warned(empty_scene):
+    import bpy
+
+    from conftest import ROOT
+
+    from spacewarp_addon.kernel import StretchThresholds
+    from spacewarp_addon.scene.lattice_object import write_points
+    from spacewarp_addon.scene.overlay_data import warnings
+
+    bpy.ops.import_anim.bvh(filepath=str(ROOT / "tests" / "data" / "cmu_12_03_walk.bvh"))
+    rig = bpy.context.active_object
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 2, 200
+    assert bpy.ops.spacewarp.build_lattice(controls=f"{rig.name}:Hips") == {"FINISHED"}
+    lattice = next(ob for ob in bpy.data.objects if ob.type == "LATTICE")
+    thresholds = StretchThresholds(shrink=0.1, stretch=10.0)  # stretch itself not warned
+    assert "slide" not in warnings(bpy.context, lattice, thresholds)
+    rest = kernel_lattice(lattice)
+    center = rest.box_center
+    stretched = (rest.rest_points - center) * [1.0, 1.3, 1.0] + center  # along the walk
+    write_points(lattice, rest.with_points(stretched))
+    slide = warnings(bpy.context, lattice, thresholds)["slide"]
+    assert len(slide) > 20  # the feet's plants

@@ -36,6 +36,8 @@ class ArmatureSamples:
         world: (F, 4, 4) the armature object's world matrices.
         pose: (F, B, 4, 4) pose matrices, armature space.
         channels: name -> (F, B, width) bone-local channel values.
+        extra: more bones' (F, 4, 4) pose matrices by name, for the foot-skate
+            warnings (IK chain roots, FK end effectors).
     """
 
     name: str
@@ -43,6 +45,7 @@ class ArmatureSamples:
     world: np.ndarray
     pose: np.ndarray
     channels: dict[str, np.ndarray]
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass
@@ -97,6 +100,8 @@ class SampleSet:
                 "world": arm.world.ravel(),
                 "pose": arm.pose.ravel(),
                 **{k: v.ravel() for k, v in arm.channels.items()},
+                "extra_names": "\n".join(arm.extra),
+                "extra_pose": np.array(list(arm.extra.values())).ravel(),
             }
         for name, ob in self.objects.items():
             data["objects"][name] = {
@@ -122,6 +127,10 @@ class SampleSet:
                 np.array(arm["pose"], float).reshape(f, b, 4, 4),
                 {k: np.array(arm[k], float).reshape(f, b, w) for k, w in CHANNELS.items()},
             )
+            names = [n for n in str(arm.get("extra_names", "")).split("\n") if n]
+            if names:
+                extra = np.array(arm["extra_pose"], float).reshape(len(names), f, 4, 4)
+                samples.armatures[name].extra = dict(zip(names, extra, strict=True))
         for name, ob in data["objects"].items():
             samples.objects[name] = ObjectSamples(
                 name,
@@ -261,15 +270,22 @@ def _read_matrices(collection, count: int) -> np.ndarray:
 
 
 def capture(
-    context, controls: list[ControlRef], frames, extra_visible=(), progress=None
+    context,
+    controls: list[ControlRef],
+    frames,
+    extra_visible=(),
+    progress=None,
+    extra_bones: dict[str, list[str]] | None = None,
 ) -> SampleSet:
     """Capture the controls' evaluated motion at ``frames`` (a sequence of frame
     numbers), after constraints and drivers, as Blender shows it.
 
     One ``frame_set`` per frame serves every control; per armature one
     ``foreach_get`` of all pose matrices and of each channel. ``progress(i, n)``
-    is called as frames are done.
+    is called as frames are done. ``extra_bones`` (armature -> bone names) are
+    captured too, as pose matrices only.
     """
+    extra_bones = extra_bones or {}
     scene = context.scene
     frames = np.asarray(list(frames), dtype=float)
     f = len(frames)
@@ -304,7 +320,8 @@ def capture(
     with contextlib.ExitStack() as stack:
         stack.enter_context(evaluating_only(scene, [*owners, *extra_visible]))
         for name, bone_names in by_armature.items():
-            stack.enter_context(skipping_unneeded_bones(bpy.data.objects[name], bone_names))
+            needed_too = [*bone_names, *extra_bones.get(name, [])]
+            stack.enter_context(skipping_unneeded_bones(bpy.data.objects[name], needed_too))
         for i, frame in enumerate(frames):
             whole = int(np.floor(frame))
             scene.frame_set(whole, subframe=float(frame - whole))
@@ -328,8 +345,14 @@ def capture(
             k: channel_buffers[ob.name][k].reshape(f, n_bones[ob.name], w)[:, idx].astype(float)
             for k, w in CHANNELS.items()
         }
+        index = {b.name: i for i, b in enumerate(ob.pose.bones)}
+        extra = {
+            bone: pose_buffers[ob.name][:, index[bone]].copy()
+            for bone in extra_bones.get(ob.name, [])
+            if bone in index
+        }
         samples.armatures[ob.name] = ArmatureSamples(
-            ob.name, needed, world_buffers[ob.name], pose_buffers[ob.name][:, idx], channels
+            ob.name, needed, world_buffers[ob.name], pose_buffers[ob.name][:, idx], channels, extra
         )
     for name in object_controls:
         samples.objects[name] = ObjectSamples(

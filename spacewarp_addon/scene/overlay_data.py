@@ -17,8 +17,9 @@ _cache: dict = {}
 def warning_geometry(
     context, lattice_object, thresholds, colors=DEFAULT_COLORS
 ) -> tuple[OverlayGeometry, OverlayGeometry] | None:
-    """(cells, paths) geometry of ``lattice_object`` as Blender evaluates it now,
-    cached until the lattice or the thresholds change; None without samples."""
+    """(cells, paths, foot-skate risks) geometry of ``lattice_object`` as Blender
+    evaluates it now, cached until the lattice or the thresholds change; None
+    without samples."""
     if SAMPLES_KEY not in lattice_object:
         return None
     settings = lattice_object.spacewarp
@@ -43,14 +44,18 @@ def warning_geometry(
     points = severity(point_stretch(lattice, flat, thresholds), thresholds).reshape(
         source.shape[:2]
     )
-    geometry = (cells, motion_paths(source, warped, points, colors))
+    from .footskate_data import footskate, risk_geometry
+
+    risks = risk_geometry(footskate(context, lattice_object), colors)
+    geometry = (cells, motion_paths(source, warped, points, colors), risks)
     _cache[lattice_object.name] = (key, geometry)
     return geometry
 
 
 def warnings(context, lattice_object, thresholds) -> dict:
-    """Per warning kind ("stretch", "shrink", "fold", "outside"), the frames where
-    some control meets it, from the lattice as it is now."""
+    """Per warning kind ("stretch", "shrink", "fold", "outside", and the foot-skate
+    risks "overreach" and "slide"), the frames where some control meets it, from
+    the lattice as it is now."""
     samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
     settings = lattice_object.spacewarp
     lattice = kernel_lattice(
@@ -71,4 +76,9 @@ def warnings(context, lattice_object, thresholds) -> dict:
         hit = mask.reshape(f, c).any(axis=1)
         if hit.any():
             out[kind] = frames[hit].tolist()
+    from .footskate_data import footskate, footskate_warnings
+
+    for risk in footskate_warnings(footskate(context, lattice_object)):
+        merged = sorted(set(out.get(risk["kind"], [])) | set(risk["frames"]))
+        out[risk["kind"]] = merged
     return out

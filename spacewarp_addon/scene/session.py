@@ -4,6 +4,7 @@ bake its warp. Bad input raises ``SpacewarpError`` before anything changes."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,7 +50,12 @@ def build_lattice(
         raise SpacewarpError(
             f"The frame range must span at least two frames (got {start} to {end})"
         )
-    samples = capture(context, refs, range(start, end + 1), progress=progress)
+    from .footskate_data import RISKS_KEY, describe, extra_bones
+
+    risks = describe(refs)
+    samples = capture(
+        context, refs, range(start, end + 1), progress=progress, extra_bones=extra_bones(risks)
+    )
     world = samples.world_matrices()
     if np.ptp(world, axis=0).max() < 1e-9:
         raise SpacewarpError(
@@ -88,6 +94,7 @@ def build_lattice(
     settings.orientation = options.orientation
     settings.resolution = options.resolution
     ob[SAMPLES_KEY] = samples.to_idprop()
+    ob[RISKS_KEY] = json.dumps(risks)
     return ob
 
 

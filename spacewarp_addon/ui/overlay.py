@@ -21,7 +21,14 @@ def _shader(name):
 
 
 def _draw_geometry(geometry):
-    import gpu
+    if len(geometry.lines):
+        _draw_lines(geometry)
+    if not len(geometry.point_positions):
+        return
+    _draw_points(geometry)
+
+
+def _draw_lines(geometry):
     from gpu_extras.batch import batch_for_shader
 
     lines = _shader("POLYLINE_SMOOTH_COLOR")
@@ -35,6 +42,12 @@ def _draw_geometry(geometry):
         indices=geometry.lines.tolist(),
     )
     batch.draw(lines)
+
+
+def _draw_points(geometry):
+    import gpu
+    from gpu_extras.batch import batch_for_shader
+
     points = _shader("POINT_FLAT_COLOR")
     gpu.state.point_size_set(5.0)
     batch = batch_for_shader(

@@ -1,0 +1,169 @@
+"""Where a warp will make feet skate, from a Spacewarp lattice's captured motion:
+IK chains the warp stretches beyond their reach, and FK end effectors that
+slide during their plants because a warped root carries them."""
+
+from __future__ import annotations
+
+import json
+
+import bpy
+
+import numpy as np
+
+from ..kernel import deform, warp_matrices
+from ..kernel.footskate import plants, reach_ratio, reach_severity, slide_severity, slide_speed
+from ..kernel.overlay import DEFAULT_COLORS, OverlayGeometry
+from .capture import SampleSet
+from .lattice_object import SAMPLES_KEY, kernel_lattice
+
+RISKS_KEY = "_spacewarp_risks"
+
+#: Share of an armature's rest height under which an end effector counts as a foot.
+FOOT_HEIGHT = 0.15
+#: A planted foot moves less than this share of the character's height per frame
+#: (and a warped one sliding more than that warns), and is within this share of
+#: its lowest point.
+PLANT_STEP = 0.005
+PLANT_HEIGHT = 0.07
+
+
+def risk_bones(armature_object, control_bones) -> dict:
+    """IK chains whose target is a control ({control, root bone, chain length})
+    and FK end effectors below a control ({control, bone}): low leaf bones."""
+    pose = armature_object.pose.bones
+    bones = armature_object.data.bones
+    controls = set(control_bones)
+    ik = []
+    for pb in pose:
+        for con in pb.constraints:
+            if con.type != "IK" or con.target != armature_object or con.subtarget not in controls:
+                continue
+            chain = [pb.bone, *pb.bone.parent_recursive]
+            if con.chain_count > 0:
+                chain = chain[: con.chain_count]
+            ik.append(
+                {
+                    "control": con.subtarget,
+                    "root": chain[-1].name,
+                    "length": float(sum(b.length for b in chain)),
+                }
+            )
+    heads = np.array([b.head_local for b in bones]) if len(bones) else np.zeros((1, 3))
+    height = float(np.ptp(heads[:, 2])) * float(np.abs(np.array(armature_object.scale)).max())
+    low = heads[:, 2].min() + FOOT_HEIGHT * np.ptp(heads[:, 2])
+    fk = []
+    for bone in bones:
+        if bone.children or bone.name in controls or bone.head_local[2] > low:
+            continue
+        owner = next((p.name for p in bone.parent_recursive if p.name in controls), None)
+        if owner is not None:
+            fk.append({"control": owner, "bone": bone.name, "height": height})
+    return {"ik": ik, "fk": fk}
+
+
+def extra_bones(risks_by_armature: dict) -> dict[str, list[str]]:
+    return {
+        name: sorted({r["root"] for r in risks["ik"]} | {r["bone"] for r in risks["fk"]})
+        for name, risks in risks_by_armature.items()
+    }
+
+
+def footskate(context, lattice_object) -> dict:
+    """Per risk: kind ("overreach" or "slide"), the control, the bone, the
+    severity per frame (F,), and the warped positions (F, 3) to mark."""
+    if RISKS_KEY not in lattice_object or SAMPLES_KEY not in lattice_object:
+        return {"risks": [], "frames": np.zeros(0)}
+    described = json.loads(lattice_object[RISKS_KEY])
+    samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
+    lattice = kernel_lattice(
+        lattice_object,
+        context.evaluated_depsgraph_get(),
+        interpolation=lattice_object.spacewarp.interpolation,
+    )
+    world = samples.world_matrices()
+    column = {ref.label: c for c, ref in enumerate(samples.controls)}
+    risks = []
+    for name, found in described.items():
+        arm = samples.armatures.get(name)
+        if arm is None:
+            continue
+        for chain in found["ik"]:
+            if chain["root"] not in arm.extra:
+                continue
+            root = (arm.world @ arm.extra[chain["root"]])[:, :3, 3]
+            target = world[:, column[f"{name}:{chain['control']}"], :3, 3]
+            warped_target = deform(lattice, target)
+            ratio = reach_ratio(deform(lattice, root), warped_target, chain["length"])
+            risks.append(
+                {
+                    "kind": "overreach",
+                    "control": f"{name}:{chain['control']}",
+                    "bone": chain["root"],
+                    "severity": reach_severity(ratio),
+                    "positions": warped_target,
+                }
+            )
+        for effector in found["fk"]:
+            # A planted foot moves less than 0.5% of the character's height a frame.
+            step = PLANT_STEP * effector["height"]
+            if effector["bone"] not in arm.extra:
+                continue
+            source_world = arm.world @ arm.extra[effector["bone"]]
+            position = source_world[:, :3, 3]
+            control = world[:, column[f"{name}:{effector['control']}"]]
+            warped_control = warp_matrices(lattice, control).matrices
+            relative = np.linalg.inv(control) @ source_world
+            warped = (warped_control @ relative)[:, :3, 3]
+            height = position[:, 2].min() + PLANT_HEIGHT * effector["height"]
+            planted = plants(position, speed=step, height=height)
+            speed = slide_speed(warped, planted)
+            risks.append(
+                {
+                    "kind": "slide",
+                    "control": f"{name}:{effector['control']}",
+                    "bone": effector["bone"],
+                    "severity": slide_severity(speed, step),
+                    "positions": warped,
+                }
+            )
+    return {"risks": risks, "frames": samples.frames}
+
+
+def risk_geometry(result: dict, colors=DEFAULT_COLORS) -> OverlayGeometry:
+    """A dot per frame where a risk warns, coloured by its severity."""
+    points, point_colors = [], []
+    for risk in result["risks"]:
+        warn = risk["severity"] > 0
+        points.append(risk["positions"][warn])
+        point_colors.append(colors[risk["severity"][warn]])
+    positions = np.concatenate(points) if points else np.zeros((0, 3))
+    colours = np.concatenate(point_colors) if point_colors else np.zeros((0, 4))
+    empty = np.zeros((0, 3))
+    return OverlayGeometry(empty, np.zeros((0, 4)), np.zeros((0, 2), int), positions, colours)
+
+
+def footskate_warnings(result: dict) -> list[dict]:
+    """[{kind, control, bone, frames}] of every risk that warns somewhere."""
+    out = []
+    frames = np.asarray(result["frames"]).astype(int)
+    for risk in result["risks"]:
+        warn = risk["severity"] > 0
+        if warn.any():
+            out.append(
+                {
+                    "kind": risk["kind"],
+                    "control": risk["control"],
+                    "bone": risk["bone"],
+                    "frames": frames[warn].tolist(),
+                }
+            )
+    return out
+
+
+def describe(refs) -> dict:
+    """Risk bones of every armature among the controls."""
+    by_armature: dict[str, list[str]] = {}
+    for ref in refs:
+        if ref.is_bone:
+            by_armature.setdefault(ref.object_name, []).append(ref.bone_name)
+    return {name: risk_bones(bpy.data.objects[name], bones) for name, bones in by_armature.items()}
