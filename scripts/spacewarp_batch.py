@@ -325,6 +325,9 @@ def per_control_warnings(context, lattice_ob, report) -> list[dict]:
                 warnings.append(
                     {"kind": kind, "control": ref.label, "frames": frames[mask].tolist()}
                 )
+    from spacewarp_addon.scene.footskate_data import footskate, footskate_warnings
+
+    warnings.extend(footskate_warnings(footskate(context, lattice_ob)))
     for control in report.controls:
         for note in control.notes:
             kind = "constraint" if "constraint" in note else "locked"

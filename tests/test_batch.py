@@ -330,3 +330,50 @@ def test_an_fbx_clip(tmp_path, addon):
     assert result.returncode == 0, result.stderr[-3000:]
     report = json.loads((tmp_path / "kick.json").read_text())
     assert report["controls"] and report["controls"][0]["keys_after"] > 0
+
+
+def test_a_plain_lattice_bone_collections_and_exports(tmp_path, addon):
+    import bpy
+
+    from scenes import chain_armature
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.context.scene.frame_end = 40
+    rig = chain_armature(bpy, "Rig", np.random.default_rng(90))
+    collection = rig.data.collections.new("Controls")
+    for name in ("bone1", "bone2"):
+        collection.assign(rig.data.bones[name])
+    cage = bpy.data.objects.new("Cage", bpy.data.lattices.new("Cage"))
+    bpy.context.scene.collection.objects.link(cage)
+    cage.scale = (6, 6, 6)
+    cage.data.points_u = cage.data.points_v = cage.data.points_w = 3
+    rng = np.random.default_rng(91)
+    for point in cage.data.points:
+        point.co_deform = np.array(point.co) + rng.uniform(-0.05, 0.05, 3)
+    clip = tmp_path / "rig.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(clip))
+    result = batch(
+        clip,
+        "--controls",
+        "Rig:@Controls",
+        "--lattice",
+        "Cage",
+        "--bake",
+        "all-frames",
+        "-o",
+        tmp_path / "out.blend",
+        "--report",
+        tmp_path / "r.json",
+        "--export-fbx",
+        tmp_path / "out.fbx",
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["settings"]["controls"] == ["Rig:bone1", "Rig:bone2"]
+    assert report["settings"]["lattice"] == "Cage"
+    assert report["settings"]["interpolation"] == "BSPLINE"  # the lattice's own type
+    assert (tmp_path / "out.fbx").stat().st_size > 1000
+    unknown = batch(
+        clip, "--controls", "Rig:@Nope", "--lattice", "Cage", "-o", tmp_path / "x.blend"
+    )
+    assert unknown.returncode == 2 and "no bone collection 'Nope'" in unknown.stderr

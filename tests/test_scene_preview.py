@@ -300,3 +300,23 @@ def test_fk_feet_sliding_under_a_warped_root_are_warned(empty_scene):
     write_points(lattice, rest.with_points(stretched))
     slide = warnings(bpy.context, lattice, thresholds)["slide"]
     assert len(slide) > 20  # the feet's plants
+
+
+def test_disabling_the_addon_with_preview_on_leaves_the_source(empty_scene, addon):
+    import bpy
+
+    import addon_utils
+    from conftest import ADDON_MODULE
+
+    _, _, lattice = _scene(bpy)
+    samples = source_samples(lattice)
+    refs, source = samples.controls, samples.world_matrices()
+    bend_lattice(lattice, np.random.default_rng(95), amount=0.3)
+    lattice.spacewarp.preview = True
+    bpy.context.scene.frame_set(15)
+    assert not np.allclose(_world_now(bpy, refs), source[14], atol=1e-4)
+    addon_utils.disable(ADDON_MODULE, default_set=True)
+    try:
+        np.testing.assert_allclose(_at(bpy, 15, refs), source[14], atol=1e-5)
+    finally:
+        addon_utils.enable(ADDON_MODULE, default_set=True)
