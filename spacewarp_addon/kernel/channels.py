@@ -170,8 +170,11 @@ def basis_to_pose(transform: ParentTransform, basis: np.ndarray) -> np.ndarray:
 
 def pose_to_basis(transform: ParentTransform, pose: np.ndarray) -> np.ndarray:
     """Bone-local ``matrix_basis`` (..., 4, 4) that gives pose matrices (..., 4, 4)."""
-    basis = affine_inverse(transform.rotscale) @ pose
-    basis[..., :3, 3] = (affine_inverse(transform.loc) @ pose[..., :, 3:])[..., :3, 0]
+    inverse = affine_inverse(transform.rotscale)
+    basis = inverse @ pose
+    if transform.loc is not transform.rotscale:  # the usual case shares one matrix
+        inverse = affine_inverse(transform.loc)
+        basis[..., :3, 3] = (inverse @ pose[..., :, 3:])[..., :3, 0]
     basis[..., :3, :3] /= transform.post_scale[..., None, :]
     return basis
 
@@ -238,16 +241,19 @@ def solve_chain(
         if cache is not None:
             cache[key] = plan
     for members, flags, parents, rest, offset, parent_rest in plan:
+        targeted = np.array([i in targets for i in members])
         if flags.parent >= 0:
-            old_t = parent_transforms(
-                flags, rest, offset, parent_rest, old_pose[:, parents], frames
-            )
             new_t = parent_transforms(
                 flags, rest, offset, parent_rest, new_pose[:, parents], frames
             )
+            # The old parent transform only serves bones that follow their parent.
+            old_t = None
+            if (~targeted).any():
+                old_t = parent_transforms(
+                    flags, rest, offset, parent_rest, old_pose[:, parents], frames
+                )
         else:
             old_t = new_t = parent_transforms(flags, rest, None, None, None, frames)
-        targeted = np.array([i in targets for i in members])
         group_basis = np.empty((frames, len(members), 4, 4))
         if targeted.any():
             chosen = [i for i in members if i in targets]
