@@ -168,13 +168,20 @@ def basis_to_pose(transform: ParentTransform, basis: np.ndarray) -> np.ndarray:
     return pose
 
 
-def pose_to_basis(transform: ParentTransform, pose: np.ndarray) -> np.ndarray:
-    """Bone-local ``matrix_basis`` (..., 4, 4) that gives pose matrices (..., 4, 4)."""
-    inverse = affine_inverse(transform.rotscale)
-    basis = inverse @ pose
-    if transform.loc is not transform.rotscale:  # the usual case shares one matrix
-        inverse = affine_inverse(transform.loc)
-        basis[..., :3, 3] = (inverse @ pose[..., :, 3:])[..., :3, 0]
+def _inverses(transform: ParentTransform):
+    """Inverses of a parent transform's rotscale and loc (one when they agree)."""
+    rotscale = affine_inverse(transform.rotscale)
+    loc = None if transform.loc is transform.rotscale else affine_inverse(transform.loc)
+    return rotscale, loc
+
+
+def pose_to_basis(transform: ParentTransform, pose: np.ndarray, inverses=None) -> np.ndarray:
+    """Bone-local ``matrix_basis`` (..., 4, 4) that gives pose matrices (..., 4, 4);
+    ``inverses`` may give ``_inverses(transform)`` computed before."""
+    inverse_rotscale, inverse_loc = inverses or _inverses(transform)
+    basis = inverse_rotscale @ pose
+    if inverse_loc is not None:  # the usual case shares one matrix
+        basis[..., :3, 3] = (inverse_loc @ pose[..., :, 3:])[..., :3, 0]
     basis[..., :3, :3] /= transform.post_scale[..., None, :]
     return basis
 
@@ -186,12 +193,15 @@ def _flag_key(bone: BoneRest):
 def _levels(bones: list[BoneRest], targeted: frozenset):
     """The moved bones level by level, grouped by inherit settings, with their
     stacked rest data: [(members, flags, parents, rest, offset, parent_rest)]."""
+    # A bone's level counts only the moved bones above it: a bone whose parent
+    # keeps its pose can go in the first batch, however deep it hangs.
     depth = np.zeros(len(bones), dtype=int)
     moved = np.zeros(len(bones), dtype=bool)
     for index, bone in enumerate(bones):
         p = bone.parent
-        depth[index] = depth[p] + 1 if p >= 0 else 0
-        moved[index] = index in targeted or (p >= 0 and moved[p])
+        parent_moved = p >= 0 and moved[p]
+        depth[index] = depth[p] + 1 if parent_moved else 0
+        moved[index] = index in targeted or parent_moved
     plan = []
     for level in np.unique(depth[moved]):
         groups: dict = {}
@@ -206,7 +216,7 @@ def _levels(bones: list[BoneRest], targeted: frozenset):
                 offsets = [bones[i].offset for i in members]
                 offset = None if any(o is None for o in offsets) else np.array(offsets)
                 parent_rest = np.array([bones[p].matrix_local for p in parents])
-            plan.append((members, flags, parents, rest, offset, parent_rest))
+            plan.append((members, flags, parents, rest, offset, parent_rest, level == 0))
     return plan
 
 
@@ -227,7 +237,8 @@ def solve_chain(
     channels); their children then follow the settled poses. Bones are solved a
     hierarchy level at a time, all bones of a level that share their inherit
     settings in one go. ``cache`` (a dict kept by the caller for the same bones)
-    keeps that plan between calls. Returns new poses and bases, both
+    keeps that plan, and the parent transforms of bones whose parents do not move,
+    between calls with the same frames. Returns new poses and bases, both
     (F, B, 4, 4); the basis is NaN for bones that neither move nor hang below one
     that does.
     """
@@ -240,25 +251,35 @@ def solve_chain(
         plan = _levels(bones, key)
         if cache is not None:
             cache[key] = plan
-    for members, flags, parents, rest, offset, parent_rest in plan:
+    for number, (members, flags, parents, rest, offset, parent_rest, first) in enumerate(plan):
         targeted = np.array([i in targets for i in members])
-        if flags.parent >= 0:
-            new_t = parent_transforms(
-                flags, rest, offset, parent_rest, new_pose[:, parents], frames
-            )
+        inverses = None
+        if first:
+            # Parents that do not move: the same parent transform at every solve.
+            key = ("transform", number)
+            if cache is not None and key in cache:
+                new_t, inverses = cache[key]
+            else:
+                new_t = _group_transform(
+                    flags, rest, offset, parent_rest, old_pose, parents, frames
+                )
+                inverses = _inverses(_take(new_t, targeted)) if targeted.any() else None
+                if cache is not None:
+                    cache[key] = (new_t, inverses)
+            old_t = new_t
+        else:
+            new_t = _group_transform(flags, rest, offset, parent_rest, new_pose, parents, frames)
             # The old parent transform only serves bones that follow their parent.
             old_t = None
             if (~targeted).any():
-                old_t = parent_transforms(
-                    flags, rest, offset, parent_rest, old_pose[:, parents], frames
+                old_t = _group_transform(
+                    flags, rest, offset, parent_rest, old_pose, parents, frames
                 )
-        else:
-            old_t = new_t = parent_transforms(flags, rest, None, None, None, frames)
         group_basis = np.empty((frames, len(members), 4, 4))
         if targeted.any():
             chosen = [i for i in members if i in targets]
             sub = _take(new_t, targeted)
-            wanted = pose_to_basis(sub, np.stack([targets[i] for i in chosen], axis=1))
+            wanted = pose_to_basis(sub, np.stack([targets[i] for i in chosen], axis=1), inverses)
             group_basis[:, targeted] = wanted if settle is None else settle(chosen, wanted)
         if (~targeted).any():
             others = [i for i in members if i not in targets]
@@ -266,6 +287,12 @@ def solve_chain(
         basis[:, members] = group_basis
         new_pose[:, members] = basis_to_pose(new_t, group_basis)
     return new_pose, basis
+
+
+def _group_transform(flags, rest, offset, parent_rest, poses, parents, frames):
+    if flags.parent >= 0:
+        return parent_transforms(flags, rest, offset, parent_rest, poses[:, parents], frames)
+    return parent_transforms(flags, rest, None, None, None, frames)
 
 
 def _take(transform: ParentTransform, mask) -> ParentTransform:

@@ -380,7 +380,8 @@ class Solver:
                 result[:, limited] = convert([indices[j] for j in limited], wanted[:, limited])
                 return result
 
-            plans = self._plans.setdefault(arm.name, {})
+            frames_key = "all" if isinstance(frames, slice) else tuple(frames.tolist())
+            plans = self._plans.setdefault((arm.name, frames_key), {})
             new_pose, wanted = solve_chain(rests, pose, targets_by_bone, settle, plans)
             free = [b for b in meta if meta[b][5]]
             if free:
