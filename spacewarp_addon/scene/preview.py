@@ -63,6 +63,7 @@ class Preview:
         self.solver = Solver(self.samples)
         self._warp = None
         self._rest = None
+        self._owners = {}
         self._key = None
         self.solutions = None
         self._static = self._static_values()
@@ -166,10 +167,24 @@ class Preview:
         row = 0 if start is not None else index
         if start is not None and start != index:
             return
+        try:
+            self._set_values(changes, row)
+        except ReferenceError:  # undo or a reload replaced the data: look it up again
+            self._owners.clear()
+            self._set_values(changes, row)
+
+    def forget_data(self) -> None:
+        """Drop every reference to Blender data (after undo, redo or a reload)."""
+        self._owners.clear()
+
+    def _set_values(self, changes, row) -> None:
+        owners = self._owners
         for ref, components in changes:
             if not components:
                 continue
-            owner = ref.transform_owner()
+            owner = owners.get(ref)
+            if owner is None:
+                owner = owners[ref] = ref.transform_owner()
             for name, i, values in components:
                 getattr(owner, name)[i] = values[row]
 

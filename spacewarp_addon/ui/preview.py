@@ -52,6 +52,14 @@ def _on_save_post(*_):
 
 
 @persistent
+def _on_undo_redo(*_):
+    # Undo rebuilds Blender's data: Python references to it must not be reused.
+    for p in preview.running.values():
+        p.forget_data()
+    _on_frame_change(bpy.context.scene)
+
+
+@persistent
 def _on_load_post(*_):
     preview.running.clear()
     context = bpy.context
@@ -66,6 +74,8 @@ _HANDLERS = (
     (bpy.app.handlers.save_pre, _on_save_pre),
     (bpy.app.handlers.save_post, _on_save_post),
     (bpy.app.handlers.load_post, _on_load_post),
+    (bpy.app.handlers.undo_post, _on_undo_redo),
+    (bpy.app.handlers.redo_post, _on_undo_redo),
 )
 
 
