@@ -78,6 +78,9 @@ def test_sharp_deformation_falls_back_and_both_fallbacks_meet_the_tolerance(rigi
         assert rotation.max() <= 0.1 * 1.05, fallback
         curves = control_fcurves(rig, CYCLE_CONTROLS)
         total[fallback] = sum(len(fc.keyframe_points) for fc in curves.values())
+        for key, fcurve in curves.items():
+            keys = key_values(fcurve)
+            assert keys[0, 1] == pytest.approx(keys[-1, 1], abs=1e-6), key  # still a cycle
         if fallback == "REFINE":
             # Every one of the animator's keys is still there, where it was.
             for key, frames in source_frames.items():

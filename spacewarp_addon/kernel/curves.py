@@ -157,59 +157,6 @@ def max_error(curve: HermiteCurve, frames, targets) -> float:
     return float(np.abs(curve(frames) - targets).max()) if len(frames) else 0.0
 
 
-def refine(
-    knots,
-    frames,
-    targets,
-    tolerance: float,
-    candidates=None,
-    periodic: bool = False,
-    fit_values: bool = True,
-):
-    """Insert the fewest knots, where the error is largest, until the least-squares
-    spline on the knots is within ``tolerance`` at every sample; then take out
-    again every inserted knot the curve can do without. The given knots always stay.
-
-    With ``fit_values`` the knot values are fitted with the slopes (they may move
-    off the targets, within the tolerance), otherwise they are the targets there.
-    ``candidates`` are the frames a new knot may take (default: the whole-numbered
-    sample frames). Returns the curve and the inserted knots.
-    """
-    frames = np.asarray(frames, float)
-    targets = np.asarray(targets, float)
-    given = np.unique(np.asarray(knots, float))
-    if candidates is None:
-        candidates = frames[np.isclose(frames, np.round(frames))]
-    free = np.setdiff1d(np.asarray(candidates, float), given)
-
-    def fitted(knot_set):
-        if fit_values:
-            return fit(knot_set, frames, targets, periodic=periodic)
-        values = np.interp(knot_set, frames, targets)
-        if periodic:
-            values[0] = values[-1] = (values[0] + values[-1]) / 2.0
-        return fit(knot_set, frames, targets, values, periodic=periodic)
-
-    knot_set = given
-    curve = fitted(knot_set)
-    while len(free):
-        error = np.abs(curve(frames) - targets)
-        if error.max() <= tolerance:
-            break
-        worst = frames[np.argmax(error)]
-        nearest = free[np.argmin(np.abs(free - worst))]
-        free = free[free != nearest]
-        knot_set = np.sort(np.append(knot_set, nearest))
-        curve = fitted(knot_set)
-    # Greedy insertion overshoots: drop inserted knots that are not needed.
-    for knot in [k for k in knot_set if k not in given]:
-        trial = knot_set[knot_set != knot]
-        candidate = fitted(trial)
-        if max_error(candidate, frames, targets) <= tolerance:
-            knot_set, curve = trial, candidate
-    return curve, np.setdiff1d(knot_set, given)
-
-
 def _segment_slopes(a, b, value_a, value_b, frames, targets):
     """Least-squares end slopes of one cubic segment [a, b] with its end values
     fixed, and its largest error over the samples (frames, targets) inside."""
@@ -289,7 +236,9 @@ def _assemble(knots, values, segment_slopes) -> HermiteCurve:
     return HermiteCurve(knots, values, out, into)
 
 
-def refine_spans(knots, frames, targets, tolerance: float, candidates=None) -> HermiteCurve:
+def refine_spans(
+    knots, frames, targets, tolerance: float, candidates=None, periodic: bool = False
+) -> HermiteCurve:
     """Keep ``knots``, and insert the fewest knots where the error is largest:
     the smooth least-squares spline on the knots (values at the targets) is kept
     on every span between knots where it is within ``tolerance``; each span that
@@ -305,7 +254,10 @@ def refine_spans(knots, frames, targets, tolerance: float, candidates=None) -> H
     inside = (frames >= knots[0]) & (frames <= knots[-1])
     frames, targets = frames[inside], targets[inside]
     value_at = np.interp(candidates, frames, targets)
-    smooth = fit(knots, frames, targets, values=np.interp(knots, frames, targets))
+    start_values = np.interp(knots, frames, targets)
+    if periodic:
+        start_values[0] = start_values[-1] = (start_values[0] + start_values[-1]) / 2.0
+    smooth = fit(knots, frames, targets, values=start_values, periodic=periodic)
     error = np.abs(smooth(frames) - targets)
     if error.max() <= tolerance:
         return smooth
@@ -327,10 +279,18 @@ def refine_spans(knots, frames, targets, tolerance: float, candidates=None) -> H
         segment_slopes.extend(slopes)
     new_knots = candidates[chosen]
     values = value_at[chosen]
-    again = fit(new_knots, frames, targets, values=values)
+    again = fit(new_knots, frames, targets, values=values, periodic=periodic)
     if max_error(again, frames, targets) <= tolerance:
         return again
-    return _assemble(new_knots, values, segment_slopes)
+    curve = _assemble(new_knots, values, segment_slopes)
+    if periodic:
+        # A cycle leaves its last knot as it enters its first.
+        slopes_in = curve.slopes if curve.slopes_in is None else curve.slopes_in.copy()
+        slope = (curve.slopes[0] + slopes_in[-1]) / 2.0
+        out, into = curve.slopes.copy(), slopes_in.copy()
+        out[0] = into[-1] = slope
+        curve = HermiteCurve(curve.knots, curve.values, out, into)
+    return curve
 
 
 def simplify(frames, targets, tolerance: float, candidates=None) -> HermiteCurve:

@@ -251,11 +251,6 @@ def write_solutions(
     return fits
 
 
-def _driven_paths(ob) -> set[str]:
-    adt = ob.animation_data
-    return set() if adt is None else {d.data_path for d in adt.drivers}
-
-
 def _constraint_targets(owner, con) -> list[tuple]:
     """(target object, subtarget) pairs through which ``con`` can move its owner.
 

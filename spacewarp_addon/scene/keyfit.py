@@ -141,12 +141,18 @@ def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> Chan
     _write_keys(fcurve, original)
     if fallback == "REFINE":
         knots = np.unique(np.concatenate([[first, last], key_frames]))
-        curve = refine_spans(knots, samples, wanted, tolerance * 0.9, candidates=frames)
-        write_curve(fcurve, curve, first, last)
-        error = curve_error(fcurve, samples, wanted)
-        if error <= tolerance:
-            return ChannelFit(path, index, before, len(fcurve.keyframe_points), error, "refine")
-        _write_keys(fcurve, original)
+        # A cycle's ends share their slope where that stays within tolerance; else
+        # they share their value only.
+        for periodic in (True, False) if cyclic else (False,):
+            curve = refine_spans(
+                knots, samples, wanted, tolerance * 0.9, candidates=frames, periodic=periodic
+            )
+            write_curve(fcurve, curve, first, last)
+            error = curve_error(fcurve, samples, wanted)
+            if error <= tolerance:
+                keys = len(fcurve.keyframe_points)
+                return ChannelFit(path, index, before, keys, error, "refine")
+            _write_keys(fcurve, original)
     rewrite_range(fcurve, frames, targets, first, last)
     simplify_fcurve(fcurve, tolerance * 0.9, first, last)
     error = curve_error(fcurve, samples, wanted)

@@ -26,6 +26,7 @@ from ..kernel.channels import (
     with_offsets,
 )
 from ..kernel.rotation import EULER_ORDERS, affine_inverse
+from .actions import driven_paths
 from .capture import SampleSet, evaluating_only
 from .controls import ControlRef
 from .lattice_object import is_animated, kernel_lattice
@@ -241,11 +242,6 @@ def _bone_rests(ob, names) -> list[BoneRest]:
     return rests
 
 
-def _driven(ob) -> set:
-    adt = ob.animation_data
-    return set() if adt is None else {(d.data_path, d.array_index) for d in adt.drivers}
-
-
 def _sliced(channels: Channels, frames) -> Channels:
     return Channels(
         channels.location[frames],
@@ -293,7 +289,7 @@ class Solver:
         for name, arm in samples.armatures.items():
             ob = bpy.data.objects[name]
             rests = with_offsets(_bone_rests(ob, arm.bones))
-            driven = _driven(ob)
+            driven = driven_paths(ob)
             meta = {}
             for ref in samples.controls:
                 if ref.object_name != name:
@@ -458,7 +454,7 @@ def _solve_object(ref, samples, targets, column, solved, frames=slice(None)) -> 
     wanted_basis = _strip_deltas(affine_inverse(parent_space) @ target, d_rot, d_loc, d_scale)
     base_basis = _strip_deltas(data.basis, d_rot, d_loc, d_scale)
     original = _captured_channels(data.channels, ob.rotation_mode)
-    driven = _driven(ob)
+    driven = driven_paths(ob)
     writable = _locks(ob, ob.rotation_mode, False, driven, "")
     start = original.rotation[0]
     wanted = decompose_basis(wanted_basis, ob.rotation_mode, start)
