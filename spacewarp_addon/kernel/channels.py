@@ -237,26 +237,27 @@ def solve_chain(
     channels); their children then follow the settled poses. Bones are solved a
     hierarchy level at a time, all bones of a level that share their inherit
     settings in one go. ``cache`` (a dict kept by the caller for the same bones)
-    keeps that plan, and the parent transforms of bones whose parents do not move,
-    between calls with the same frames. Returns new poses and bases, both
+    keeps that plan, the parent transforms of bones whose parents do not move and
+    the bases of bones that only follow their parents, between calls with the
+    same frames and old poses. Returns new poses and bases, both
     (F, B, 4, 4); the basis is NaN for bones that neither move nor hang below one
     that does.
     """
     frames = old_pose.shape[0]
     new_pose = old_pose.copy()
     basis = np.full_like(old_pose, np.nan)
-    key = frozenset(targets)
-    plan = None if cache is None else cache.get(key)
+    targeted_bones = frozenset(targets)
+    plan = None if cache is None else cache.get(targeted_bones)
     if plan is None:
-        plan = _levels(bones, key)
+        plan = _levels(bones, targeted_bones)
         if cache is not None:
-            cache[key] = plan
+            cache[targeted_bones] = plan
     for number, (members, flags, parents, rest, offset, parent_rest, first) in enumerate(plan):
         targeted = np.array([i in targets for i in members])
         inverses = None
         if first:
             # Parents that do not move: the same parent transform at every solve.
-            key = ("transform", number)
+            key = (targeted_bones, "transform", number)
             if cache is not None and key in cache:
                 new_t, inverses = cache[key]
             else:
@@ -269,12 +270,7 @@ def solve_chain(
             old_t = new_t
         else:
             new_t = _group_transform(flags, rest, offset, parent_rest, new_pose, parents, frames)
-            # The old parent transform only serves bones that follow their parent.
             old_t = None
-            if (~targeted).any():
-                old_t = _group_transform(
-                    flags, rest, offset, parent_rest, old_pose, parents, frames
-                )
         group_basis = np.empty((frames, len(members), 4, 4))
         if targeted.any():
             chosen = [i for i in members if i in targets]
@@ -282,8 +278,20 @@ def solve_chain(
             wanted = pose_to_basis(sub, np.stack([targets[i] for i in chosen], axis=1), inverses)
             group_basis[:, targeted] = wanted if settle is None else settle(chosen, wanted)
         if (~targeted).any():
-            others = [i for i in members if i not in targets]
-            group_basis[:, ~targeted] = pose_to_basis(_take(old_t, ~targeted), old_pose[:, others])
+            # Bones that follow their parents keep their captured basis, the same
+            # at every solve with these frames.
+            key = (targeted_bones, "followers", number)
+            followers = None if cache is None else cache.get(key)
+            if followers is None:
+                if old_t is None:
+                    old_t = _group_transform(
+                        flags, rest, offset, parent_rest, old_pose, parents, frames
+                    )
+                others = [i for i in members if i not in targets]
+                followers = pose_to_basis(_take(old_t, ~targeted), old_pose[:, others])
+                if cache is not None:
+                    cache[key] = followers
+            group_basis[:, ~targeted] = followers
         basis[:, members] = group_basis
         new_pose[:, members] = basis_to_pose(new_t, group_basis)
     return new_pose, basis

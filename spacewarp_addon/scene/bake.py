@@ -118,14 +118,17 @@ def _key_count(ref: ControlRef) -> int:
 
 def changed_components(solution: ControlSolution) -> list[tuple[str, int, np.ndarray]]:
     """(channel path, index, values (F,)) of every writable component the warp changes."""
-    out = []
     new, old = solution.channels, solution.original
     path = rotation_path(new.rotation_mode)
-    for name, attr in (("location", "location"), (path, "rotation"), ("scale", "scale")):
-        values, before = getattr(new, attr), getattr(old, attr)
-        changed = (np.abs(values - before) > UNCHANGED).any(axis=0) & solution.writable[name]
-        out.extend((name, int(i), values[:, i]) for i in np.flatnonzero(changed))
-    return out
+    # All components side by side: one comparison per control, not one per channel.
+    values = np.concatenate([new.location, new.rotation, new.scale], axis=1)
+    before = np.concatenate([old.location, old.rotation, old.scale], axis=1)
+    writable = solution.writable
+    mask = np.concatenate([writable["location"], writable[path], writable["scale"]])
+    names = [("location", i) for i in range(3)]
+    names += [(path, i) for i in range(new.rotation.shape[1])] + [("scale", i) for i in range(3)]
+    changed = np.flatnonzero((np.abs(values - before) > UNCHANGED).any(axis=0) & mask)
+    return [(*names[k], values[:, k]) for k in changed]
 
 
 def check_writable(refs: list[ControlRef]) -> str | None:

@@ -286,6 +286,10 @@ class Solver:
         self.armatures = {}
         self._groups = {}
         self._plans = {}
+        # Originals sliced at the frames of the latest solve: a live preview
+        # solves the same frame again at every edit.
+        self._slices_frames = None
+        self._slices = {}
         for name, arm in samples.armatures.items():
             ob = bpy.data.objects[name]
             rests = with_offsets(_bone_rests(ob, arm.bones))
@@ -333,10 +337,20 @@ class Solver:
             self._groups[key] = cached
         return cached
 
+    def _slice(self, key, channels: Channels, frames, frames_key) -> Channels:
+        """``channels`` at ``frames``, kept while the solves are at the same frames."""
+        if frames_key != self._slices_frames:
+            self._slices_frames, self._slices = frames_key, {}
+        sliced = self._slices.get(key)
+        if sliced is None:
+            sliced = self._slices[key] = _sliced(channels, frames)
+        return sliced
+
     def solve(self, targets: np.ndarray, frames=None) -> list[ControlSolution]:
         """Channels for targets (F', C, 4, 4) at ``frames`` (indices into the sample
         frames, default all of them)."""
         frames = slice(None) if frames is None else np.asarray(frames)
+        frames_key = "all" if isinstance(frames, slice) else tuple(frames.tolist())
         solutions: dict[ControlRef, ControlSolution] = {}
         for arm, rests, meta, base, arm_inverse in self.armatures.values():
             pose = arm.pose[frames]
@@ -354,11 +368,16 @@ class Solver:
                     cols = [j for j, b in enumerate(bones) if meta[b][1] == mode]
                     group = tuple(bones[j] for j in cols)
                     original, base_group, masks = self._group(meta, base, group)
-                    original = _sliced(original, frames)
+                    original = self._slice(
+                        ("original", id(meta), group), original, frames, frames_key
+                    )
+                    base_group = self._slice(
+                        ("base", id(meta), group), base_group, frames, frames_key
+                    )
                     # Euler: each frame on the animator's own branch first.
                     reference = original.rotation if mode in EULER_ORDERS else original.rotation[0]
                     new = decompose_many(wanted[:, cols], mode, reference)
-                    shifted = _shifted(original, new, _sliced(base_group, frames))
+                    shifted = _shifted(original, new, base_group)
                     final = _settled(shifted, original, masks)
                     result[:, cols] = compose_basis(final)
                     for j, b in enumerate(group):
@@ -376,20 +395,20 @@ class Solver:
                 result[:, limited] = convert([indices[j] for j in limited], wanted[:, limited])
                 return result
 
-            frames_key = "all" if isinstance(frames, slice) else tuple(frames.tolist())
             plans = self._plans.setdefault((arm.name, frames_key), {})
             new_pose, wanted = solve_chain(rests, pose, targets_by_bone, settle, plans)
             free = [b for b in meta if meta[b][5]]
             if free:
                 convert(free, wanted[:, free])
-            for b, (ref, _, original, writable, notes, _) in meta.items():
+            posed_world = world[:, None] @ new_pose[:, list(meta)]
+            for j, (b, (ref, _, original, writable, notes, _)) in enumerate(meta.items()):
                 solutions[ref] = ControlSolution(
                     ref,
                     settled[b],
-                    _sliced(original, frames),
+                    self._slice(("original", ref), original, frames, frames_key),
                     writable,
                     targets[:, self.column[ref]],
-                    world @ new_pose[:, b],
+                    posed_world[:, j],
                     notes,
                 )
         for ref in self.samples.controls:
