@@ -320,3 +320,27 @@ def test_disabling_the_addon_with_preview_on_leaves_the_source(empty_scene, addo
         np.testing.assert_allclose(_at(bpy, 15, refs), source[14], atol=1e-5)
     finally:
         addon_utils.enable(ADDON_MODULE, default_set=True)
+
+
+def test_preview_sets_unlocked_components_and_keeps_locked_ones(empty_scene):
+    import bpy
+
+    from spacewarp_addon.scene.warp import Solver
+
+    rig, _, lattice = _scene(bpy)
+    pb = rig.pose.bones["bone1"]
+    pb.lock_location[1] = True
+    bpy.context.scene.frame_set(17)
+    source_location = np.array(pb.location)
+    bend_lattice(lattice, np.random.default_rng(63), amount=0.3)
+    lattice.spacewarp.preview = True
+    bpy.context.view_layer.update()
+    samples = source_samples(lattice)
+    targets = _expected(bpy, lattice, 16)[None]
+    (solution,) = [s for s in Solver(samples).solve(targets, [16]) if s.ref.bone_name == "bone1"]
+    previewed = np.array(pb.location)
+    assert previewed[1] == source_location[1]
+    assert np.abs(previewed[[0, 2]] - source_location[[0, 2]]).min() > 1e-5
+    np.testing.assert_allclose(previewed, solution.channels.location[0], atol=1e-5)
+    lattice.spacewarp.preview = False
+    np.testing.assert_allclose(np.array(pb.location), source_location, atol=1e-6)

@@ -9,6 +9,8 @@ change then only sets the cached values.
 from __future__ import annotations
 
 import contextlib
+from itertools import groupby
+from operator import itemgetter
 
 import bpy
 
@@ -133,10 +135,17 @@ class Preview:
 
     def _set(self, index, solutions) -> None:
         """Keep the solutions and, per control, the components the warp changes."""
-        changes = [
-            (s.ref, [(name, i, values) for name, i, values in changed_components(s)])
-            for s in solutions
-        ]
+        changes = []
+        for s in solutions:
+            components = []
+            # changed_components lists them channel by channel.
+            for name, items in groupby(changed_components(s), key=itemgetter(0)):
+                items = list(items)
+                width = 3 if name in ("location", "scale") else s.channels.rotation.shape[1]
+                # A whole vector is set in one go, a part component by component.
+                indices = None if len(items) == width else [i for _, i, _ in items]
+                components.append((name, indices, [values for *_, values in items]))
+            changes.append((s.ref, components))
         self.solutions = (index, changes)
 
     def _read(self, ob, depsgraph):
@@ -185,8 +194,13 @@ class Preview:
             owner = owners.get(ref)
             if owner is None:
                 owner = owners[ref] = ref.transform_owner()
-            for name, i, values in components:
-                getattr(owner, name)[i] = values[row]
+            for name, indices, values in components:
+                if indices is None:
+                    setattr(owner, name, [v[row] for v in values])
+                else:
+                    vector = getattr(owner, name)
+                    for i, v in zip(indices, values, strict=True):
+                        vector[i] = v[row]
 
     def restore(self, context) -> None:
         """Give every control its source state: static channels their values,
