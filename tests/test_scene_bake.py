@@ -20,6 +20,20 @@ CYCLE_CONTROLS = RIGIFY_CONTROLS
 LOCATION_BOUND = 1e-3 * np.sqrt(3) * 1.01
 
 
+def _every_key(bag) -> dict:
+    """{(data_path, index): every attribute of every key} of a channelbag."""
+    from spacewarp_addon.scene.actions import read_keys
+
+    return {(fc.data_path, fc.array_index): read_keys(fc) for fc in bag.fcurves}
+
+
+def _assert_same_keys(after: dict, before: dict) -> None:
+    assert after.keys() == before.keys()
+    for key, keys in before.items():
+        for name, values in keys.items():
+            np.testing.assert_array_equal(after[key][name], values, err_msg=f"{key} {name}")
+
+
 def _build(bpy, controls, **options):
     assert bpy.ops.spacewarp.build_lattice(controls=";".join(controls), **options) == {"FINISHED"}
     return [ob for ob in bpy.data.objects if ob.type == "LATTICE" and ob.spacewarp.is_warp][-1]
@@ -95,17 +109,11 @@ def test_undeformed_lattice_changes_no_value_handle_or_count(rigify_cycle):
     import bpy
 
     rig = rigify_cycle
-    from spacewarp_addon.scene.actions import _read_keys
-
     bag = channelbag(rig, create=False)
-    before = {(fc.data_path, fc.array_index): _read_keys(fc) for fc in bag.fcurves}
+    before = _every_key(bag)
     lattice = _build(bpy, [f"rig:{n}" for n in CYCLE_CONTROLS])
     assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
-    after = {(fc.data_path, fc.array_index): _read_keys(fc) for fc in bag.fcurves}
-    assert after.keys() == before.keys()
-    for key, keys in before.items():
-        for name, values in keys.items():
-            np.testing.assert_array_equal(after[key][name], values, err_msg=f"{key} {name}")
+    _assert_same_keys(_every_key(bag), before)
 
 
 def _twist(lattice_ob, turns_degrees):
@@ -160,11 +168,9 @@ def test_no_flips_through_a_turn_of_more_than_180_degrees(empty_scene, mode):
 def test_revert_after_one_and_several_bakes_gives_back_the_keys(rigify_cycle):
     import bpy
 
-    from spacewarp_addon.scene.actions import _read_keys
-
     rig = rigify_cycle
     bag = channelbag(rig, create=False)
-    before = {(fc.data_path, fc.array_index): _read_keys(fc) for fc in bag.fcurves}
+    before = _every_key(bag)
     lattice = _build(bpy, [f"rig:{n}" for n in CYCLE_CONTROLS])
     for bakes in (1, 3):
         for seed in range(bakes):
@@ -172,11 +178,7 @@ def test_revert_after_one_and_several_bakes_gives_back_the_keys(rigify_cycle):
             mode = "ALL_FRAMES" if seed % 2 else "KEEP_KEYS"
             assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode=mode) == {"FINISHED"}
         assert bpy.ops.spacewarp.revert(lattice=lattice.name) == {"FINISHED"}
-        after = {(fc.data_path, fc.array_index): _read_keys(fc) for fc in bag.fcurves}
-        assert after.keys() == before.keys()
-        for key, keys in before.items():
-            for name, values in keys.items():
-                np.testing.assert_array_equal(after[key][name], values, err_msg=f"{key} {name}")
+        _assert_same_keys(_every_key(bag), before)
     source = lattice.spacewarp.sources[0].source
     assert source.use_fake_user and source.name.endswith(".spacewarp_source")
 

@@ -344,3 +344,27 @@ def test_preview_sets_unlocked_components_and_keeps_locked_ones(empty_scene):
     np.testing.assert_allclose(previewed, solution.channels.location[0], atol=1e-5)
     lattice.spacewarp.preview = False
     np.testing.assert_allclose(np.array(pb.location), source_location, atol=1e-6)
+
+
+def test_warped_paths_follow_the_lattices_outside_mode(empty_scene):
+    import bpy
+
+    from spacewarp_addon.kernel import StretchThresholds
+    from spacewarp_addon.scene.overlay_data import warning_geometry
+    from spacewarp_addon.scene.session import warp_of
+
+    _, _, lattice = _scene(bpy)
+    rest = bend_lattice(lattice, np.random.default_rng(64), amount=0.3)
+    # Half the motion outside the box, where the outside modes differ.
+    axis = rest.matrix_world[:3, 0] / np.linalg.norm(rest.matrix_world[:3, 0])
+    lattice.location = np.array(lattice.location) + 0.5 * rest.box_size[0] * axis
+    dots = {}
+    for mode in ("CLAMP", "FALLOFF"):
+        lattice.spacewarp.outside = mode
+        bpy.context.view_layer.update()
+        _, paths, _ = warning_geometry(bpy.context, lattice, StretchThresholds())
+        warp = warp_of(bpy.context, lattice)
+        expected = np.stack([s.target[:, :3, 3] for s in warp.controls], axis=1)
+        np.testing.assert_allclose(paths.point_positions, expected.reshape(-1, 3), atol=1e-9)
+        dots[mode] = paths.point_positions
+    assert np.abs(dots["CLAMP"] - dots["FALLOFF"]).max() > 1e-3 * rest.diagonal

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from .basis import axis_basis
-from .lattice import Lattice, _as_points
+from .lattice import Lattice, as_points
 
 #: Points per chunk: big enough to amortize NumPy's per-call cost, small
 #: enough that a chunk's intermediate products stay in the cache.
@@ -122,7 +122,7 @@ def _contract(basis: np.ndarray, partial: np.ndarray) -> np.ndarray:
     return total
 
 
-def _offset_operands(lattice: Lattice):
+def offset_operands(lattice: Lattice):
     """The control point offsets D (l, m, n, 3) arranged for the three contractions:
     (l*3, m*n), (m*3, l*n) and (n*3, l*m)."""
     d = lattice.displacements
@@ -134,7 +134,7 @@ def _offset_operands(lattice: Lattice):
     )
 
 
-def _apply(lattice: Lattice, operands, factors: Factors):
+def apply_factors(lattice: Lattice, operands, factors: Factors):
     """Displacements (3, N) and, with slopes, world Jacobians as (9, N)
     (row-major 3x3 per point: d position_c / d x_k)."""
     bu = factors.basis_u
@@ -168,11 +168,11 @@ def evaluate_soa(lattice: Lattice, xyz: np.ndarray, jacobian: bool = False):
     n = xyz.shape[1]
     moved = np.empty((3, n))
     jac = np.empty((9, n)) if jacobian else None
-    operands = _offset_operands(lattice)
+    operands = offset_operands(lattice)
     for s in range(0, n, CHUNK):
         chunk = xyz[:, s : s + CHUNK]
         factors = Factors(lattice, lattice.parameters_soa(chunk), jacobian)
-        d, j = _apply(lattice, operands, factors)
+        d, j = apply_factors(lattice, operands, factors)
         np.add(chunk, d, out=moved[:, s : s + CHUNK])
         if jacobian:
             jac[:, s : s + CHUNK] = j
@@ -182,7 +182,7 @@ def evaluate_soa(lattice: Lattice, xyz: np.ndarray, jacobian: bool = False):
 def evaluate(lattice: Lattice, points, jacobian: bool = False):
     """Deformed world positions (N, 3) of world points (N, 3), and with
     ``jacobian`` the (N, 3, 3) world-space Jacobians d x' / d x."""
-    xyz = np.ascontiguousarray(_as_points(points).T)
+    xyz = np.ascontiguousarray(as_points(points).T)
     moved, jac = evaluate_soa(lattice, xyz, jacobian)
     if not jacobian:
         return moved.T.copy()
@@ -221,7 +221,7 @@ class FFDWeights:
     """
 
     def __init__(self, lattice: Lattice, points, derivatives: bool = False):
-        self.xyz = np.ascontiguousarray(_as_points(points).T)
+        self.xyz = np.ascontiguousarray(as_points(points).T)
         self.derivatives = derivatives
         self._signature = _rest_signature(lattice)
         self.factors = Factors.chunked(lattice, self.xyz, derivatives)
@@ -238,14 +238,14 @@ class FFDWeights:
         self.check(lattice)
         if jacobian and not self.derivatives:
             raise ValueError("these FFD weights hold no derivatives (derivatives=False)")
-        operands = _offset_operands(lattice)
+        operands = offset_operands(lattice)
         n = self.xyz.shape[1]
         moved = np.empty((3, n))
         jac = np.empty((9, n)) if jacobian else None
         for s in range(0, n, CHUNK):
             part = slice(s, s + CHUNK)
             factors = self.factors.columns(part, with_slopes=jacobian)
-            d, j = _apply(lattice, operands, factors)
+            d, j = apply_factors(lattice, operands, factors)
             np.add(self.xyz[:, part], d, out=moved[:, part])
             if jacobian:
                 jac[:, part] = j

@@ -241,7 +241,7 @@ class Lattice:
     def parameters(self, points: np.ndarray) -> np.ndarray:
         """Index-space parameters (N, 3) of world points (N, 3): the box spans
         0 .. count - 1 on each axis."""
-        return self.parameters_soa(_as_points(points).T).T
+        return self.parameters_soa(as_points(points).T).T
 
     def parameters_soa(self, xyz: np.ndarray) -> np.ndarray:
         """Index-space parameters (3, N) of world points given as (3, N) rows x, y, z."""
@@ -252,7 +252,7 @@ class Lattice:
 
     def outside_distance(self, points: np.ndarray) -> np.ndarray:
         """(N,) world distance of each point from the rest box; 0 inside."""
-        return self.outside_distance_soa(self.parameters_soa(_as_points(points).T))
+        return self.outside_distance_soa(self.parameters_soa(as_points(points).T))
 
     def outside_distance_soa(self, u: np.ndarray) -> np.ndarray:
         """(N,) world distance from the rest box of points with parameters u (3, N)."""
@@ -276,7 +276,8 @@ def _as_resolution(resolution) -> tuple[int, int, int]:
     return res
 
 
-def _as_points(points) -> np.ndarray:
+def as_points(points) -> np.ndarray:
+    """``points`` as a finite float (N, 3) array; ValueError otherwise."""
     pts = np.asarray(points, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"points must be (N, 3), got {pts.shape}")

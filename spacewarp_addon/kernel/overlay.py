@@ -120,9 +120,8 @@ def motion_paths(
         base = k * f * c
         flat = path.transpose(1, 0, 2).reshape(-1, 3)  # control-major
         positions.append(flat)
-        for control in range(c):
-            start = base + control * f
-            lines.append(np.stack([start + per_path, start + per_path + 1], axis=1))
+        starts = (base + np.arange(c)[:, None] * f + per_path).ravel()
+        lines.append(np.stack([starts, starts + 1], axis=1))
         if k == 0:
             line_colors.append(np.tile(np.asarray(source_color, float), (f * c, 1)))
         else:

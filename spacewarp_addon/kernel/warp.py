@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .ffd import CHUNK, Factors, FFDWeights, _apply, _offset_operands
+from .ffd import CHUNK, Factors, FFDWeights, apply_factors, offset_operands
 from .lattice import Lattice
 from .rotation import (
     FOLD_TOLERANCE,
@@ -106,11 +106,11 @@ def warp_matrices(lattice: Lattice, matrices, keep_axis: int | None = None) -> W
     new_linear = np.empty((9, n))
     folded = np.empty(n, dtype=bool)
     outside = np.empty(n)
-    operands = _offset_operands(lattice)
+    operands = offset_operands(lattice)
     for s in range(0, n, CHUNK):
         part = slice(s, s + CHUNK)
         u = lattice.parameters_soa(xyz[:, part])
-        d, j = _apply(lattice, operands, Factors(lattice, u, True))
+        d, j = apply_factors(lattice, operands, Factors(lattice, u, True))
         np.add(xyz[:, part], d, out=positions[:, part])
         new_linear[:, part], folded[part] = _warped_linear(linear[:, part], j, keep_axis)
         outside[part] = lattice.outside_distance_soa(u)

@@ -8,14 +8,19 @@ import bpy
 import numpy as np
 from bpy_extras import anim_utils
 
-#: Per-key attributes copied verbatim for the keys a rewrite keeps.
-_VECTOR_ATTRIBUTES = ("co", "handle_left", "handle_right")
-_ENUM_ATTRIBUTES = ("interpolation", "handle_left_type", "handle_right_type", "easing", "type")
-_FLOAT_ATTRIBUTES = ("back", "amplitude", "period")
-_BOOL_ATTRIBUTES = ("select_control_point", "select_left_handle", "select_right_handle")
+#: Per-key attributes copied verbatim for the keys a rewrite keeps: (names,
+#: foreach dtype, values per key).
+_KEY_ATTRIBUTES = (
+    (("co", "handle_left", "handle_right"), np.float32, 2),
+    (("interpolation", "handle_left_type", "handle_right_type", "easing", "type"), np.int32, 1),
+    (("back", "amplitude", "period"), np.float32, 1),
+    (("select_control_point", "select_left_handle", "select_right_handle"), bool, 1),
+)
+_WIDTH = {name: width for names, _, width in _KEY_ATTRIBUTES for name in names}
 
 
-def _enum_value(attribute: str, identifier: str) -> int:
+def enum_value(attribute: str, identifier: str) -> int:
+    """The integer ``foreach_set`` takes for a Keyframe enum item."""
     items = bpy.types.Keyframe.bl_rna.properties[attribute].enum_items
     return items[identifier].value
 
@@ -51,25 +56,20 @@ def driven_paths(ob) -> set[tuple[str, int]]:
     return {(d.data_path, d.array_index) for d in adt.drivers}
 
 
-def _read_keys(fcurve) -> dict[str, np.ndarray]:
-    n = len(fcurve.keyframe_points)
+def read_keys(fcurve) -> dict[str, np.ndarray]:
+    """Every key of ``fcurve``, attribute by attribute as flat ``foreach_get``
+    arrays, enough for ``write_keys`` to restore them exactly."""
+    points = fcurve.keyframe_points
     keys = {}
-    for name in _VECTOR_ATTRIBUTES:
-        keys[name] = np.empty(2 * n, dtype=np.float32)
-        fcurve.keyframe_points.foreach_get(name, keys[name])
-    for name in _ENUM_ATTRIBUTES:
-        keys[name] = np.empty(n, dtype=np.int32)
-        fcurve.keyframe_points.foreach_get(name, keys[name])
-    for name in _FLOAT_ATTRIBUTES:
-        keys[name] = np.empty(n, dtype=np.float32)
-        fcurve.keyframe_points.foreach_get(name, keys[name])
-    for name in _BOOL_ATTRIBUTES:
-        keys[name] = np.empty(n, dtype=bool)
-        fcurve.keyframe_points.foreach_get(name, keys[name])
+    for names, dtype, width in _KEY_ATTRIBUTES:
+        for name in names:
+            keys[name] = np.empty(width * len(points), dtype=dtype)
+            points.foreach_get(name, keys[name])
     return keys
 
 
-def _write_keys(fcurve, keys: dict[str, np.ndarray]) -> None:
+def write_keys(fcurve, keys: dict[str, np.ndarray]) -> None:
+    """Replace every key of ``fcurve`` by ``keys`` as ``read_keys`` gives them."""
     points = fcurve.keyframe_points
     n = len(keys["interpolation"])
     points.clear()
@@ -93,7 +93,7 @@ def rewrite_range(
     and right handles (default: flat, a third of a frame out, recomputed by
     Blender for automatic handle types). Keys outside the range keep their
     values, handles, interpolation and types exactly."""
-    old = _read_keys(fcurve)
+    old = read_keys(fcurve)
     frames_old = old["co"][0::2]
     keep = (frames_old < first - 1e-4) | (frames_old > last + 1e-4)
     k = len(frames)
@@ -106,11 +106,11 @@ def rewrite_range(
         "co": np.column_stack([frames, values]).astype(np.float32).ravel(),
         "handle_left": np.asarray(handles[0], np.float32).ravel(),
         "handle_right": np.asarray(handles[1], np.float32).ravel(),
-        "interpolation": np.full(k, _enum_value("interpolation", "BEZIER"), np.int32),
-        "handle_left_type": np.full(k, _enum_value("handle_left_type", handle_type), np.int32),
-        "handle_right_type": np.full(k, _enum_value("handle_right_type", handle_type), np.int32),
-        "easing": np.full(k, _enum_value("easing", "AUTO"), np.int32),
-        "type": np.full(k, _enum_value("type", "KEYFRAME"), np.int32),
+        "interpolation": np.full(k, enum_value("interpolation", "BEZIER"), np.int32),
+        "handle_left_type": np.full(k, enum_value("handle_left_type", handle_type), np.int32),
+        "handle_right_type": np.full(k, enum_value("handle_right_type", handle_type), np.int32),
+        "easing": np.full(k, enum_value("easing", "AUTO"), np.int32),
+        "type": np.full(k, enum_value("type", "KEYFRAME"), np.int32),
         "back": np.full(k, 1.70158, np.float32),
         "amplitude": np.full(k, 0.8, np.float32),
         "period": np.full(k, 4.1, np.float32),
@@ -118,16 +118,19 @@ def rewrite_range(
         "select_left_handle": np.zeros(k, bool),
         "select_right_handle": np.zeros(k, bool),
     }
+    order = np.argsort(np.concatenate([frames_old[keep], new["co"][0::2]]), kind="stable")
     merged = {}
     for name, values_old in old.items():
-        width = 2 if name in _VECTOR_ATTRIBUTES else 1
-        kept = values_old.reshape(-1, width)[keep]
-        merged[name] = np.concatenate([kept, new[name].reshape(-1, width)]).ravel()
-    order = np.argsort(merged["co"][0::2], kind="stable")
-    for name, values_merged in merged.items():
-        width = 2 if name in _VECTOR_ATTRIBUTES else 1
-        merged[name] = values_merged.reshape(-1, width)[order].ravel()
-    _write_keys(fcurve, merged)
+        width = _WIDTH[name]
+        both = np.concatenate([values_old.reshape(-1, width)[keep], new[name].reshape(-1, width)])
+        merged[name] = both[order].ravel()
+    write_keys(fcurve, merged)
+
+
+def evaluate(fcurve, frames) -> np.ndarray:
+    """The F-curve's values (S,) at ``frames`` as Blender plays them, modifiers
+    (Cycles) included. RNA has no batch evaluation: one call per frame."""
+    return np.array([fcurve.evaluate(f) for f in np.asarray(frames, float)])
 
 
 def sample(fcurve, frames) -> np.ndarray:
@@ -137,7 +140,7 @@ def sample(fcurve, frames) -> np.ndarray:
     for modifier in muted:
         modifier.mute = True
     try:
-        return np.array([fcurve.evaluate(f) for f in np.asarray(frames, float)])
+        return evaluate(fcurve, frames)
     finally:
         for modifier in muted:
             modifier.mute = False

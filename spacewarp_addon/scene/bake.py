@@ -8,7 +8,7 @@ import bpy
 
 import numpy as np
 
-from .actions import _read_keys, _write_keys, channelbag
+from .actions import channelbag, evaluate, read_keys, write_keys
 from .capture import SampleSet, capture
 from .controls import ControlRef, editable_problem
 from .keyfit import keep_keys, new_channel, write_every_frame
@@ -187,7 +187,7 @@ def _rotation_error(solution: ControlSolution, fcurves: dict, frames) -> float:
     for i in range(values.shape[1]):
         fcurve = fcurves.get((path, i))
         if fcurve is not None:
-            values[:, i] = [fcurve.evaluate(f) for f in frames]
+            values[:, i] = evaluate(fcurve, frames)
     got = rotation_matrices(values, new.rotation_mode)
     want = rotation_matrices(new.rotation, new.rotation_mode)
     cos = (np.trace(got.transpose(0, 2, 1) @ want, axis1=1, axis2=2) - 1.0) / 2.0
@@ -214,7 +214,7 @@ def write_solutions(
             fcurve = bag.fcurves.find(path, index=index)
             existed = fcurve is not None and len(fcurve.keyframe_points) > 0
             fcurve = fcurve or bag.fcurves.ensure(path, index=index, group_name=group)
-            originals[(name, index)] = (_read_keys(fcurve), existed)
+            originals[(name, index)] = (read_keys(fcurve), existed)
             curves[(name, index)] = fcurve
         results = {}
         for name, index, values in components:
@@ -234,7 +234,7 @@ def write_solutions(
             fallback = settings if shrink > 0.1 else BakeSettings("KEEP_KEYS", "CHANNEL")
             for name, index, values in rotation:
                 keys, existed = originals[(name, index)]
-                _write_keys(curves[(name, index)], keys)
+                write_keys(curves[(name, index)], keys)
                 tolerance = shrink * _component_tolerance(
                     name, index, solution.channels.rotation_mode, settings
                 )

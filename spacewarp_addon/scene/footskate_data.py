@@ -14,7 +14,7 @@ from ..kernel import deform, warp_matrices
 from ..kernel.footskate import plants, reach_ratio, reach_severity, slide_severity, slide_speed
 from ..kernel.overlay import DEFAULT_COLORS, OverlayGeometry
 from .capture import SampleSet
-from .lattice_object import SAMPLES_KEY, kernel_lattice
+from .lattice_object import SAMPLES_KEY, kernel_lattice, warp_options
 
 RISKS_KEY = "_spacewarp_risks"
 
@@ -78,7 +78,7 @@ def footskate(context, lattice_object) -> dict:
     lattice = kernel_lattice(
         lattice_object,
         context.evaluated_depsgraph_get(),
-        interpolation=lattice_object.spacewarp.interpolation,
+        **warp_options(lattice_object.spacewarp),
     )
     world = samples.world_matrices()
     column = {ref.label: c for c, ref in enumerate(samples.controls)}

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..kernel.curves import evaluate as evaluate_spline
 from ..kernel.curves import finite_difference_slopes, fit, refine_spans, simplify
-from .actions import _enum_value, _read_keys, _write_keys, rewrite_range
+from .actions import enum_value, evaluate, read_keys, rewrite_range, write_keys
 from .simplify import simplify_fcurve, write_curve
 
 
@@ -47,8 +47,8 @@ def half_frame_samples(frames: np.ndarray, targets: np.ndarray):
 
 
 def curve_error(fcurve, samples: np.ndarray, targets: np.ndarray) -> float:
-    values = np.array([fcurve.evaluate(f) for f in samples])
-    return float(np.abs(values - targets).max())
+    """Largest difference between the played curve and ``targets`` at ``samples``."""
+    return float(np.abs(evaluate(fcurve, samples) - targets).max())
 
 
 def _is_cyclic(fcurve) -> bool:
@@ -76,7 +76,7 @@ def _set_inside(keys, inside, values, handles=None):
     else:
         left[inside] = handles[0]
         right[inside] = handles[1]
-        aligned = _enum_value("handle_left_type", "ALIGNED")
+        aligned = enum_value("handle_left_type", "ALIGNED")
         out["handle_left_type"][inside] = aligned
         out["handle_right_type"][inside] = aligned
     return out
@@ -106,7 +106,7 @@ def new_channel(fcurve, frames, targets, tolerance, path, index) -> ChannelFit:
 
 def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> ChannelFit:
     """Fit ``targets`` (F,) at ``frames`` (F,) into ``fcurve`` keeping its keys."""
-    original = _read_keys(fcurve)
+    original = read_keys(fcurve)
     before = len(fcurve.keyframe_points)
     first, last = float(frames[0]), float(frames[-1])
     inside = _inside(original, first, last)
@@ -122,23 +122,23 @@ def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> Chan
         values[0] = values[-1] = (values[0] + values[-1]) / 2.0
 
     # 1. The keys' own values at their frames, their own handles.
-    _write_keys(fcurve, _set_inside(original, inside, values))
+    write_keys(fcurve, _set_inside(original, inside, values))
     error = curve_error(fcurve, samples, wanted)
     if error <= tolerance:
         return ChannelFit(path, index, before, before, error, "values")
 
     # 2. Least-squares handles (Bezier keys only), values kept.
-    bezier = _enum_value("interpolation", "BEZIER")
+    bezier = enum_value("interpolation", "BEZIER")
     if (original["interpolation"][inside] == bezier).all() and len(key_frames) > 1:
         span = (samples >= key_frames[0]) & (samples <= key_frames[-1])
         curve = fit(key_frames, samples[span], wanted[span], values=values, periodic=cyclic)
-        _write_keys(fcurve, _set_inside(original, inside, values, curve.handles()))
+        write_keys(fcurve, _set_inside(original, inside, values, curve.handles()))
         error = curve_error(fcurve, samples, wanted)
         if error <= tolerance:
             return ChannelFit(path, index, before, before, error, "handles")
 
     # 3. The fallback the user chose.
-    _write_keys(fcurve, original)
+    write_keys(fcurve, original)
     if fallback == "REFINE":
         knots = np.unique(np.concatenate([[first, last], key_frames]))
         # A cycle's ends share their slope where that stays within tolerance; else
@@ -152,7 +152,7 @@ def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> Chan
             if error <= tolerance:
                 keys = len(fcurve.keyframe_points)
                 return ChannelFit(path, index, before, keys, error, "refine")
-            _write_keys(fcurve, original)
+            write_keys(fcurve, original)
     rewrite_range(fcurve, frames, targets, first, last)
     simplify_fcurve(fcurve, tolerance * 0.9, first, last)
     error = curve_error(fcurve, samples, wanted)

@@ -19,7 +19,7 @@ BLENDER_TO_KERNEL = {
 KERNEL_TO_BLENDER = {v: k for k, v in BLENDER_TO_KERNEL.items()}
 
 
-def _point_array(points, attribute: str, shape) -> np.ndarray:
+def point_array(points, attribute: str, shape) -> np.ndarray:
     """(l, m, n, 3) array of a lattice point attribute (Blender orders u fastest)."""
     flat = np.empty(len(points) * 3, dtype=np.float32)
     points.foreach_get(attribute, flat)
@@ -33,6 +33,17 @@ def _grid_from_rest(rest_local: np.ndarray):
     corner = rest_local[-1, -1, -1]
     counts = np.array(rest_local.shape[:3]) - 1.0
     return start, (corner - start) / counts
+
+
+def warp_options(settings) -> dict:
+    """``kernel_lattice`` options of a Spacewarp lattice's settings: how it
+    interpolates and what it does outside its box. Every evaluation of its warp
+    (bake, preview, overlays, warnings) uses them."""
+    return {
+        "interpolation": settings.interpolation,
+        "outside": settings.outside,
+        "falloff": settings.falloff,
+    }
 
 
 def kernel_lattice(
@@ -54,8 +65,8 @@ def kernel_lattice(
             "Spacewarp needs at least 2 along each axis"
         )
     if rest is None or rest.shape[:3] != shape:
-        rest = _point_array(data.points, "co", shape)
-    deformed = _point_array(data.points, "co_deform", shape)
+        rest = point_array(data.points, "co", shape)
+    deformed = point_array(data.points, "co_deform", shape)
     matrix = np.array(ob.matrix_world, dtype=float)
     start, step = _grid_from_rest(rest)
     if interpolation is None:

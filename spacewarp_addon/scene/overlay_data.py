@@ -9,7 +9,7 @@ import numpy as np
 from ..kernel import cell_stretch, deform, point_stretch
 from ..kernel.overlay import DEFAULT_COLORS, OverlayGeometry, lattice_cells, motion_paths, severity
 from .capture import SampleSet
-from .lattice_object import SAMPLES_KEY, kernel_lattice
+from .lattice_object import SAMPLES_KEY, kernel_lattice, warp_options
 
 _cache: dict = {}
 
@@ -22,12 +22,11 @@ def warning_geometry(
     without samples."""
     if SAMPLES_KEY not in lattice_object:
         return None
-    settings = lattice_object.spacewarp
-    lattice = kernel_lattice(
-        lattice_object, context.evaluated_depsgraph_get(), interpolation=settings.interpolation
-    )
+    options = warp_options(lattice_object.spacewarp)
+    lattice = kernel_lattice(lattice_object, context.evaluated_depsgraph_get(), **options)
     key = (
         lattice_object.name,
+        tuple(options.items()),
         lattice.matrix_world.tobytes(),
         lattice.points.tobytes(),
         thresholds,
@@ -59,7 +58,7 @@ def warnings(context, lattice_object, thresholds) -> dict:
     samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
     settings = lattice_object.spacewarp
     lattice = kernel_lattice(
-        lattice_object, context.evaluated_depsgraph_get(), interpolation=settings.interpolation
+        lattice_object, context.evaluated_depsgraph_get(), **warp_options(settings)
     )
     source = samples.world_matrices()[..., :3, 3]
     f, c = source.shape[:2]

@@ -20,8 +20,8 @@ from ..kernel import MatrixWarp
 from .actions import channelbag
 from .bake import changed_components
 from .capture import SampleSet
-from .lattice_object import SAMPLES_KEY, is_animated, kernel_lattice
-from .warp import Solver, lattices_at, warp_targets
+from .lattice_object import SAMPLES_KEY, is_animated, kernel_lattice, point_array, warp_options
+from .warp import KEEP_AXIS, Solver, lattices_at, warp_targets
 
 _suspended = 0
 
@@ -51,13 +51,7 @@ class Preview:
     def __init__(self, lattice_object):
         self.name = lattice_object.name
         settings = lattice_object.spacewarp
-        self.options = {
-            "interpolation": settings.interpolation,
-            "outside": settings.outside,
-            "falloff": settings.falloff,
-        }
-        from ..ui.properties import KEEP_AXIS
-
+        self.options = warp_options(settings)
         self.keep_axis = KEEP_AXIS[settings.orthogonalize]
         self.samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
         self.frames = self.samples.frames
@@ -150,12 +144,10 @@ class Preview:
 
     def _read(self, ob, depsgraph):
         """The lattice as evaluated, its rest points read once."""
-        from .lattice_object import _point_array
-
         data = ob.data
         shape = (data.points_u, data.points_v, data.points_w)
-        if getattr(self, "_rest", None) is None or self._rest.shape[:3] != shape:
-            self._rest = _point_array(data.points, "co", shape)
+        if self._rest is None or self._rest.shape[:3] != shape:
+            self._rest = point_array(data.points, "co", shape)
         return kernel_lattice(ob, depsgraph, rest=self._rest, **self.options)
 
     def frame_index(self, frame: float) -> int | None:

@@ -14,9 +14,9 @@ from . import preview
 from .bake import BakeSettings, bake_warp, check_writable
 from .capture import SampleSet, capture
 from .controls import ControlError, ControlRef, ordered
-from .lattice_object import SAMPLES_KEY, create_lattice_object
+from .lattice_object import SAMPLES_KEY, create_lattice_object, warp_options
 from .sources import ensure_sources, forget_sources, restore_sources
-from .warp import WarpSolution, lattices_at, solve, warp_targets
+from .warp import KEEP_AXIS, WarpSolution, lattices_at, solve, warp_targets
 
 
 class SpacewarpError(ValueError):
@@ -100,8 +100,6 @@ def build_lattice(
 
 def warp_of(context, ob) -> WarpSolution:
     """The warp of a Spacewarp lattice object's captured motion as the lattice is now."""
-    from ..ui.properties import KEEP_AXIS
-
     settings = ob.spacewarp
     if SAMPLES_KEY not in ob:
         raise SpacewarpError(f"'{ob.name}' has no captured motion: build the lattice again")
@@ -109,14 +107,7 @@ def warp_of(context, ob) -> WarpSolution:
     try:
         for ref in samples.controls:
             ref.transform_owner()
-        lattices = lattices_at(
-            context,
-            ob,
-            samples.frames,
-            interpolation=settings.interpolation,
-            outside=settings.outside,
-            falloff=settings.falloff,
-        )
+        lattices = lattices_at(context, ob, samples.frames, **warp_options(settings))
     except (ValueError, ControlError) as error:
         raise SpacewarpError(str(error)) from None
     targets, folded, outside = warp_targets(

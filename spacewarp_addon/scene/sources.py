@@ -6,7 +6,7 @@ import bpy
 
 from bpy_extras import anim_utils
 
-from .actions import _read_keys, _write_keys
+from .actions import read_keys, write_keys
 
 SOURCE_SUFFIX = ".spacewarp_source"
 
@@ -29,14 +29,14 @@ def copy_keys(source_bag, target_bag) -> None:
         if twin is None:
             target_bag.fcurves.remove(fcurve)
         else:
-            _write_keys(fcurve, _read_keys(twin))
+            write_keys(fcurve, read_keys(twin))
     for twin in source_bag.fcurves:
         if target_bag.fcurves.find(twin.data_path, index=twin.array_index) is None:
             group = twin.group.name if twin.group else ""
             fcurve = target_bag.fcurves.new(
                 twin.data_path, index=twin.array_index, group_name=group
             )
-            _write_keys(fcurve, _read_keys(twin))
+            write_keys(fcurve, read_keys(twin))
 
 
 def ensure_sources(settings, objects) -> list:

@@ -97,6 +97,11 @@ def rotation_angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
+#: Axis whose deformed direction orthogonalization keeps, per ``orthogonalize``
+#: setting (None: the nearest rotation).
+KEEP_AXIS = {"POLAR": None, "KEEP_X": 0, "KEEP_Y": 1, "KEEP_Z": 2}
+
+
 def lattices_at(context, lattice_object, frames, **options) -> list[Lattice]:
     """The kernel lattice as Blender evaluates it at each of ``frames``; a single
     one when the lattice is not animated."""

@@ -57,7 +57,6 @@ ORTHOGONALIZE_ITEMS = (
     ("KEEP_Y", "Keep Y", "Keep the deformed direction of the Y axis (a bone's aim) exactly"),
     ("KEEP_Z", "Keep Z", "Keep the deformed direction of the Z axis exactly"),
 )
-KEEP_AXIS = {"POLAR": None, "KEEP_X": 0, "KEEP_Y": 1, "KEEP_Z": 2}
 
 
 class SpacewarpControl(bpy.types.PropertyGroup):
