@@ -37,6 +37,20 @@ def test_plants_are_found_on_the_source():
     assert abs(planted.mean() - 20 / 30) < 0.1
 
 
+def test_plants_shorter_than_min_frames_are_dropped():
+    # Low where the pattern says so, lifted by 1 elsewhere. A frame moves by its
+    # step from the previous frame (frame 0: to the next), so the first low frame
+    # after a lifted one still moves: still runs are frames 0-1, 4-7 and 13-14.
+    low = np.array([1, 1, 0, 1, 1, 1, 1, 1, 0, 1, 0, 0, 1, 1, 1], dtype=bool)
+    foot = np.zeros((len(low), 3))
+    foot[:, 2] = np.where(low, 0.0, 1.0)
+    expected = np.zeros(len(low), dtype=bool)
+    expected[4:8] = True  # the only run of at least 3 frames
+    np.testing.assert_array_equal(plants(foot, speed=0.5, height=0.5, min_frames=3), expected)
+    expected[[0, 1, 13, 14]] = True  # with runs of 2 allowed, every still run
+    np.testing.assert_array_equal(plants(foot, speed=0.5, height=0.5, min_frames=2), expected)
+
+
 def test_a_stretched_root_makes_hanging_fk_feet_slide_at_stretch_minus_one():
     root, foot = _walk()
     frames = len(root)

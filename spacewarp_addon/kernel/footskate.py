@@ -43,16 +43,14 @@ def plants(
     step = np.linalg.norm(np.diff(positions, axis=0), axis=1)
     moving = np.concatenate([step[:1], step]) if len(step) else np.zeros(len(positions))
     still = (moving < speed) & (positions[:, up] < height)
-    out = np.zeros(len(positions), dtype=bool)
-    start = None
-    for f, flag in enumerate([*still, False]):
-        if flag and start is None:
-            start = f
-        elif not flag and start is not None:
-            if f - start >= min_frames:
-                out[start:f] = True
-            start = None
-    return out
+    edges = np.diff(np.concatenate([[0], still.astype(int), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    long_enough = ends - starts >= min_frames
+    # +1 where a long run starts, -1 after it ends: the running sum marks the runs.
+    marks = np.zeros(len(positions) + 1, dtype=int)
+    np.add.at(marks, starts[long_enough], 1)
+    np.add.at(marks, ends[long_enough], -1)
+    return np.cumsum(marks[:-1]) > 0
 
 
 def slide_speed(warped: np.ndarray, planted: np.ndarray) -> np.ndarray:
