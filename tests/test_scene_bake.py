@@ -134,20 +134,26 @@ def _twist(lattice_ob, turns_degrees):
     write_points(lattice_ob, rest.with_points(points))
 
 
-@pytest.mark.parametrize("mode", ["KEEP_KEYS", "ALL_FRAMES"])
-def test_no_flips_through_a_turn_of_more_than_180_degrees(empty_scene, mode):
-    import bpy
-
-    scene = bpy.context.scene
-    scene.frame_end = 60
+def _twisted_props(bpy, orders):
+    """Empties moving along X over frames 1 to 60, one per rotation order, keyed
+    every 20 frames, in a lattice twisted by 270 degrees along them."""
+    bpy.context.scene.frame_end = 60
     names = []
-    for order in ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX", "QUATERNION"):
+    for order in orders:
         rotation = (1.0, 0.0, 0.0, 0.0) if order == "QUATERNION" else (0.1, 0.2, 0.3)
         keys = [(f, (f / 10.0, 0.0, 0.0), rotation) for f in (1, 20, 40, 60)]
         keyed_empty(bpy, f"Prop{order}", keys, order)
         names.append(f"Prop{order}")
     lattice = _build(bpy, names, resolution=(8, 3, 3), padding=0.3)
     _twist(lattice, 270.0)
+    return names, lattice
+
+
+@pytest.mark.parametrize("mode", ["KEEP_KEYS", "ALL_FRAMES"])
+def test_no_flips_through_a_turn_of_more_than_180_degrees(empty_scene, mode):
+    import bpy
+
+    names, lattice = _twisted_props(bpy, ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX", "QUATERNION"))
     assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode=mode) == {"FINISHED"}
     _, rotation = world_errors(bpy, lattice)
     assert rotation.max() <= 0.1 * 1.05
@@ -163,6 +169,28 @@ def test_no_flips_through_a_turn_of_more_than_180_degrees(empty_scene, mode):
         )
         # No flip: the channel values move a little from frame to frame.
         assert np.abs(np.diff(values, axis=1)).max() < (0.3 if path.endswith("quaternion") else 0.5)
+
+
+def test_whole_rotations_meet_the_tolerance_whatever_the_components_allow(empty_scene, monkeypatch):
+    import bpy
+
+    from spacewarp_addon.scene import bake, session
+
+    # Per-component tolerances far too loose for the rotation they make: the
+    # bake must still check and tighten the rotation as a whole.
+    component = bake._component_tolerance
+
+    def loose(name, index, mode, settings):
+        scale = 20.0 if name.startswith("rotation") else 1.0
+        return scale * component(name, index, mode, settings)
+
+    monkeypatch.setattr(bake, "_component_tolerance", loose)
+    _, lattice = _twisted_props(bpy, ("XYZ", "QUATERNION"))
+    # Through this package's own bake, the one patched (the operator is the
+    # installed extension's copy).
+    session.bake(bpy.context, lattice, bake.BakeSettings(mode="KEEP_KEYS"))
+    _, rotation = world_errors(bpy, lattice)
+    assert rotation.max() <= 0.1 * 1.05
 
 
 def test_revert_after_one_and_several_bakes_gives_back_the_keys(rigify_cycle):

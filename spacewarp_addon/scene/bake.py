@@ -1,4 +1,6 @@
-"""Writing a warp into F-curves (the plain every-frame bake) and its report."""
+"""Writing a warp into F-curves: the key-keeping bake with its fallbacks, the
+every-frame bake, the correction passes for controls that follow others
+through constraints, and the report."""
 
 from __future__ import annotations
 
@@ -8,11 +10,12 @@ import bpy
 
 import numpy as np
 
+from ..kernel.channels import rotation_matrices
 from .actions import channelbag, evaluate, read_keys, write_keys
-from .capture import SampleSet, capture
+from .capture import SampleSet, capture, dependency_bones
 from .controls import ControlRef, editable_problem
 from .keyfit import keep_keys, new_channel, write_every_frame
-from .warp import ControlSolution, WarpSolution, rotation_path, solve
+from .warp import ControlSolution, WarpSolution, rotation_angle_between, rotation_path, solve
 
 #: Changes smaller than this (scene units, radians or scale factors) leave a
 #: channel component unwritten: the warp does not change it.
@@ -179,8 +182,6 @@ def _fit_component(fcurve, existed, frames, values, tolerance, settings, path, i
 
 def _rotation_error(solution: ControlSolution, fcurves: dict, frames) -> float:
     """Largest angle (degrees) between the rotation the F-curves give and the target."""
-    from ..kernel.channels import rotation_matrices
-
     new = solution.channels
     path = rotation_path(new.rotation_mode)
     values = new.rotation.copy()
@@ -199,59 +200,50 @@ def write_solutions(
 ) -> dict:
     """Write the channels the warp changes, in the bake's mode. Returns
     {label: [ChannelFit]}."""
-    fits = {}
-    for solution in solutions:
-        ob, prefix, group = _owner_and_prefix(solution.ref)
-        components = changed_components(solution)
-        fits[solution.ref.label] = []
-        if not components:
-            continue
-        bag = channelbag(ob, create=True)
-        rotation_name = rotation_path(solution.channels.rotation_mode)
-        originals, curves = {}, {}
-        for name, index, _ in components:
-            path = prefix + name
-            fcurve = bag.fcurves.find(path, index=index)
-            existed = fcurve is not None and len(fcurve.keyframe_points) > 0
-            fcurve = fcurve or bag.fcurves.ensure(path, index=index, group_name=group)
-            originals[(name, index)] = (read_keys(fcurve), existed)
-            curves[(name, index)] = fcurve
-        results = {}
-        for name, index, values in components:
-            tolerance = _component_tolerance(name, index, solution.channels.rotation_mode, settings)
-            fcurve = curves[(name, index)]
-            existed = originals[(name, index)][1]
-            results[(name, index)] = _fit_component(
-                fcurve, existed, frames, values, tolerance, settings, name, index
-            )
-        rotation = [(n, i, v) for n, i, v in components if n == rotation_name]
-        shrink = 1.0
-        while rotation and settings.mode == "KEEP_KEYS":
-            rotation_curves = {(n, i): curves[(n, i)] for n, i, _ in rotation}
-            if _rotation_error(solution, rotation_curves, frames) <= settings.rotation_tolerance:
-                break
-            shrink /= 2.0
-            fallback = settings if shrink > 0.1 else BakeSettings("KEEP_KEYS", "CHANNEL")
-            for name, index, values in rotation:
-                keys, existed = originals[(name, index)]
-                write_keys(curves[(name, index)], keys)
-                tolerance = shrink * _component_tolerance(
-                    name, index, solution.channels.rotation_mode, settings
-                )
-                results[(name, index)] = _fit_component(
-                    curves[(name, index)],
-                    existed,
-                    frames,
-                    values,
-                    tolerance,
-                    fallback,
-                    name,
-                    index,
-                )
-            if shrink <= 0.1:
-                break
-        fits[solution.ref.label] = list(results.values())
-    return fits
+    return {s.ref.label: _write_solution(s, frames, settings) for s in solutions}
+
+
+def _write_solution(solution: ControlSolution, frames, settings: BakeSettings) -> list:
+    """The ``ChannelFit`` of every channel component of one control the warp changes."""
+    components = changed_components(solution)
+    if not components:
+        return []
+    ob, prefix, group = _owner_and_prefix(solution.ref)
+    bag = channelbag(ob, create=True)
+    mode = solution.channels.rotation_mode
+    originals, curves = {}, {}
+    for name, index, _ in components:
+        path = prefix + name
+        fcurve = bag.fcurves.find(path, index=index)
+        existed = fcurve is not None and len(fcurve.keyframe_points) > 0
+        fcurve = fcurve or bag.fcurves.ensure(path, index=index, group_name=group)
+        originals[(name, index)] = (read_keys(fcurve), existed)
+        curves[(name, index)] = fcurve
+
+    def fit(name, index, values, shrink=1.0, fit_settings=settings):
+        tolerance = shrink * _component_tolerance(name, index, mode, settings)
+        existed = originals[(name, index)][1]
+        return _fit_component(
+            curves[(name, index)], existed, frames, values, tolerance, fit_settings, name, index
+        )
+
+    results = {(name, index): fit(name, index, values) for name, index, values in components}
+    # Components within tolerance can still make a rotation that is not: refit
+    # them tighter, from the original keys, until the whole rotation is.
+    rotation = [(n, i, v) for n, i, v in components if n == rotation_path(mode)]
+    shrink = 1.0
+    while rotation and settings.mode == "KEEP_KEYS":
+        rotation_curves = {(n, i): curves[(n, i)] for n, i, _ in rotation}
+        if _rotation_error(solution, rotation_curves, frames) <= settings.rotation_tolerance:
+            break
+        shrink /= 2.0
+        fallback = settings if shrink > 0.1 else BakeSettings("KEEP_KEYS", "CHANNEL")
+        for name, index, values in rotation:
+            write_keys(curves[(name, index)], originals[(name, index)][0])
+            results[(name, index)] = fit(name, index, values, shrink, fallback)
+        if shrink <= 0.1:
+            break
+    return list(results.values())
 
 
 def _constraint_targets(owner, con) -> list[tuple]:
@@ -339,16 +331,12 @@ def controls_at_risk(samples: SampleSet) -> list[ControlRef]:
 
 
 def _errors(solution: ControlSolution, actual: np.ndarray):
-    from .warp import rotation_angle_between
-
     position = np.linalg.norm(actual[:, :3, 3] - solution.target[:, :3, 3], axis=1)
     return position, rotation_angle_between(actual, solution.target)
 
 
 def _depend_on_each_other(refs: list[ControlRef]) -> bool:
     """Whether any of ``refs`` is among the bones another of them depends on."""
-    from .capture import dependency_bones
-
     by_armature: dict[str, set[str]] = {}
     for ref in refs:
         if ref.is_bone:
