@@ -171,24 +171,25 @@ def test_no_flips_through_a_turn_of_more_than_180_degrees(empty_scene, mode):
         assert np.abs(np.diff(values, axis=1)).max() < (0.3 if path.endswith("quaternion") else 0.5)
 
 
-def test_whole_rotations_meet_the_tolerance_whatever_the_components_allow(empty_scene, monkeypatch):
-    import bpy
+def test_whole_rotations_meet_the_tolerance_whatever_the_components_allow(
+    empty_scene, monkeypatch, addon
+):
+    import sys
 
-    from spacewarp_addon.scene import bake, session
+    import bpy
 
     # Per-component tolerances far too loose for the rotation they make: the
     # bake must still check and tighten the rotation as a whole.
-    component = bake._component_tolerance
+    bake_module = sys.modules[addon.__name__ + ".scene.bake"]
+    component = bake_module._component_tolerance
 
     def loose(name, index, mode, settings):
         scale = 20.0 if name.startswith("rotation") else 1.0
         return scale * component(name, index, mode, settings)
 
-    monkeypatch.setattr(bake, "_component_tolerance", loose)
+    monkeypatch.setattr(bake_module, "_component_tolerance", loose)
     _, lattice = _twisted_props(bpy, ("XYZ", "QUATERNION"))
-    # Through this package's own bake, the one patched (the operator is the
-    # installed extension's copy).
-    session.bake(bpy.context, lattice, bake.BakeSettings(mode="KEEP_KEYS"))
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="KEEP_KEYS") == {"FINISHED"}
     _, rotation = world_errors(bpy, lattice)
     assert rotation.max() <= 0.1 * 1.05
 
