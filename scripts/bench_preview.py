@@ -31,7 +31,9 @@ import addon_utils
 import numpy as np
 from scenes import rigify_basic_human
 
-from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
+from spacewarp_addon.scene import preview as preview_state
+from spacewarp_addon.scene.lattice_object import kernel_lattice, warp_options, write_points
+from spacewarp_addon.scene.warp import warp_targets
 
 SKIP = ("ORG-", "DEF-", "MCH-", "VIS_")
 
@@ -99,6 +101,15 @@ def main(argv=None):
     whole_range()
     current = median_time(current_frame, args.repeat)
     full = median_time(whole_range, args.repeat)
+    # The part of the current frame's update that turns 76 warped world matrices
+    # into channels, through the rig's hierarchy.
+    running = preview_state.running[lattice.name]
+    index = running.frame_index(scene.frame_current)
+    warped = kernel_lattice(
+        lattice, context.evaluated_depsgraph_get(), **warp_options(lattice.spacewarp)
+    )
+    targets, _, _ = warp_targets([warped], running.world[index : index + 1], running.keep_axis)
+    solve = median_time(lambda: running.solver.solve(targets, [index]), args.repeat)
     lattice.spacewarp.preview = False
     print(
         f"Rigify basic human, {len(controls)} controls warped, {args.frames} frames "
@@ -107,6 +118,7 @@ def main(argv=None):
     print(f"  plain frame_set of the scene (reference): {reference * 1e3:7.2f} ms")
     print(f"  preview, lattice edit -> current frame:    {current * 1e3:7.2f} ms (goal 16 ms)")
     print(f"  preview, lattice edit -> whole range:      {full * 1e3:7.2f} ms (goal 100 ms)")
+    print(f"  of the current frame's update, the channel solve: {solve * 1e3:7.2f} ms")
     print(f"  ratios to frame_set: {current / reference:.1f}x and {full / reference:.1f}x")
 
 
