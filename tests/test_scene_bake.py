@@ -180,14 +180,14 @@ def test_whole_rotations_meet_the_tolerance_whatever_the_components_allow(
 
     # Per-component tolerances far too loose for the rotation they make: the
     # bake must still check and tighten the rotation as a whole.
-    bake_module = sys.modules[addon.__name__ + ".scene.bake"]
-    component = bake_module._component_tolerance
+    settings_class = sys.modules[addon.__name__ + ".scene.bake"].BakeSettings
+    component = settings_class.tolerance
 
-    def loose(name, index, mode, settings):
+    def loose(settings, name, index):
         scale = 20.0 if name.startswith("rotation") else 1.0
-        return scale * component(name, index, mode, settings)
+        return scale * component(settings, name, index)
 
-    monkeypatch.setattr(bake_module, "_component_tolerance", loose)
+    monkeypatch.setattr(settings_class, "tolerance", loose)
     _, lattice = _twisted_props(bpy, ("XYZ", "QUATERNION"))
     assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="KEEP_KEYS") == {"FINISHED"}
     _, rotation = world_errors(bpy, lattice)
@@ -331,14 +331,12 @@ def test_cancelling_a_bake_midway_restores_every_action(rigify_cycle, addon):
     bend_lattice(lattice, np.random.default_rng(50), amount=0.3)
     session = sys.modules[addon.__name__ + ".scene.session"]
     bake = sys.modules[addon.__name__ + ".scene.bake"]
-    warp, created = session.prepare_bake(bpy.context, lattice)
-    steps = bake.bake_steps(bpy.context, warp, bake.BakeSettings())
+    steps = session.start_bake(bpy.context, lattice, bake.BakeSettings())
     next(steps)
     next(steps)
     midway = fcurve_snapshot(rig)
     assert any(not np.array_equal(midway[k], before[k]) for k in before)  # half baked
-    steps.close()
-    session.cancel_bake(lattice, created)  # what Esc does
+    steps.close()  # what Esc does
     after = fcurve_snapshot(rig)
     for key, keys in before.items():
         np.testing.assert_array_equal(after[key], keys)

@@ -312,21 +312,155 @@ def _take(transform: ParentTransform, mask) -> ParentTransform:
 # -- matrix_basis <-> channels ----------------------------------------------------------
 
 
+#: The channel path of each rotation mode's rotation values.
+ROTATION_PATHS = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}
+
+
+def rotation_path(rotation_mode: str) -> str:
+    """``rotation_quaternion``, ``rotation_axis_angle`` or ``rotation_euler``."""
+    return ROTATION_PATHS.get(rotation_mode, "rotation_euler")
+
+
 @dataclass
 class Channels:
-    """Transform channels over frames, in a control's rotation mode.
+    """Transform channels over frames (and controls), in one rotation mode.
 
     Attributes:
-        location: (F, 3). scale: (F, 3).
-        rotation: (F, 4) quaternion (w, x, y, z) or axis-angle (angle, x, y, z),
-            or (F, 3) Euler angles in radians, indexed by axis.
+        location: (..., 3). scale: (..., 3).
+        rotation: (..., 4) quaternion (w, x, y, z) or axis-angle (angle, x, y, z),
+            or (..., 3) Euler angles in radians, indexed by axis.
         rotation_mode: one of ``ROTATION_MODES``.
+
+    Indexing selects along the leading axes of all three at once, as
+    ``channels[frames]`` or ``channels[:, j]``; ``Channels.stack`` and
+    ``Channels.concatenate`` join several of the same rotation mode.
     """
 
     location: np.ndarray
     rotation: np.ndarray
     scale: np.ndarray
     rotation_mode: str
+
+    def __getitem__(self, index) -> Channels:
+        if not isinstance(index, tuple):
+            index = (index,)
+        index = (*index, slice(None))  # never the components axis
+        return Channels(
+            self.location[index], self.rotation[index], self.scale[index], self.rotation_mode
+        )
+
+    def __len__(self) -> int:
+        return len(self.location)
+
+    @property
+    def rotation_path(self) -> str:
+        return rotation_path(self.rotation_mode)
+
+    def components(self) -> np.ndarray:
+        """(..., 3 + width + 3) location, rotation and scale side by side."""
+        return np.concatenate([self.location, self.rotation, self.scale], axis=-1)
+
+    def component_names(self) -> list[tuple[str, int]]:
+        """(channel path, index) of each column of ``components``."""
+        names = [("location", i) for i in range(3)]
+        names += [(self.rotation_path, i) for i in range(self.rotation.shape[-1])]
+        return names + [("scale", i) for i in range(3)]
+
+    @classmethod
+    def stack(cls, many: list[Channels], axis: int = 1) -> Channels:
+        """n channel sets (F, width) as one (F, n, width) (``axis`` 1)."""
+        return cls._joined(np.stack, many, axis)
+
+    @classmethod
+    def concatenate(cls, many: list[Channels], axis: int = 0) -> Channels:
+        """Channel sets joined along an existing leading axis."""
+        return cls._joined(np.concatenate, many, axis)
+
+    @classmethod
+    def _joined(cls, join, many, axis) -> Channels:
+        modes = {c.rotation_mode for c in many}
+        if len(modes) != 1:
+            raise ValueError(f"cannot join channels of rotation modes {sorted(modes)}")
+        return cls(
+            join([c.location for c in many], axis=axis),
+            join([c.rotation for c in many], axis=axis),
+            join([c.scale for c in many], axis=axis),
+            many[0].rotation_mode,
+        )
+
+
+def keep_unwritable(wanted: Channels, original: Channels, writable: dict) -> Channels:
+    """``wanted`` with every component that may not be written set back to
+    ``original``. Channels are (..., width); ``writable`` maps each channel path
+    to a (..., width) bool mask broadcast over the leading axes."""
+
+    def pick(name, new, old):
+        return np.where(writable[name], new, old)
+
+    return Channels(
+        pick("location", wanted.location, original.location),
+        pick(wanted.rotation_path, wanted.rotation, original.rotation),
+        pick("scale", wanted.scale, original.scale),
+        wanted.rotation_mode,
+    )
+
+
+def shifted_onto(original: Channels, wanted: Channels, base: Channels) -> Channels:
+    """The ``wanted`` channels written the way ``original`` was; all (..., width).
+
+    ``base`` is what the same conversion gives for the unwarped motion. Location,
+    scale and Euler angles move by the change from ``base`` to ``wanted``: the
+    float32 round-off of the capture cancels out (an undeformed lattice changes no
+    value at all) and every frame keeps the original's own turns of 360 degrees.
+    Quaternions and axis-angles are the wanted rotation, continuous from frame to
+    frame from the original's first frame (its hemisphere, its axis side), with
+    the original's length (Blender normalizes them, and an interpolated original
+    is slightly shorter between keys).
+    """
+    rotation = original.rotation + (wanted.rotation - base.rotation)
+    mode = original.rotation_mode
+    if mode == "QUATERNION":
+        length = np.linalg.norm(original.rotation, axis=-1)
+        rotation = wanted.rotation * length[..., None]
+    elif mode == "AXIS_ANGLE":
+        length = np.linalg.norm(original.rotation[..., 1:], axis=-1)
+        rotation = np.concatenate(
+            [wanted.rotation[..., :1], wanted.rotation[..., 1:] * length[..., None]], axis=-1
+        )
+    return Channels(
+        original.location + (wanted.location - base.location),
+        rotation,
+        original.scale + (wanted.scale - base.scale),
+        mode,
+    )
+
+
+def channel_tolerance(channel: str, index: int, location: float, rotation_degrees: float) -> float:
+    """The value tolerance of one F-curve component of a transform channel.
+
+    ``channel`` is the channel's name (``location``, ``rotation_euler``, ...; any
+    other property takes ``location``, in its own units). Rotation components
+    get what keeps the whole rotation within ``rotation_degrees`` for errors on
+    every component at once: an Euler angle error e on each of three axes turns
+    by at most about sqrt(3) e; a quaternion component changes by about a
+    quarter of the angle per component, an axis-angle's angle by the angle
+    itself (halved, for the same margin) and its axis by about a quarter.
+    Scale is a factor: 1e-4 (0.01%).
+    """
+    angle = np.radians(rotation_degrees)
+    if channel == "rotation_euler":
+        return float(angle / np.sqrt(3.0))
+    if channel == "rotation_quaternion":
+        return float(angle / 4.0)
+    if channel == "rotation_axis_angle":
+        return float(angle / 2.0 if index == 0 else angle / 4.0)
+    if channel == "scale":
+        return SCALE_TOLERANCE
+    return float(location)
+
+
+#: Value tolerance of scale channels (a factor).
+SCALE_TOLERANCE = 1e-4
 
 
 def rotation_matrices(rotation: np.ndarray, rotation_mode: str) -> np.ndarray:

@@ -412,3 +412,16 @@ def axis_angle_sequence(rotations, start_reference) -> np.ndarray:
         out[frame, :, 1:] = axis
         previous = out[frame]
     return out
+
+
+def rotation_angle(a, b) -> np.ndarray:
+    """Angle in degrees between the orientations of matrices ``a`` and ``b``
+    (..., 3, 3) or (..., 4, 4); scale in their columns is divided out first."""
+
+    def unit(m):
+        r = np.asarray(m, dtype=float)[..., :3, :3]
+        return r / np.linalg.norm(r, axis=-2)[..., None, :]
+
+    relative = np.swapaxes(unit(a), -1, -2) @ unit(b)
+    cos = (np.trace(relative, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))

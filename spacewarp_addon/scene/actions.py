@@ -1,4 +1,4 @@
-"""Blender 5 slotted actions: finding and creating F-curves, and rewriting keys
+"""Slotted actions (Blender 4.5 and 5.0): finding and creating F-curves, and rewriting keys
 in bulk while every key outside the written range stays exactly as it was."""
 
 from __future__ import annotations
@@ -6,7 +6,8 @@ from __future__ import annotations
 import bpy
 
 import numpy as np
-from bpy_extras import anim_utils
+
+from . import compat
 
 #: Per-key attributes copied verbatim for the keys a rewrite keeps: (names,
 #: foreach dtype, values per key).
@@ -44,8 +45,8 @@ def channelbag(ob, create: bool):
         slot = slot or action.slots.new(ob.id_type, ob.name)
         adt.action_slot = slot
     if create:
-        return anim_utils.action_ensure_channelbag_for_slot(action, adt.action_slot)
-    return anim_utils.action_get_channelbag_for_slot(action, adt.action_slot)
+        return compat.ensure_channelbag(action, adt.action_slot)
+    return compat.channelbag_for_slot(action, adt.action_slot)
 
 
 def driven_paths(ob) -> set[tuple[str, int]]:

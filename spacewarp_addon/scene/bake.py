@@ -10,16 +10,13 @@ import bpy
 
 import numpy as np
 
-from ..kernel.channels import rotation_matrices
+from ..kernel.channels import channel_tolerance, rotation_matrices
+from ..kernel.rotation import rotation_angle
 from .actions import channelbag, evaluate, read_keys, write_keys
 from .capture import SampleSet, capture, dependency_bones
-from .controls import ControlRef, editable_problem
+from .controls import ControlRef, bones_by_armature, editable_problem, object_controls
 from .keyfit import keep_keys, new_channel, write_every_frame
-from .warp import ControlSolution, WarpSolution, rotation_angle_between, rotation_path, solve
-
-#: Changes smaller than this (scene units, radians or scale factors) leave a
-#: channel component unwritten: the warp does not change it.
-UNCHANGED = 1e-6
+from .warp import ControlSolution, WarpSolution, solve
 
 #: Correction passes for controls whose parents move through constraints.
 MAX_PASSES = 3
@@ -97,41 +94,8 @@ class BakeReport:
         return "\n".join(lines)
 
 
-def _owner_and_prefix(ref: ControlRef):
-    ob = ref.object()
-    if ref.is_bone:
-        return ob, f'pose.bones["{bpy.utils.escape_identifier(ref.bone_name)}"].', ref.bone_name
-    return ob, "", "Object Transforms"
-
-
-def transform_fcurves(ref: ControlRef):
-    """The F-curves of a control's transform channels in its active action."""
-    ob, prefix, _ = _owner_and_prefix(ref)
-    bag = channelbag(ob, create=False)
-    if bag is None:
-        return []
-    paths = {prefix + p for p in ("location", "rotation_quaternion", "rotation_euler")}
-    paths |= {prefix + p for p in ("rotation_axis_angle", "scale")}
-    return [fc for fc in bag.fcurves if fc.data_path in paths]
-
-
 def _key_count(ref: ControlRef) -> int:
-    return sum(len(fc.keyframe_points) for fc in transform_fcurves(ref))
-
-
-def changed_components(solution: ControlSolution) -> list[tuple[str, int, np.ndarray]]:
-    """(channel path, index, values (F,)) of every writable component the warp changes."""
-    new, old = solution.channels, solution.original
-    path = rotation_path(new.rotation_mode)
-    # All components side by side: one comparison per control, not one per channel.
-    values = np.concatenate([new.location, new.rotation, new.scale], axis=1)
-    before = np.concatenate([old.location, old.rotation, old.scale], axis=1)
-    writable = solution.writable
-    mask = np.concatenate([writable["location"], writable[path], writable["scale"]])
-    names = [("location", i) for i in range(3)]
-    names += [(path, i) for i in range(new.rotation.shape[1])] + [("scale", i) for i in range(3)]
-    changed = np.flatnonzero((np.abs(values - before) > UNCHANGED).any(axis=0) & mask)
-    return [(*names[k], values[:, k]) for k in changed]
+    return sum(len(fc.keyframe_points) for fc in ref.transform_fcurves())
 
 
 def check_writable(refs: list[ControlRef]) -> str | None:
@@ -155,19 +119,10 @@ class BakeSettings:
     rotation_tolerance: float = 0.1
     simplify: bool = False
 
-
-def _component_tolerance(name: str, index: int, rotation_mode: str, settings: BakeSettings):
-    """Per-F-curve value tolerance; rotations are checked again as whole rotations."""
-    angle = np.radians(settings.rotation_tolerance)
-    if name == "location":
-        return settings.location_tolerance
-    if name == "scale":
-        return 1e-4
-    if rotation_mode == "QUATERNION":
-        return angle / 4.0  # the angle is about twice the quaternion change
-    if rotation_mode == "AXIS_ANGLE":
-        return angle / 2.0 if index == 0 else angle / 4.0
-    return angle / np.sqrt(3.0)
+    def tolerance(self, channel: str, index: int) -> float:
+        """The value tolerance of one F-curve component; rotations are checked
+        again as whole rotations."""
+        return channel_tolerance(channel, index, self.location_tolerance, self.rotation_tolerance)
 
 
 def _fit_component(fcurve, existed, frames, values, tolerance, settings, path, index):
@@ -183,7 +138,7 @@ def _fit_component(fcurve, existed, frames, values, tolerance, settings, path, i
 def _rotation_error(solution: ControlSolution, fcurves: dict, frames) -> float:
     """Largest angle (degrees) between the rotation the F-curves give and the target."""
     new = solution.channels
-    path = rotation_path(new.rotation_mode)
+    path = new.rotation_path
     values = new.rotation.copy()
     for i in range(values.shape[1]):
         fcurve = fcurves.get((path, i))
@@ -191,8 +146,7 @@ def _rotation_error(solution: ControlSolution, fcurves: dict, frames) -> float:
             values[:, i] = evaluate(fcurve, frames)
     got = rotation_matrices(values, new.rotation_mode)
     want = rotation_matrices(new.rotation, new.rotation_mode)
-    cos = (np.trace(got.transpose(0, 2, 1) @ want, axis1=1, axis2=2) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max())
+    return float(rotation_angle(got, want).max())
 
 
 def write_solutions(
@@ -205,23 +159,23 @@ def write_solutions(
 
 def _write_solution(solution: ControlSolution, frames, settings: BakeSettings) -> list:
     """The ``ChannelFit`` of every channel component of one control the warp changes."""
-    components = changed_components(solution)
+    components = solution.changed_components()
     if not components:
         return []
-    ob, prefix, group = _owner_and_prefix(solution.ref)
-    bag = channelbag(ob, create=True)
-    mode = solution.channels.rotation_mode
+    ref = solution.ref
+    bag = channelbag(ref.object(), create=True)
+    rotation_path = solution.channels.rotation_path
     originals, curves = {}, {}
     for name, index, _ in components:
-        path = prefix + name
+        path = ref.data_path_prefix + name
         fcurve = bag.fcurves.find(path, index=index)
         existed = fcurve is not None and len(fcurve.keyframe_points) > 0
-        fcurve = fcurve or bag.fcurves.ensure(path, index=index, group_name=group)
+        fcurve = fcurve or bag.fcurves.ensure(path, index=index, group_name=ref.group_name)
         originals[(name, index)] = (read_keys(fcurve), existed)
         curves[(name, index)] = fcurve
 
     def fit(name, index, values, shrink=1.0, fit_settings=settings):
-        tolerance = shrink * _component_tolerance(name, index, mode, settings)
+        tolerance = shrink * settings.tolerance(name, index)
         existed = originals[(name, index)][1]
         return _fit_component(
             curves[(name, index)], existed, frames, values, tolerance, fit_settings, name, index
@@ -230,7 +184,7 @@ def _write_solution(solution: ControlSolution, frames, settings: BakeSettings) -
     results = {(name, index): fit(name, index, values) for name, index, values in components}
     # Components within tolerance can still make a rotation that is not: refit
     # them tighter, from the original keys, until the whole rotation is.
-    rotation = [(n, i, v) for n, i, v in components if n == rotation_path(mode)]
+    rotation = [(n, i, v) for n, i, v in components if n == rotation_path]
     shrink = 1.0
     while rotation and settings.mode == "KEEP_KEYS":
         rotation_curves = {(n, i): curves[(n, i)] for n, i, _ in rotation}
@@ -299,14 +253,11 @@ def controls_at_risk(samples: SampleSet) -> list[ControlRef]:
     """Controls whose parent may move through a constraint (or, for objects, a
     bone parent) in a way the hierarchy alone does not predict: the bake must
     look at their evaluated result and correct it."""
-    controls_by_armature: dict[str, set[str]] = {}
-    for ref in samples.controls:
-        if ref.is_bone:
-            controls_by_armature.setdefault(ref.object_name, set()).add(ref.bone_name)
-    moved_objects = {ref.object_name for ref in samples.controls if not ref.is_bone}
+    controls_by_armature = bones_by_armature(samples.controls)
+    moved_objects = set(object_controls(samples.controls))
     risky = []
     unpredicted = {
-        name: _bones_moved_by_constraints(bpy.data.objects[name], bones, moved_objects)
+        name: _bones_moved_by_constraints(bpy.data.objects[name], set(bones), moved_objects)
         for name, bones in controls_by_armature.items()
     }
     for ref in samples.controls:
@@ -332,21 +283,17 @@ def controls_at_risk(samples: SampleSet) -> list[ControlRef]:
 
 def _errors(solution: ControlSolution, actual: np.ndarray):
     position = np.linalg.norm(actual[:, :3, 3] - solution.target[:, :3, 3], axis=1)
-    return position, rotation_angle_between(actual, solution.target)
+    return position, rotation_angle(actual, solution.target)
 
 
 def _depend_on_each_other(refs: list[ControlRef]) -> bool:
     """Whether any of ``refs`` is among the bones another of them depends on."""
-    by_armature: dict[str, set[str]] = {}
-    for ref in refs:
-        if ref.is_bone:
-            by_armature.setdefault(ref.object_name, set()).add(ref.bone_name)
-    for name, bones in by_armature.items():
+    for name, bones in bones_by_armature(refs).items():
         ob = bpy.data.objects[name]
         for bone in bones:
-            if (dependency_bones(ob, [bone]) - {bone}) & bones:
+            if (dependency_bones(ob, [bone]) - {bone}) & set(bones):
                 return True
-    return any(not ref.is_bone for ref in refs) and len(refs) > 1
+    return bool(object_controls(refs)) and len(refs) > 1
 
 
 def bake_steps(context, warp: WarpSolution, settings: BakeSettings = BakeSettings()):
@@ -369,11 +316,22 @@ def bake_steps(context, warp: WarpSolution, settings: BakeSettings = BakeSetting
     for done, solution in enumerate(warp.controls, 1):
         written.update(write_solutions([solution], samples.frames, settings))
         yield done, total
-    report = BakeReport()
+    passes = 1
+    if risky:
+        passes = yield from _correct(context, risky, solutions, written, samples.frames, settings)
+    return _report(warp, solutions, written, before, passes)
+
+
+def _correct(context, risky, solutions, written, frames, settings):
+    """Correction passes for the controls at risk, as Blender evaluates them
+    with what was written; updates ``solutions`` and ``written``. Yields like
+    ``bake_steps``; returns the number of passes in all (the first write included)."""
+    passes = 1
     chained = _depend_on_each_other(risky)
-    targets = np.stack([solutions[ref].target for ref in risky], axis=1) if risky else None
-    for attempt in range(MAX_PASSES if risky else 0):
-        check = capture(context, risky, samples.frames)
+    targets = np.stack([solutions[ref].target for ref in risky], axis=1)
+    steps = len(solutions) + len(risky)
+    for attempt in range(MAX_PASSES):
+        check = capture(context, risky, frames)
         if attempt > 0:
             actual = check.world_matrices()
             errors = [_errors(solutions[ref], actual[:, c]) for c, ref in enumerate(risky)]
@@ -381,16 +339,22 @@ def bake_steps(context, warp: WarpSolution, settings: BakeSettings = BakeSetting
             if all(p.max() <= tolerance[0] and r.max() <= tolerance[1] for p, r in errors):
                 break
         corrected = solve(check, targets)
-        report.passes += 1
-        for label, fits in write_solutions(corrected, samples.frames, settings).items():
+        passes += 1
+        for label, fits in write_solutions(corrected, frames, settings).items():
             done_paths = {(f.path, f.index) for f in fits}
             kept = [f for f in written[label] if (f.path, f.index) not in done_paths]
             written[label] = kept + fits
         solutions.update({s.ref: s for s in corrected})
-        yield len(refs) + len(risky), total
+        yield steps, steps
         if not chained:
             break
-    for c, ref in enumerate(refs):
+    return passes
+
+
+def _report(warp: WarpSolution, solutions, written, before, passes) -> BakeReport:
+    samples = warp.samples
+    report = BakeReport(passes=passes)
+    for c, ref in enumerate(samples.controls):
         solution = solutions[ref]
         label = ref.label
         report.controls.append(

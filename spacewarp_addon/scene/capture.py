@@ -14,7 +14,8 @@ import bpy
 
 import numpy as np
 
-from .controls import ControlRef
+from .controls import ControlRef, bones_by_armature, object_controls
+from .frames import evaluating_only, set_frame
 
 #: The transform channels captured per bone or object, and their widths.
 CHANNELS = {
@@ -153,39 +154,13 @@ def bones_with_ancestors(armature_object, bone_names) -> list[str]:
     return [b.name for b in bones if b.name in wanted]
 
 
-@contextlib.contextmanager
-def evaluating_only(scene, objects):
-    """Within the block, the depsgraph evaluates only ``objects`` and what they
-    depend on: every other object is disabled in viewports, which Blender skips
-    unless something visible depends on it (a skinned body, props). Restores
-    every visibility flag and the current frame on exit. No live preview reacts
-    to the frames set within."""
-    from .preview import suspended  # preview builds on capture: import when used
-
-    keep = {ob.name for ob in objects}
-    changed = []
-    for ob in scene.objects:
-        want_hidden = ob.name not in keep
-        if ob.hide_viewport != want_hidden and ob.library is None:
-            changed.append((ob, ob.hide_viewport))
-            ob.hide_viewport = want_hidden
-    frame, subframe = scene.frame_current, scene.frame_subframe
-    with suspended():
-        try:
-            yield
-        finally:
-            for ob, hidden in changed:
-                ob.hide_viewport = hidden
-            scene.frame_set(frame, subframe=subframe)
-
-
 _BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]')
 
 
 def _path_bone(data_path: str) -> str | None:
     """The bone a ``pose.bones["name"]...`` data path addresses, else None."""
     match = _BONE_PATH.match(data_path)
-    return match.group(1).replace('\\"', '"').replace("\\\\", "\\") if match else None
+    return bpy.utils.unescape_identifier(match.group(1)) if match else None
 
 
 def dependency_bones(armature_object, bone_names) -> set[str]:
@@ -269,6 +244,65 @@ def _read_matrices(collection, count: int) -> np.ndarray:
     return flat.reshape(count, 4, 4).transpose(0, 2, 1)
 
 
+class _ArmatureReader:
+    """Per-frame buffers of one armature object: every pose bone's pose matrix
+    and channels, filled by one ``foreach_get`` per attribute and frame."""
+
+    def __init__(self, ob, bone_names, frames: int):
+        self.ob = ob
+        self.count = len(ob.pose.bones)
+        self.index = {b.name: i for i, b in enumerate(ob.pose.bones)}
+        self.bones = bones_with_ancestors(ob, bone_names)
+        self.pose = np.empty((frames, self.count, 4, 4))
+        self.world = np.empty((frames, 4, 4))
+        self.channels = {
+            k: np.empty((frames, self.count * w), np.float32) for k, w in CHANNELS.items()
+        }
+
+    def read(self, i: int) -> None:
+        bones = self.ob.pose.bones
+        self.pose[i] = _read_matrices(bones, self.count)
+        self.world[i] = np.array(self.ob.matrix_world)
+        for k, buffer in self.channels.items():
+            bones.foreach_get(k, buffer[i])
+
+    def samples(self, extra_bones) -> ArmatureSamples:
+        idx = np.array([self.index[n] for n in self.bones])
+        f = len(self.world)
+        channels = {
+            k: self.channels[k].reshape(f, self.count, w)[:, idx].astype(float)
+            for k, w in CHANNELS.items()
+        }
+        extra = {
+            bone: self.pose[:, self.index[bone]].copy()
+            for bone in extra_bones
+            if bone in self.index
+        }
+        return ArmatureSamples(
+            self.ob.name, self.bones, self.world, self.pose[:, idx], channels, extra
+        )
+
+
+class _ObjectReader:
+    """Per-frame buffers of one object control: world, basis and channels."""
+
+    def __init__(self, ob, frames: int):
+        self.ob = ob
+        self.world = np.empty((frames, 4, 4))
+        self.basis = np.empty((frames, 4, 4))
+        self.channels = {k: np.empty((frames, w)) for k, w in CHANNELS.items()}
+
+    def read(self, i: int) -> None:
+        ob = self.ob
+        self.world[i] = np.array(ob.matrix_world)
+        self.basis[i] = np.array(ob.matrix_basis)
+        for k, buffer in self.channels.items():
+            buffer[i] = getattr(ob, k)
+
+    def samples(self) -> ObjectSamples:
+        return ObjectSamples(self.ob.name, self.world, self.basis, self.channels)
+
+
 def capture(
     context,
     controls: list[ControlRef],
@@ -286,76 +320,29 @@ def capture(
     captured too, as pose matrices only.
     """
     extra_bones = extra_bones or {}
-    scene = context.scene
     frames = np.asarray(list(frames), dtype=float)
     f = len(frames)
-    by_armature: dict[str, list[str]] = {}
-    object_controls: list[str] = []
-    for ref in controls:
-        if ref.is_bone:
-            by_armature.setdefault(ref.object_name, []).append(ref.bone_name)
-        else:
-            object_controls.append(ref.object_name)
-
-    plans = []
-    for name, bone_names in by_armature.items():
-        ob = bpy.data.objects[name]
-        needed = bones_with_ancestors(ob, bone_names)
-        index = {b.name: i for i, b in enumerate(ob.pose.bones)}
-        plans.append((ob, needed, np.array([index[n] for n in needed])))
-
-    n_bones = {ob.name: len(ob.pose.bones) for ob, _, _ in plans}
-    pose_buffers = {ob.name: np.empty((f, n_bones[ob.name], 4, 4)) for ob, _, _ in plans}
-    world_buffers = {name: np.empty((f, 4, 4)) for name in [*by_armature, *object_controls]}
-    channel_buffers = {
-        ob.name: {k: np.empty((f, n_bones[ob.name] * w), np.float32) for k, w in CHANNELS.items()}
-        for ob, _, _ in plans
-    }
-    object_basis = {name: np.empty((f, 4, 4)) for name in object_controls}
-    object_channels = {
-        name: {k: np.empty((f, w)) for k, w in CHANNELS.items()} for name in object_controls
-    }
-
-    owners = [bpy.data.objects[name] for name in world_buffers]
+    by_armature = bones_by_armature(controls)
+    armatures = [
+        _ArmatureReader(bpy.data.objects[name], bones, f) for name, bones in by_armature.items()
+    ]
+    objects = [_ObjectReader(bpy.data.objects[name], f) for name in object_controls(controls)]
+    readers = [*armatures, *objects]
+    scene = context.scene
     with contextlib.ExitStack() as stack:
-        stack.enter_context(evaluating_only(scene, [*owners, *extra_visible]))
-        for name, bone_names in by_armature.items():
-            needed_too = [*bone_names, *extra_bones.get(name, [])]
-            stack.enter_context(skipping_unneeded_bones(bpy.data.objects[name], needed_too))
+        stack.enter_context(evaluating_only(scene, [*(r.ob for r in readers), *extra_visible]))
+        for reader in armatures:
+            needed_too = [*by_armature[reader.ob.name], *extra_bones.get(reader.ob.name, [])]
+            stack.enter_context(skipping_unneeded_bones(reader.ob, needed_too))
         for i, frame in enumerate(frames):
-            whole = int(np.floor(frame))
-            scene.frame_set(whole, subframe=float(frame - whole))
+            set_frame(scene, frame)
             if progress is not None and i % 32 == 0:
                 progress(i, f)
-            for ob, _, _ in plans:
-                pose_buffers[ob.name][i] = _read_matrices(ob.pose.bones, n_bones[ob.name])
-                world_buffers[ob.name][i] = np.array(ob.matrix_world)
-                for k in CHANNELS:
-                    ob.pose.bones.foreach_get(k, channel_buffers[ob.name][k][i])
-            for name in object_controls:
-                ob = bpy.data.objects[name]
-                world_buffers[name][i] = np.array(ob.matrix_world)
-                object_basis[name][i] = np.array(ob.matrix_basis)
-                for k in CHANNELS:
-                    object_channels[name][k][i] = getattr(ob, k)
-
+            for reader in readers:
+                reader.read(i)
     samples = SampleSet(frames, list(controls))
-    for ob, needed, idx in plans:
-        channels = {
-            k: channel_buffers[ob.name][k].reshape(f, n_bones[ob.name], w)[:, idx].astype(float)
-            for k, w in CHANNELS.items()
-        }
-        index = {b.name: i for i, b in enumerate(ob.pose.bones)}
-        extra = {
-            bone: pose_buffers[ob.name][:, index[bone]].copy()
-            for bone in extra_bones.get(ob.name, [])
-            if bone in index
-        }
-        samples.armatures[ob.name] = ArmatureSamples(
-            ob.name, needed, world_buffers[ob.name], pose_buffers[ob.name][:, idx], channels, extra
-        )
-    for name in object_controls:
-        samples.objects[name] = ObjectSamples(
-            name, world_buffers[name], object_basis[name], object_channels[name]
-        )
+    for reader in armatures:
+        samples.armatures[reader.ob.name] = reader.samples(extra_bones.get(reader.ob.name, []))
+    for reader in objects:
+        samples.objects[reader.ob.name] = reader.samples()
     return samples

@@ -6,6 +6,18 @@ from dataclasses import dataclass
 
 import bpy
 
+from . import compat
+from .actions import channelbag
+
+#: A control's transform channels, in the order the bake writes them.
+TRANSFORM_CHANNELS = (
+    "location",
+    "rotation_quaternion",
+    "rotation_euler",
+    "rotation_axis_angle",
+    "scale",
+)
+
 
 class ControlError(ValueError):
     """A control that cannot be warped, with the reason for the user."""
@@ -51,6 +63,43 @@ class ControlRef:
         """The pose bone or object whose channels hold this control's transform."""
         return self.pose_bone() if self.is_bone else self.object()
 
+    @property
+    def data_path_prefix(self) -> str:
+        """What comes before a channel name in the owner object's RNA paths:
+        ``pose.bones["name"].`` for a bone, nothing for an object."""
+        if not self.is_bone:
+            return ""
+        return f'pose.bones["{bpy.utils.escape_identifier(self.bone_name)}"].'
+
+    @property
+    def group_name(self) -> str:
+        """The F-curve group its channels go in, as Blender's keying names it."""
+        return self.bone_name or "Object Transforms"
+
+    def transform_fcurves(self) -> list:
+        """The F-curves of its transform channels in the owner's active action."""
+        bag = channelbag(self.object(), create=False)
+        if bag is None:
+            return []
+        prefix = self.data_path_prefix
+        paths = {prefix + name for name in TRANSFORM_CHANNELS}
+        return [fc for fc in bag.fcurves if fc.data_path in paths]
+
+    def select(self, context) -> None:
+        """Select it: in Pose Mode its bone alone, else the bone or the object
+        (made active in Object Mode)."""
+        owner = self.transform_owner()
+        ob = self.object()
+        if not self.is_bone:
+            ob.select_set(True)
+            if context.mode == "OBJECT":
+                context.view_layer.objects.active = ob
+        elif context.mode == "POSE" and ob.mode == "POSE":
+            for pb in ob.pose.bones:
+                compat.set_bone_selected(pb, pb == owner)
+        else:
+            compat.set_bone_selected(owner, True)
+
 
 def selected_controls(context) -> list[ControlRef]:
     """The selected pose bones of every armature in pose mode, and the selected
@@ -77,6 +126,20 @@ def editable_problem(ob) -> str | None:
         if action.library is not None or not action.is_editable:
             return f"the action '{action.name}' of '{ob.name}' is linked and cannot be changed"
     return None
+
+
+def bones_by_armature(refs) -> dict[str, list[str]]:
+    """Armature object name -> its bone controls' names, in ``refs`` order."""
+    out: dict[str, list[str]] = {}
+    for ref in refs:
+        if ref.is_bone:
+            out.setdefault(ref.object_name, []).append(ref.bone_name)
+    return out
+
+
+def object_controls(refs) -> list[str]:
+    """The names of the object controls (not bones) among ``refs``, in order."""
+    return [ref.object_name for ref in refs if not ref.is_bone]
 
 
 def ordered(refs: list[ControlRef]) -> list[ControlRef]:

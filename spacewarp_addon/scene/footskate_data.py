@@ -14,6 +14,7 @@ from ..kernel import deform, warp_matrices
 from ..kernel.footskate import plants, reach_ratio, reach_severity, slide_severity, slide_speed
 from ..kernel.overlay import DEFAULT_COLORS, OverlayGeometry
 from .capture import SampleSet
+from .controls import bones_by_armature
 from .lattice_object import SAMPLES_KEY, kernel_lattice, warp_options
 
 RISKS_KEY = "_spacewarp_risks"
@@ -162,8 +163,7 @@ def footskate_warnings(result: dict) -> list[dict]:
 
 def describe(refs) -> dict:
     """Risk bones of every armature among the controls."""
-    by_armature: dict[str, list[str]] = {}
-    for ref in refs:
-        if ref.is_bone:
-            by_armature.setdefault(ref.object_name, []).append(ref.bone_name)
-    return {name: risk_bones(bpy.data.objects[name], bones) for name, bones in by_armature.items()}
+    return {
+        name: risk_bones(bpy.data.objects[name], bones)
+        for name, bones in bones_by_armature(refs).items()
+    }

@@ -124,6 +124,34 @@ def create_lattice_object(collection, lattice: Lattice, name: str = "Spacewarp")
     return ob
 
 
+def is_spacewarp_lattice(ob) -> bool:
+    """Whether ``ob`` is a lattice object that Spacewarp built (or adopted); its
+    captured motion is under ``SAMPLES_KEY``."""
+    return ob is not None and ob.type == "LATTICE" and ob.spacewarp.is_warp
+
+
+def select_points_of_cells(ob, cell_mask) -> None:
+    """Select the corner points of every cell in ``cell_mask`` (l-1, m-1, n-1)
+    of lattice object ``ob`` and deselect the others, in Edit Mode too."""
+    data = ob.data
+    shape = (data.points_u, data.points_v, data.points_w)
+    selected = np.zeros(shape, dtype=bool)
+    for di in (0, 1):
+        for dj in (0, 1):
+            for dk in (0, 1):
+                selected[
+                    di : shape[0] - 1 + di, dj : shape[1] - 1 + dj, dk : shape[2] - 1 + dk
+                ] |= cell_mask
+    flat = selected.transpose(2, 1, 0).reshape(-1)
+    editing = ob.mode == "EDIT"
+    if editing:
+        # Edit mode works on its own copy of the points: write to the data, then reload it.
+        bpy.ops.object.mode_set(mode="OBJECT")
+    data.points.foreach_set("select", flat)
+    if editing:
+        bpy.ops.object.mode_set(mode="EDIT")
+
+
 def is_animated(lattice_object) -> bool:
     """Whether the lattice can differ from frame to frame (animation, drivers,
     shape keys, hooks, constraints or a parent)."""

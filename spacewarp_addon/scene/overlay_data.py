@@ -1,6 +1,8 @@
-"""The viewport warnings of a Spacewarp lattice as arrays (no drawing here):
-its cells coloured by stretch, and the controls' source and warped paths with a
-dot per frame coloured by the stretch there."""
+"""The warnings of a Spacewarp lattice as arrays and lists (no drawing here):
+its cells coloured by stretch, the controls' source and warped paths with a dot
+per frame coloured by the stretch there, and per control the frames where a
+warning applies. The panel, the overlay and the batch report share them, all
+from the lattice as its settings evaluate it (interpolation and Outside mode)."""
 
 from __future__ import annotations
 
@@ -9,75 +11,97 @@ import numpy as np
 from ..kernel import cell_stretch, deform, point_stretch
 from ..kernel.overlay import DEFAULT_COLORS, OverlayGeometry, lattice_cells, motion_paths, severity
 from .capture import SampleSet
+from .footskate_data import footskate, footskate_warnings, risk_geometry
 from .lattice_object import SAMPLES_KEY, kernel_lattice, warp_options
 
+#: The kinds of warning, in the order the panel lists them.
+WARNING_KINDS = ("stretch", "shrink", "fold", "outside", "overreach", "slide")
+
+#: (key, value) per lattice object name and product ("geometry", "warnings").
 _cache: dict = {}
+
+
+def _cached(context, lattice_object, product: str, extra_key, compute):
+    """``compute(lattice)`` for the lattice as Blender evaluates it now, kept
+    until the lattice, its settings or ``extra_key`` change."""
+    options = warp_options(lattice_object.spacewarp)
+    lattice = kernel_lattice(lattice_object, context.evaluated_depsgraph_get(), **options)
+    key = (
+        tuple(options.items()),
+        lattice.matrix_world.tobytes(),
+        lattice.points.tobytes(),
+        extra_key,
+    )
+    slot = (lattice_object.name, product)
+    cached = _cache.get(slot)
+    if cached is not None and cached[0] == key:
+        return cached[1]
+    value = compute(lattice)
+    _cache[slot] = (key, value)
+    return value
 
 
 def warning_geometry(
     context, lattice_object, thresholds, colors=DEFAULT_COLORS
-) -> tuple[OverlayGeometry, OverlayGeometry] | None:
+) -> tuple[OverlayGeometry, OverlayGeometry, OverlayGeometry] | None:
     """(cells, paths, foot-skate risks) geometry of ``lattice_object`` as Blender
     evaluates it now, cached until the lattice or the thresholds change; None
     without samples."""
     if SAMPLES_KEY not in lattice_object:
         return None
-    options = warp_options(lattice_object.spacewarp)
-    lattice = kernel_lattice(lattice_object, context.evaluated_depsgraph_get(), **options)
-    key = (
-        lattice_object.name,
-        tuple(options.items()),
-        lattice.matrix_world.tobytes(),
-        lattice.points.tobytes(),
-        thresholds,
-        np.asarray(colors).tobytes(),
-    )
-    cached = _cache.get(lattice_object.name)
-    if cached is not None and cached[0] == key:
-        return cached[1]
-    samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
-    source = samples.world_matrices()[..., :3, 3]
-    flat = source.reshape(-1, 3)
-    warped = deform(lattice, flat).reshape(source.shape)
-    cells = lattice_cells(lattice, severity(cell_stretch(lattice, thresholds), thresholds), colors)
-    points = severity(point_stretch(lattice, flat, thresholds), thresholds).reshape(
-        source.shape[:2]
-    )
-    from .footskate_data import footskate, risk_geometry
 
-    risks = risk_geometry(footskate(context, lattice_object), colors)
-    geometry = (cells, motion_paths(source, warped, points, colors), risks)
-    _cache[lattice_object.name] = (key, geometry)
-    return geometry
+    def compute(lattice):
+        samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
+        source = samples.world_matrices()[..., :3, 3]
+        flat = source.reshape(-1, 3)
+        warped = deform(lattice, flat).reshape(source.shape)
+        cell_severity = severity(cell_stretch(lattice, thresholds), thresholds)
+        cells = lattice_cells(lattice, cell_severity, colors)
+        points = severity(point_stretch(lattice, flat, thresholds), thresholds)
+        paths = motion_paths(source, warped, points.reshape(source.shape[:2]), colors)
+        risks = risk_geometry(footskate(context, lattice_object), colors)
+        return cells, paths, risks
+
+    key = (thresholds, np.asarray(colors).tobytes())
+    return _cached(context, lattice_object, "geometry", key, compute)
+
+
+def control_warnings(context, lattice_object, thresholds) -> list[dict]:
+    """[{kind, control, frames (whole frame numbers)}] of every warning of the
+    lattice as it is now: "stretch", "shrink", "fold" and "outside" per control
+    where its source positions meet them, then the foot-skate risks
+    ("overreach", "slide", with their ``bone``). Cached like the geometry."""
+    if SAMPLES_KEY not in lattice_object:
+        return []
+
+    def compute(lattice):
+        samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
+        source = samples.world_matrices()[..., :3, 3]
+        f, c = source.shape[:2]
+        flat = source.reshape(-1, 3)
+        stretch = point_stretch(lattice, flat, thresholds)
+        masks = {
+            "stretch": stretch.stretched,
+            "shrink": stretch.shrunk,
+            "fold": stretch.folded,
+            "outside": lattice.outside_distance(flat) > 0,
+        }
+        frames = samples.frames.astype(int)
+        out = []
+        for j, ref in enumerate(samples.controls):
+            for kind, mask in masks.items():
+                hit = mask.reshape(f, c)[:, j]
+                if hit.any():
+                    out.append({"kind": kind, "control": ref.label, "frames": frames[hit].tolist()})
+        return out + footskate_warnings(footskate(context, lattice_object))
+
+    return _cached(context, lattice_object, "warnings", thresholds, compute)
 
 
 def warnings(context, lattice_object, thresholds) -> dict:
     """Per warning kind ("stretch", "shrink", "fold", "outside", and the foot-skate
-    risks "overreach" and "slide"), the frames where some control meets it, from
-    the lattice as it is now."""
-    samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
-    settings = lattice_object.spacewarp
-    lattice = kernel_lattice(
-        lattice_object, context.evaluated_depsgraph_get(), **warp_options(settings)
-    )
-    source = samples.world_matrices()[..., :3, 3]
-    f, c = source.shape[:2]
-    report = point_stretch(lattice, source.reshape(-1, 3), thresholds)
-    outside = lattice.outside_distance(source.reshape(-1, 3)) > 0
-    frames = samples.frames.astype(int)
-    out = {}
-    for kind, mask in (
-        ("stretch", report.stretched),
-        ("shrink", report.shrunk),
-        ("fold", report.folded),
-        ("outside", outside),
-    ):
-        hit = mask.reshape(f, c).any(axis=1)
-        if hit.any():
-            out[kind] = frames[hit].tolist()
-    from .footskate_data import footskate, footskate_warnings
-
-    for risk in footskate_warnings(footskate(context, lattice_object)):
-        merged = sorted(set(out.get(risk["kind"], [])) | set(risk["frames"]))
-        out[risk["kind"]] = merged
-    return out
+    risks "overreach" and "slide"), the frames where some control meets it."""
+    out: dict[str, set] = {kind: set() for kind in WARNING_KINDS}
+    for warning in control_warnings(context, lattice_object, thresholds):
+        out.setdefault(warning["kind"], set()).update(warning["frames"])
+    return {kind: sorted(frames) for kind, frames in out.items() if frames}

@@ -18,27 +18,11 @@ import numpy as np
 
 from ..kernel import MatrixWarp
 from .actions import channelbag
-from .bake import changed_components
 from .capture import SampleSet
+from .controls import TRANSFORM_CHANNELS
+from .frames import suspended
 from .lattice_object import SAMPLES_KEY, is_animated, kernel_lattice, point_array, warp_options
 from .warp import KEEP_AXIS, Solver, lattices_at, warp_targets
-
-_suspended = 0
-
-
-@contextlib.contextmanager
-def suspended():
-    """No preview reacts within the block (frame loops of capture and bake)."""
-    global _suspended
-    _suspended += 1
-    try:
-        yield
-    finally:
-        _suspended -= 1
-
-
-def is_suspended() -> bool:
-    return _suspended > 0
 
 
 def _lattice_key(lattice) -> bytes:
@@ -74,16 +58,9 @@ class Preview:
         out = {}
         for ref in self.samples.controls:
             owner = ref.transform_owner()
-            ob = ref.object()
-            bag = channelbag(ob, create=False)
-            prefix = owner.path_from_id() + "." if ref.is_bone else ""
-            for name in (
-                "location",
-                "rotation_quaternion",
-                "rotation_euler",
-                "rotation_axis_angle",
-                "scale",
-            ):
+            bag = channelbag(ref.object(), create=False)
+            prefix = ref.data_path_prefix
+            for name in TRANSFORM_CHANNELS:
                 for i, value in enumerate(getattr(owner, name)):
                     if bag is None or bag.fcurves.find(prefix + name, index=i) is None:
                         out[(ref, name, i)] = value
@@ -133,7 +110,7 @@ class Preview:
         for s in solutions:
             components = []
             # changed_components lists them channel by channel.
-            for name, items in groupby(changed_components(s), key=itemgetter(0)):
+            for name, items in groupby(s.changed_components(), key=itemgetter(0)):
                 items = list(items)
                 width = 3 if name in ("location", "scale") else s.channels.rotation.shape[1]
                 # A whole vector is set in one go, a part component by component.

@@ -9,13 +9,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..kernel import Lattice
+from ..kernel import Lattice, polar_rotation
 from . import preview
-from .bake import BakeSettings, bake_warp, check_writable
+from .bake import BakeReport, BakeSettings, bake_steps, check_writable
 from .capture import SampleSet, capture
 from .controls import ControlError, ControlRef, ordered
+from .footskate_data import RISKS_KEY, describe, extra_bones
 from .lattice_object import SAMPLES_KEY, create_lattice_object, warp_options
-from .sources import ensure_sources, forget_sources, restore_sources
+from .sources import ActionSnapshot, ensure_sources, forget_sources, restore_sources
 from .warp import KEEP_AXIS, WarpSolution, lattices_at, solve, warp_targets
 
 
@@ -33,11 +34,8 @@ class LatticeOptions:
     orthogonalize: str = "POLAR"
 
 
-def build_lattice(
-    context, refs: list[ControlRef], start: int, end: int, options=LatticeOptions(), progress=None
-):
-    """A Spacewarp lattice object enclosing the controls' motion over frames
-    start..end, its settings and captured source motion stored on it."""
+def _checked_controls(refs: list[ControlRef], start: int, end: int) -> list[ControlRef]:
+    """The controls, parents first; SpacewarpError for any that cannot be warped."""
     if not refs:
         raise SpacewarpError("Nothing selected: select the pose bones or objects to warp")
     try:
@@ -45,41 +43,28 @@ def build_lattice(
             ref.transform_owner()
     except ControlError as error:
         raise SpacewarpError(str(error)) from None
-    refs = ordered(refs)
     if end <= start:
         raise SpacewarpError(
             f"The frame range must span at least two frames (got {start} to {end})"
         )
-    from .footskate_data import RISKS_KEY, describe, extra_bones
+    return ordered(refs)
 
-    risks = describe(refs)
-    samples = capture(
-        context, refs, range(start, end + 1), progress=progress, extra_bones=extra_bones(risks)
-    )
-    world = samples.world_matrices()
-    if np.ptp(world, axis=0).max() < 1e-9:
-        raise SpacewarpError(
-            f"The selected controls do not move in frames {start} to {end}: nothing to warp"
-        )
-    orientation = None
-    if options.orientation == "ARMATURE":
-        armature = next((r.object() for r in refs if r.object().type == "ARMATURE"), None)
-        if armature is None:
-            raise SpacewarpError("Armature orientation needs an armature among the controls")
-        first = samples.armatures.get(armature.name)
-        matrix = first.world[0] if first else np.array(armature.matrix_world)
-        u, _, vt = np.linalg.svd(matrix[:3, :3])
-        orientation = u @ vt
-        if np.linalg.det(orientation) < 0:
-            orientation[:, 2] *= -1
-    lattice = Lattice.enclosing(
-        world[..., :3, 3].reshape(-1, 3),
-        orientation=orientation,
-        padding=options.padding,
-        resolution=tuple(options.resolution),
-        interpolation=options.interpolation,
-    )
-    ob = create_lattice_object(context.collection or context.scene.collection, lattice)
+
+def _orientation(refs, samples: SampleSet, options: LatticeOptions):
+    """(3, 3) rotation of the lattice box, or None for the world axes."""
+    if options.orientation != "ARMATURE":
+        return None
+    armature = next((r.object() for r in refs if r.object().type == "ARMATURE"), None)
+    if armature is None:
+        raise SpacewarpError("Armature orientation needs an armature among the controls")
+    first = samples.armatures.get(armature.name)
+    matrix = first.world[0] if first else np.array(armature.matrix_world)
+    rotations, _ = polar_rotation(matrix[None, :3, :3])  # never a reflection
+    return rotations[0]
+
+
+def _store(ob, refs, start, end, options: LatticeOptions, samples: SampleSet, risks) -> None:
+    """A Spacewarp lattice's settings and captured motion, saved with the file."""
     settings = ob.spacewarp
     settings.is_warp = True
     for ref in refs:
@@ -95,6 +80,32 @@ def build_lattice(
     settings.resolution = options.resolution
     ob[SAMPLES_KEY] = samples.to_idprop()
     ob[RISKS_KEY] = json.dumps(risks)
+
+
+def build_lattice(
+    context, refs: list[ControlRef], start: int, end: int, options=LatticeOptions(), progress=None
+):
+    """A Spacewarp lattice object enclosing the controls' motion over frames
+    start..end, its settings and captured source motion stored on it."""
+    refs = _checked_controls(refs, start, end)
+    risks = describe(refs)
+    samples = capture(
+        context, refs, range(start, end + 1), progress=progress, extra_bones=extra_bones(risks)
+    )
+    world = samples.world_matrices()
+    if np.ptp(world, axis=0).max() < 1e-9:
+        raise SpacewarpError(
+            f"The selected controls do not move in frames {start} to {end}: nothing to warp"
+        )
+    lattice = Lattice.enclosing(
+        world[..., :3, 3].reshape(-1, 3),
+        orientation=_orientation(refs, samples, options),
+        padding=options.padding,
+        resolution=tuple(options.resolution),
+        interpolation=options.interpolation,
+    )
+    ob = create_lattice_object(context.collection or context.scene.collection, lattice)
+    _store(ob, refs, start, end, options, samples, risks)
     return ob
 
 
@@ -116,33 +127,76 @@ def warp_of(context, ob) -> WarpSolution:
     return WarpSolution(samples, solve(samples, targets), folded, outside, lattices[0].diagonal)
 
 
-def prepare_bake(context, ob):
-    """The warp of ``ob`` and the source copies made for it now (first bake)."""
+def start_bake(context, ob, settings: BakeSettings):
+    """Check and prepare a bake of Spacewarp lattice ``ob``; SpacewarpError
+    (nothing changed) when it cannot run. Returns the bake as a generator that
+    yields (done, total) after each step and returns the ``BakeReport``.
+
+    Transactional: if a step fails, or the generator is closed before the end
+    (Esc), every action is put back as it was before the bake (an earlier bake
+    stays) and the source copies made for it are dropped. The live preview is
+    off while it runs.
+    """
     warp = warp_of(context, ob)
     problem = check_writable(warp.samples.controls)
     if problem:
         raise SpacewarpError(f"Nothing baked: {problem}")
+    return _bake(context, ob, warp, settings)
+
+
+def _bake(context, ob, warp: WarpSolution, settings: BakeSettings):
     owners = list(dict.fromkeys(ref.object() for ref in warp.samples.controls))
-    return warp, ensure_sources(ob.spacewarp, owners)
-
-
-def cancel_bake(ob, created) -> None:
-    """Every action back as it was before the bake; copies made by it dropped."""
-    restore_sources(ob.spacewarp)
-    forget_sources(ob.spacewarp, created)
-
-
-def bake(context, ob, settings: BakeSettings, progress=None):
-    """Bake the warp of Spacewarp lattice ``ob``; transactional (an error leaves
-    every action as it was). Returns the report."""
-    warp, created = prepare_bake(context, ob)
-    try:
-        with preview.paused(context):
+    with preview.paused(context):
+        snapshot = ActionSnapshot(owners)
+        created = ensure_sources(ob.spacewarp, owners)
+        finished = False
+        try:
             # Every bake starts again from the source, never from a warped result.
-            restore_sources(ob.spacewarp)
-            report = bake_warp(context, warp, settings, progress)
-    except Exception:
-        cancel_bake(ob, created)
-        raise
+            restore_sources(ob.spacewarp, remove_created=False)
+            report: BakeReport = yield from bake_steps(context, warp, settings)
+            finished = True
+        finally:
+            if not finished:
+                snapshot.restore()
+                forget_sources(ob.spacewarp, created)
+            snapshot.discard()
     ob.spacewarp.report = report.as_text()
     return report
+
+
+def bake(context, ob, settings: BakeSettings, progress=None) -> BakeReport:
+    """Bake the warp of Spacewarp lattice ``ob`` to the end (see ``start_bake``);
+    ``progress(done, total)`` after each step. Returns the report."""
+    steps = start_bake(context, ob, settings)
+    while True:
+        try:
+            done, total = next(steps)
+        except StopIteration as stop:
+            return stop.value
+        if progress is not None:
+            progress(done, total)
+
+
+def missing_sources(ob) -> list[str]:
+    """Objects whose source copy is gone (deleted or renamed away), by name."""
+    return [
+        entry.target.name
+        for entry in ob.spacewarp.sources
+        if entry.target is not None and entry.action is not None and entry.source is None
+    ]
+
+
+def revert(ob) -> int:
+    """Give the controls of Spacewarp lattice ``ob`` their source animation back,
+    exactly. SpacewarpError (nothing changed) when nothing was baked or a source
+    copy is missing. Returns the number of objects restored."""
+    if not len(ob.spacewarp.sources):
+        raise SpacewarpError(f"'{ob.name}' has not baked anything: nothing to revert")
+    missing = missing_sources(ob)
+    if missing:
+        raise SpacewarpError(
+            f"Nothing reverted: the source copy of {', '.join(missing)} is missing "
+            f"(an action named '<action>.spacewarp_source' was deleted or unlinked)"
+        )
+    restore_sources(ob.spacewarp)
+    return len(ob.spacewarp.sources)

@@ -7,8 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..kernel.channels import channel_tolerance
 from ..kernel.curves import HermiteCurve, simplify
-from .actions import key_values, rewrite_range, sample
+from .actions import channelbag, key_values, rewrite_range, sample
+from .controls import ControlRef
 
 #: Samples per frame where the error is checked (every frame and quarter frame).
 SAMPLES_PER_FRAME = 4
@@ -61,3 +63,53 @@ def simplify_fcurve(fcurve, tolerance: float, first=None, last=None) -> Simplify
     write_curve(fcurve, curve, first, last)
     error = float(np.abs(sample(fcurve, frames) - targets).max())
     return SimplifyResult(before, len(fcurve.keyframe_points), error)
+
+
+@dataclass(frozen=True)
+class SimplifySummary:
+    """What ``simplify_fcurves`` did: curves simplified and their keys."""
+
+    curves: int
+    keys_before: int
+    keys_after: int
+
+
+def editable_fcurves(fcurves) -> list:
+    """The F-curves that may be changed: not locked, not from a library."""
+    return [fc for fc in fcurves if fc.id_data.library is None and not fc.lock]
+
+
+def simplify_fcurves(
+    fcurves, location_tolerance: float, rotation_tolerance: float, first=None, last=None
+) -> SimplifySummary:
+    """Simplify each editable F-curve within its channel's tolerance
+    (``channel_tolerance``: scene units for locations and other values, degrees
+    as a whole rotation for rotations); see ``simplify_fcurve``."""
+    before = after = 0
+    curves = editable_fcurves(fcurves)
+    for fcurve in curves:
+        channel = fcurve.data_path.rpartition(".")[2]
+        tolerance = channel_tolerance(
+            channel, fcurve.array_index, location_tolerance, rotation_tolerance
+        )
+        result = simplify_fcurve(fcurve, tolerance, first, last)
+        before += result.keys_before
+        after += result.keys_after
+    return SimplifySummary(len(curves), before, after)
+
+
+def baked_fcurves(lattice_object) -> tuple[list, tuple[int, int]]:
+    """The transform F-curves of a Spacewarp lattice's controls, and its frame range."""
+    settings = lattice_object.spacewarp
+    refs = [ControlRef(c.target.name, c.bone) for c in settings.controls if c.target]
+    curves = [fc for ref in refs for fc in ref.transform_fcurves()]
+    return curves, (settings.frame_start, settings.frame_end)
+
+
+def object_fcurves(ob) -> list | None:
+    """Every F-curve of the object's active action and slot; None without one."""
+    adt = ob.animation_data if ob is not None else None
+    if adt is None or adt.action is None:
+        return None
+    bag = channelbag(ob, create=False)
+    return list(bag.fcurves) if bag else []

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import bpy
 
-from bpy_extras import anim_utils
-
+from . import compat
 from .actions import read_keys, write_keys
 
 SOURCE_SUFFIX = ".spacewarp_source"
@@ -15,7 +14,7 @@ def _channelbags(action):
     """{slot identifier: channelbag} of an action's first layer and strip."""
     out = {}
     for slot in action.slots:
-        bag = anim_utils.action_get_channelbag_for_slot(action, slot)
+        bag = compat.channelbag_for_slot(action, slot)
         if bag is not None:
             out[slot.identifier] = bag
     return out
@@ -39,10 +38,11 @@ def copy_keys(source_bag, target_bag) -> None:
             write_keys(fcurve, read_keys(twin))
 
 
-def ensure_sources(settings, objects) -> list:
+def ensure_sources(settings, objects) -> int:
     """Keep an untouched copy of each object's action on the first bake (with a
-    fake user, listed in the lattice's settings). Returns the entries created now."""
-    created = []
+    fake user, listed in the lattice's settings). Returns how many entries were
+    added now (at the end of ``settings.sources``)."""
+    created = 0
     known = {entry.target for entry in settings.sources}
     for ob in objects:
         if ob in known:
@@ -56,40 +56,84 @@ def ensure_sources(settings, objects) -> list:
             backup.use_fake_user = True
             entry.source = backup
             entry.action = adt.action
-        created.append(entry)
+        created += 1
     return created
 
 
-def restore_sources(settings) -> None:
-    """Give every warped object's action back the keys of its source, exactly;
-    an action the bake created is unassigned and removed."""
+def restore_sources(settings, remove_created: bool = True) -> None:
+    """Give every warped object's action back the keys of its source, exactly.
+    An action a bake created (the object had none) is unassigned and removed,
+    or with ``remove_created`` False only emptied (a new bake writes into it)."""
     for entry in settings.sources:
         ob = entry.target
         if ob is None:
             continue
         adt = ob.animation_data
+        action = adt.action if adt is not None else None
         if entry.source is None:
-            if adt is not None and adt.action is not None and adt.action.get("spacewarp_created"):
-                action = adt.action
-                adt.action = None
-                bpy.data.actions.remove(action)
+            if action is not None and action.get("spacewarp_created"):
+                if remove_created:
+                    adt.action = None
+                    bpy.data.actions.remove(action)
+                else:
+                    for bag in _channelbags(action).values():
+                        for fcurve in list(bag.fcurves):
+                            bag.fcurves.remove(fcurve)
             continue
-        if adt is None or adt.action is None:
+        if action is None:
             continue
         sources = _channelbags(entry.source)
-        for identifier, bag in _channelbags(adt.action).items():
+        for identifier, bag in _channelbags(action).items():
             if identifier in sources:
                 copy_keys(sources[identifier], bag)
 
 
-def forget_sources(settings, entries) -> None:
-    """Remove source copies made by a bake that did not complete."""
-    for entry in entries:
-        if entry.source is not None:
-            bpy.data.actions.remove(entry.source)
-    keep = [e for e in settings.sources if all(e != x for x in entries)]
-    pairs = [(e.target, e.source, e.action) for e in keep]
-    settings.sources.clear()
-    for target, source, action in pairs:
-        entry = settings.sources.add()
-        entry.target, entry.source, entry.action = target, source, action
+def forget_sources(settings, count: int) -> None:
+    """Remove the last ``count`` source entries and their copies: those a bake
+    that did not complete made (``ensure_sources`` appends them)."""
+    for _ in range(count):
+        index = len(settings.sources) - 1
+        source = settings.sources[index].source
+        settings.sources.remove(index)
+        if source is not None:
+            bpy.data.actions.remove(source)
+
+
+class ActionSnapshot:
+    """The keys of objects' active actions as they are now, to be put back
+    exactly if what follows fails (a second bake keeps the first one)."""
+
+    def __init__(self, objects):
+        self._entries = []
+        for ob in objects:
+            adt = ob.animation_data
+            action = adt.action if adt is not None else None
+            copy = action.copy() if action is not None else None
+            if copy is not None:
+                copy.use_fake_user = False
+            self._entries.append((ob, action, copy))
+
+    def restore(self) -> None:
+        """Every action's keys back as they were; actions made since removed."""
+        for ob, action, copy in self._entries:
+            adt = ob.animation_data
+            current = adt.action if adt is not None else None
+            if current is not None and current != action and current.get("spacewarp_created"):
+                adt.action = None
+                bpy.data.actions.remove(current)
+            if action is None:
+                continue
+            kept = _channelbags(copy)
+            for identifier, bag in _channelbags(action).items():
+                if identifier in kept:
+                    copy_keys(kept[identifier], bag)
+                else:
+                    for fcurve in list(bag.fcurves):
+                        bag.fcurves.remove(fcurve)
+
+    def discard(self) -> None:
+        """Drop the copies (after success, or after ``restore``)."""
+        for _, _, copy in self._entries:
+            if copy is not None:
+                bpy.data.actions.remove(copy)
+        self._entries = []

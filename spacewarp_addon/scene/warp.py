@@ -22,23 +22,23 @@ from ..kernel.channels import (
     compose_basis,
     decompose_basis,
     decompose_many,
+    keep_unwritable,
+    rotation_matrices,
+    rotation_path,
+    shifted_onto,
     solve_chain,
     with_offsets,
 )
-from ..kernel.rotation import EULER_ORDERS, affine_inverse
+from ..kernel.rotation import EULER_ORDERS, affine_inverse, rotation_angle
 from .actions import driven_paths
-from .capture import SampleSet, evaluating_only
+from .capture import ArmatureSamples, SampleSet
 from .controls import ControlRef
+from .frames import evaluating_only, set_frame
 from .lattice_object import is_animated, kernel_lattice
 
-ROTATION_PATHS = {
-    "QUATERNION": "rotation_quaternion",
-    "AXIS_ANGLE": "rotation_axis_angle",
-}
-
-
-def rotation_path(rotation_mode: str) -> str:
-    return ROTATION_PATHS.get(rotation_mode, "rotation_euler")
+#: Changes smaller than this (scene units, radians or scale factors) leave a
+#: channel component unwritten: the warp does not change it.
+UNCHANGED = 1e-6
 
 
 @dataclass
@@ -71,7 +71,18 @@ class ControlSolution:
     @property
     def rotation_error(self) -> np.ndarray:
         """(F,) degrees between achieved and target orientations."""
-        return rotation_angle_between(self.achieved, self.target)
+        return rotation_angle(self.achieved, self.target)
+
+    def changed_components(self) -> list[tuple[str, int, np.ndarray]]:
+        """(channel path, index, values (F,)) of every writable component the
+        warp changes, channel by channel (location, rotation, scale)."""
+        new = self.channels
+        values = new.components()
+        # All components side by side: one comparison per control, not one per channel.
+        moved = (np.abs(values - self.original.components()) > UNCHANGED).any(axis=0)
+        names = new.component_names()
+        mask = np.concatenate([self.writable[p] for p in ("location", new.rotation_path, "scale")])
+        return [(*names[k], values[:, k]) for k in np.flatnonzero(moved & mask)]
 
 
 @dataclass
@@ -83,18 +94,6 @@ class WarpSolution:
     folded: np.ndarray  # (F, C)
     outside_distance: np.ndarray  # (F, C)
     diagonal: float
-
-
-def rotation_angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(F,) angle in degrees between the orientations of (F, 4, 4) matrices."""
-
-    def unit(m):
-        r = m[:, :3, :3]
-        return r / np.linalg.norm(r, axis=1)[:, None, :]
-
-    relative = unit(a).transpose(0, 2, 1) @ unit(b)
-    cos = (np.trace(relative, axis1=1, axis2=2) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
 #: Axis whose deformed direction orthogonalization keeps, per ``orthogonalize``
@@ -111,8 +110,7 @@ def lattices_at(context, lattice_object, frames, **options) -> list[Lattice]:
     out = []
     with evaluating_only(scene, [lattice_object]):
         for frame in frames:
-            whole = int(np.floor(frame))
-            scene.frame_set(whole, subframe=float(frame - whole))
+            set_frame(scene, frame)
             out.append(kernel_lattice(lattice_object, context.evaluated_depsgraph_get(), **options))
     return out
 
@@ -166,53 +164,6 @@ def _locks(owner, rotation_mode: str, connected: bool, driven: set, prefix: str)
     return writable
 
 
-def _settled(wanted: Channels, original: Channels, writable) -> Channels:
-    """``wanted`` with every component that may not be written set back to
-    ``original``. Channels are (..., width); ``writable`` maps each channel path
-    to a (..., width) mask broadcast over the leading frames axis."""
-    path = rotation_path(wanted.rotation_mode)
-
-    def pick(name, new, old):
-        return np.where(writable[name], new, old)
-
-    return Channels(
-        pick("location", wanted.location, original.location),
-        pick(path, wanted.rotation, original.rotation),
-        pick("scale", wanted.scale, original.scale),
-        wanted.rotation_mode,
-    )
-
-
-def _shifted(original: Channels, wanted: Channels, base: Channels) -> Channels:
-    """The ``wanted`` channels written the way ``original`` was; all (..., width).
-
-    ``base`` is what the same conversion gives for the unwarped motion. Location,
-    scale and Euler angles move by the change from ``base`` to ``wanted``: the
-    float32 round-off of the capture cancels out (an undeformed lattice changes no
-    value at all) and every frame keeps the original's own turns of 360 degrees.
-    Quaternions and axis-angles are the wanted rotation, continuous from frame to
-    frame from the original's first frame (its hemisphere, its axis side), with
-    the original's length (Blender normalizes them, and an interpolated original
-    is slightly shorter between keys).
-    """
-    rotation = original.rotation + (wanted.rotation - base.rotation)
-    mode = original.rotation_mode
-    if mode == "QUATERNION":
-        length = np.linalg.norm(original.rotation, axis=-1)
-        rotation = wanted.rotation * length[..., None]
-    elif mode == "AXIS_ANGLE":
-        length = np.linalg.norm(original.rotation[..., 1:], axis=-1)
-        rotation = np.concatenate(
-            [wanted.rotation[..., :1], wanted.rotation[..., 1:] * length[..., None]], axis=-1
-        )
-    return Channels(
-        original.location + (wanted.location - base.location),
-        rotation,
-        original.scale + (wanted.scale - base.scale),
-        mode,
-    )
-
-
 def _notes(writable, owner, connected: bool, driven_any: bool) -> list[str]:
     notes = []
     if connected:
@@ -247,32 +198,76 @@ def _bone_rests(ob, names) -> list[BoneRest]:
     return rests
 
 
-def _sliced(channels: Channels, frames) -> Channels:
-    return Channels(
-        channels.location[frames],
-        channels.rotation[frames],
-        channels.scale[frames],
-        channels.rotation_mode,
-    )
+@dataclass(frozen=True)
+class ControlChannels:
+    """What the solver keeps of one control from its capture.
+
+    Attributes:
+        ref: the control. rotation_mode: its rotation mode.
+        original: its captured channels (F, width).
+        writable: channel path -> (width,) bool, which components may be keyed.
+        notes: why it may not reach its target.
+        free: whether every component may be written.
+    """
+
+    ref: ControlRef
+    rotation_mode: str
+    original: Channels
+    writable: dict
+    notes: tuple[str, ...]
+    free: bool
 
 
-def _stacked(channels: list[Channels]) -> Channels:
-    """n channel sets (F, width) as one (F, n, width)."""
-    return Channels(
-        np.stack([c.location for c in channels], axis=1),
-        np.stack([c.rotation for c in channels], axis=1),
-        np.stack([c.scale for c in channels], axis=1),
-        channels[0].rotation_mode,
-    )
+def _bone_control(ob, arm: ArmatureSamples, ref: ControlRef, driven) -> ControlChannels:
+    b = arm.bones.index(ref.bone_name)
+    pb = ob.pose.bones[ref.bone_name]
+    original = _captured_channels({k: v[:, b] for k, v in arm.channels.items()}, pb.rotation_mode)
+    prefix = ref.data_path_prefix
+    connected = pb.bone.use_connect and pb.bone.parent is not None
+    writable = _locks(pb, pb.rotation_mode, connected, driven, prefix)
+    driven_any = any(p.startswith(prefix) for p, _ in driven)
+    notes = tuple(_notes(writable, pb, connected, driven_any))
+    free = all(mask.all() for mask in writable.values())
+    return ControlChannels(ref, pb.rotation_mode, original, writable, notes, free)
 
 
-def _column(channels: Channels, j: int) -> Channels:
-    return Channels(
-        channels.location[:, j],
-        channels.rotation[:, j],
-        channels.scale[:, j],
-        channels.rotation_mode,
-    )
+@dataclass
+class _ArmaturePlan:
+    """One armature's part of a solve, prepared once per sample set.
+
+    Attributes:
+        samples: its captured motion. rests: its captured bones' rest data.
+        controls: bone index (into ``samples.bones``) -> its control.
+        base: bone index -> the captured pose through the same conversion.
+        inverse_world: (F, 4, 4) inverse of the armature object's world matrices.
+    """
+
+    samples: ArmatureSamples
+    rests: list[BoneRest]
+    controls: dict[int, ControlChannels]
+    base: dict[int, Channels]
+    inverse_world: np.ndarray
+    chain_cache: dict = field(default_factory=dict)
+
+
+def _armature_plan(samples: SampleSet, arm: ArmatureSamples) -> _ArmaturePlan:
+    ob = bpy.data.objects[arm.name]
+    rests = with_offsets(_bone_rests(ob, arm.bones))
+    driven = driven_paths(ob)
+    controls = {
+        arm.bones.index(ref.bone_name): _bone_control(ob, arm, ref, driven)
+        for ref in samples.controls
+        if ref.is_bone and ref.object_name == arm.name
+    }
+    # Baseline: the captured poses through the same conversion.
+    _, base_basis = solve_chain(rests, arm.pose, {b: arm.pose[:, b] for b in controls})
+    base = {}
+    for mode in {c.rotation_mode for c in controls.values()}:
+        bones = [b for b, c in controls.items() if c.rotation_mode == mode]
+        reference = np.array([controls[b].original.rotation[0] for b in bones])
+        many = decompose_many(base_basis[:, bones], mode, reference)
+        base.update({b: many[:, j] for j, b in enumerate(bones)})
+    return _ArmaturePlan(arm, rests, controls, base, affine_inverse(arm.world))
 
 
 class Solver:
@@ -288,55 +283,29 @@ class Solver:
     def __init__(self, samples: SampleSet):
         self.samples = samples
         self.column = {ref: c for c, ref in enumerate(samples.controls)}
-        self.armatures = {}
+        self.armatures = {
+            name: _armature_plan(samples, arm) for name, arm in samples.armatures.items()
+        }
         self._groups = {}
-        self._plans = {}
         # Originals sliced at the frames of the latest solve: a live preview
         # solves the same frame again at every edit.
         self._slices_frames = None
         self._slices = {}
-        for name, arm in samples.armatures.items():
-            ob = bpy.data.objects[name]
-            rests = with_offsets(_bone_rests(ob, arm.bones))
-            driven = driven_paths(ob)
-            meta = {}
-            for ref in samples.controls:
-                if ref.object_name != name:
-                    continue
-                b = arm.bones.index(ref.bone_name)
-                pb = ob.pose.bones[ref.bone_name]
-                original = _captured_channels(
-                    {k: v[:, b] for k, v in arm.channels.items()}, pb.rotation_mode
-                )
-                prefix = f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].'
-                connected = pb.bone.use_connect and pb.bone.parent is not None
-                writable = _locks(pb, pb.rotation_mode, connected, driven, prefix)
-                driven_any = any(p.startswith(prefix) for p, _ in driven)
-                notes = _notes(writable, pb, connected, driven_any)
-                free = all(mask.all() for mask in writable.values())
-                meta[b] = (ref, pb.rotation_mode, original, writable, notes, free)
-            # Baseline: the captured poses through the same conversion.
-            _, base_basis = solve_chain(rests, arm.pose, {b: arm.pose[:, b] for b in meta})
-            base = {}
-            for mode in {m[1] for m in meta.values()}:
-                bones = [b for b, m in meta.items() if m[1] == mode]
-                reference = np.array([meta[b][2].rotation[0] for b in bones])
-                many = decompose_many(base_basis[:, bones], mode, reference)
-                base.update({b: _column(many, j) for j, b in enumerate(bones)})
-            self.armatures[name] = (arm, rests, meta, base, affine_inverse(arm.world))
 
-    def _group(self, meta, base, bones: tuple):
+    def _group(self, plan: _ArmaturePlan, bones: tuple):
         """Stacked originals and baselines (F, n, width) and writable masks of a
-        group of controls, built once per group."""
-        key = (id(meta), bones)
+        group of controls of one rotation mode, built once per group."""
+        key = (plan.samples.name, bones)
         cached = self._groups.get(key)
         if cached is None:
+            controls = [plan.controls[b] for b in bones]
             masks = {
-                path: np.stack([meta[b][3][path] for b in bones]) for path in meta[bones[0]][3]
+                path: np.stack([c.writable[path] for c in controls])
+                for path in controls[0].writable
             }
             cached = (
-                _stacked([meta[b][2] for b in bones]),
-                _stacked([base[b] for b in bones]),
+                Channels.stack([c.original for c in controls]),
+                Channels.stack([plan.base[b] for b in bones]),
                 masks,
             )
             self._groups[key] = cached
@@ -348,8 +317,72 @@ class Solver:
             self._slices_frames, self._slices = frames_key, {}
         sliced = self._slices.get(key)
         if sliced is None:
-            sliced = self._slices[key] = _sliced(channels, frames)
+            sliced = self._slices[key] = channels[frames]
         return sliced
+
+    def _convert(self, plan, bones, wanted, frames, frames_key, out) -> np.ndarray:
+        """Channels of ``bones`` (into ``out``) from their wanted bases (F, n, 4, 4);
+        returns the bases those channels give (locked components kept)."""
+        result = np.empty_like(wanted)
+        for mode in {plan.controls[b].rotation_mode for b in bones}:
+            cols = [j for j, b in enumerate(bones) if plan.controls[b].rotation_mode == mode]
+            group = tuple(bones[j] for j in cols)
+            original, base, masks = self._group(plan, group)
+            name = plan.samples.name
+            original = self._slice(("original", name, group), original, frames, frames_key)
+            base = self._slice(("base", name, group), base, frames, frames_key)
+            # Euler: each frame on the animator's own branch first.
+            reference = original.rotation if mode in EULER_ORDERS else original.rotation[0]
+            new = decompose_many(wanted[:, cols], mode, reference)
+            final = keep_unwritable(shifted_onto(original, new, base), original, masks)
+            result[:, cols] = compose_basis(final)
+            for j, b in enumerate(group):
+                out[b] = final[:, j]
+        return result
+
+    def _solve_armature(self, plan: _ArmaturePlan, targets, frames, frames_key) -> dict:
+        arm = plan.samples
+        bones = list(plan.controls)
+        columns = [self.column[plan.controls[b].ref] for b in bones]
+        local = plan.inverse_world[frames][:, None] @ targets[:, columns]
+        settled = {}
+
+        def settle(indices, wanted):
+            # Only bones with channels they may not write change their pose
+            # (their children must follow the settled one); the others are
+            # converted all at once after the chain.
+            limited = [j for j, b in enumerate(indices) if not plan.controls[b].free]
+            if not limited:
+                return wanted
+            result = wanted.copy()
+            chosen = [indices[j] for j in limited]
+            result[:, limited] = self._convert(
+                plan, chosen, wanted[:, limited], frames, frames_key, settled
+            )
+            return result
+
+        chain_cache = plan.chain_cache.setdefault(frames_key, {})
+        targets_by_bone = {b: local[:, j] for j, b in enumerate(bones)}
+        new_pose, wanted = solve_chain(
+            plan.rests, arm.pose[frames], targets_by_bone, settle, chain_cache
+        )
+        free = [b for b in bones if plan.controls[b].free]
+        if free:
+            self._convert(plan, free, wanted[:, free], frames, frames_key, settled)
+        posed_world = arm.world[frames][:, None] @ new_pose[:, bones]
+        out = {}
+        for j, b in enumerate(bones):
+            control = plan.controls[b]
+            out[control.ref] = ControlSolution(
+                control.ref,
+                settled[b],
+                self._slice(("original", control.ref), control.original, frames, frames_key),
+                control.writable,
+                targets[:, self.column[control.ref]],
+                posed_world[:, j],
+                list(control.notes),
+            )
+        return out
 
     def solve(self, targets: np.ndarray, frames=None) -> list[ControlSolution]:
         """Channels for targets (F', C, 4, 4) at ``frames`` (indices into the sample
@@ -357,67 +390,10 @@ class Solver:
         frames = slice(None) if frames is None else np.asarray(frames)
         frames_key = "all" if isinstance(frames, slice) else tuple(frames.tolist())
         solutions: dict[ControlRef, ControlSolution] = {}
-        for arm, rests, meta, base, arm_inverse in self.armatures.values():
-            pose = arm.pose[frames]
-            world = arm.world[frames]
-            bones_in_order = list(meta)
-            columns = [self.column[meta[b][0]] for b in bones_in_order]
-            local = arm_inverse[frames][:, None] @ targets[:, columns]
-            targets_by_bone = {b: local[:, j] for j, b in enumerate(bones_in_order)}
-            settled = {}
-
-            def convert(bones, wanted, meta=meta, base=base, out=settled):
-                """Channels (and settled bases) of ``bones`` from their wanted bases."""
-                result = np.empty_like(wanted)
-                for mode in {meta[b][1] for b in bones}:
-                    cols = [j for j, b in enumerate(bones) if meta[b][1] == mode]
-                    group = tuple(bones[j] for j in cols)
-                    original, base_group, masks = self._group(meta, base, group)
-                    original = self._slice(
-                        ("original", id(meta), group), original, frames, frames_key
-                    )
-                    base_group = self._slice(
-                        ("base", id(meta), group), base_group, frames, frames_key
-                    )
-                    # Euler: each frame on the animator's own branch first.
-                    reference = original.rotation if mode in EULER_ORDERS else original.rotation[0]
-                    new = decompose_many(wanted[:, cols], mode, reference)
-                    shifted = _shifted(original, new, base_group)
-                    final = _settled(shifted, original, masks)
-                    result[:, cols] = compose_basis(final)
-                    for j, b in enumerate(group):
-                        out[b] = _column(final, j)
-                return result
-
-            def settle(indices, wanted, meta=meta):
-                # Only bones with channels they may not write change their pose
-                # (their children must follow the settled one); the others are
-                # converted all at once after the chain.
-                limited = [j for j, b in enumerate(indices) if not meta[b][5]]
-                if not limited:
-                    return wanted
-                result = wanted.copy()
-                result[:, limited] = convert([indices[j] for j in limited], wanted[:, limited])
-                return result
-
-            plans = self._plans.setdefault((arm.name, frames_key), {})
-            new_pose, wanted = solve_chain(rests, pose, targets_by_bone, settle, plans)
-            free = [b for b in meta if meta[b][5]]
-            if free:
-                convert(free, wanted[:, free])
-            posed_world = world[:, None] @ new_pose[:, list(meta)]
-            for j, (b, (ref, _, original, writable, notes, _)) in enumerate(meta.items()):
-                solutions[ref] = ControlSolution(
-                    ref,
-                    settled[b],
-                    self._slice(("original", ref), original, frames, frames_key),
-                    writable,
-                    targets[:, self.column[ref]],
-                    posed_world[:, j],
-                    notes,
-                )
+        for plan in self.armatures.values():
+            solutions.update(self._solve_armature(plan, targets, frames, frames_key))
         for ref in self.samples.controls:
-            if not ref.is_bone:
+            if ref not in solutions:  # objects, after the bones they may hang from
                 solutions[ref] = _solve_object(
                     ref, self.samples, targets, self.column, solutions, frames
                 )
@@ -435,8 +411,6 @@ def solve(samples: SampleSet, targets: np.ndarray) -> list[ControlSolution]:
 
 def _object_delta(ob):
     """(delta rotation (3, 3), delta location (3,), delta scale (3,)) of an object."""
-    from ..kernel.channels import rotation_matrices
-
     mode = ob.rotation_mode
     if mode == "QUATERNION":
         rotation = rotation_matrices(np.array([ob.delta_rotation_quaternion]), "QUATERNION")[0]
@@ -483,7 +457,7 @@ def _solve_object(ref, samples, targets, column, solved, frames=slice(None)) -> 
     start = original.rotation[0]
     wanted = decompose_basis(wanted_basis, ob.rotation_mode, start)
     base = decompose_basis(base_basis, ob.rotation_mode, start)
-    settled = _settled(_shifted(original, wanted, base), original, writable)
+    settled = keep_unwritable(shifted_onto(original, wanted, base), original, writable)
     basis = compose_basis(settled)
     basis[:, :3, :3] = d_rot @ basis[:, :3, :3] * d_scale[None, None, :]
     basis[:, :3, 3] += d_loc

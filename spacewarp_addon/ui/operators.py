@@ -12,22 +12,23 @@ from bpy.props import (
     StringProperty,
 )
 
-import numpy as np
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..kernel import cell_stretch
-from ..scene.bake import BakeSettings, bake_steps
+from ..kernel.preset import Preset, PresetError
+from ..scene.bake import BakeSettings
 from ..scene.controls import ControlError, ControlRef, selected_controls
-from ..scene.lattice_object import kernel_lattice
+from ..scene.lattice_object import is_spacewarp_lattice, kernel_lattice, select_points_of_cells
+from ..scene.presets import apply_preset, preset_of
 from ..scene.session import (
     LatticeOptions,
     SpacewarpError,
     bake,
     build_lattice,
-    cancel_bake,
-    prepare_bake,
+    revert,
+    start_bake,
 )
-from ..scene.sources import restore_sources
+from ..scene.simplify import baked_fcurves, object_fcurves, simplify_fcurves
 from .properties import (
     INTERPOLATION_ITEMS,
     ORIENTATION_ITEMS,
@@ -49,9 +50,7 @@ def _named_or_active_lattice(context, name: str):
 def spacewarp_lattice(context, name: str = ""):
     """The named or active lattice if it is a Spacewarp lattice, else None."""
     ob = _named_or_active_lattice(context, name)
-    if ob is None or not ob.spacewarp.is_warp:
-        return None
-    return ob
+    return ob if is_spacewarp_lattice(ob) else None
 
 
 @contextlib.contextmanager
@@ -245,25 +244,7 @@ class SPACEWARP_OT_bake(bpy.types.Operator):
             ob.update_from_editmode()
         return ob
 
-    def _prepare(self, context):
-        """The lattice, its warp and the source copies made now; reports and
-        returns None when nothing may be baked (and nothing changed)."""
-        ob = self._lattice(context)
-        if ob is None:
-            _lattice_missing(self, self.lattice)
-            return None
-        try:
-            warp, created = prepare_bake(context, ob)
-        except SpacewarpError as error:
-            self.report({"ERROR"}, str(error))
-            return None
-        return ob, warp, created
-
-    def _undo(self, ob, created):
-        cancel_bake(ob, created)
-
-    def _finish(self, ob, report):
-        ob.spacewarp.report = report.as_text()
+    def _finish(self, report):
         level = "WARNING" if (report.outside_frames or report.folded_frames) else "INFO"
         self.report({level}, report.summary())
         return {"FINISHED"}
@@ -281,42 +262,42 @@ class SPACEWARP_OT_bake(bpy.types.Operator):
             return {"CANCELLED"}
         finally:
             wm.progress_end()
-        return self._finish(ob, report)
+        return self._finish(report)
 
     def invoke(self, context, event):
         if bpy.app.background or context.window is None:
             return self.execute(context)
-        prepared = self._prepare(context)
-        if prepared is None:
+        ob = self._lattice(context)
+        if ob is None:
+            return _lattice_missing(self, self.lattice)
+        try:
+            self._steps = start_bake(context, ob, self._settings(context))
+        except SpacewarpError as error:
+            self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
-        self._ob, warp, self._created = prepared
-        restore_sources(self._ob.spacewarp)
-        self._steps = bake_steps(context, warp, self._settings(context))
         wm = context.window_manager
-        wm.progress_begin(0, len(warp.controls))
+        wm.progress_begin(0, len(ob.spacewarp.controls))
         self._timer = wm.event_timer_add(0.001, window=context.window)
         wm.modal_handler_add(self)
         return {"RUNNING_MODAL"}
 
     def modal(self, context, event):
-        wm = context.window_manager
         if event.type == "ESC":
             self._stop(context)
-            self._undo(self._ob, self._created)
+            self._steps.close()  # puts every action back as it was
             self.report({"WARNING"}, "Bake cancelled: every action is as it was")
             return {"CANCELLED"}
         if event.type != "TIMER":
             return {"RUNNING_MODAL"}
         try:
             done, _ = next(self._steps)
-            wm.progress_update(done)
         except StopIteration as stop:
             self._stop(context)
-            return self._finish(self._ob, stop.value)
+            return self._finish(stop.value)
         except Exception:
-            self._stop(context)
-            self._undo(self._ob, self._created)
+            self._stop(context)  # the failed bake has put every action back
             raise
+        context.window_manager.progress_update(done)
         return {"RUNNING_MODAL"}
 
     def _stop(self, context):
@@ -341,13 +322,12 @@ class SPACEWARP_OT_revert(bpy.types.Operator):
         ob = spacewarp_lattice(context, self.lattice)
         if ob is None:
             return _lattice_missing(self, self.lattice)
-        if not len(ob.spacewarp.sources):
-            self.report({"INFO"}, f"'{ob.name}' has not baked anything: nothing to revert")
+        try:
+            count = revert(ob)
+        except SpacewarpError as error:
+            self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
-        restore_sources(ob.spacewarp)
-        self.report(
-            {"INFO"}, f"Restored the source animation of {len(ob.spacewarp.sources)} objects"
-        )
+        self.report({"INFO"}, f"Restored the source animation of {count} objects")
         return {"FINISHED"}
 
 
@@ -366,8 +346,6 @@ class SPACEWARP_OT_save_preset(_PresetFile, bpy.types.Operator, ExportHelper):
     bl_label = "Save Warp Preset"
 
     def execute(self, context):
-        from ..scene.presets import preset_of
-
         ob = spacewarp_lattice(context, self.lattice)
         if ob is None:
             return _lattice_missing(self, self.lattice)
@@ -390,9 +368,6 @@ class SPACEWARP_OT_load_preset(_PresetFile, bpy.types.Operator, ImportHelper):
     bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
-        from ..kernel.preset import Preset, PresetError
-        from ..scene.presets import apply_preset
-
         ob = spacewarp_lattice(context, self.lattice)
         if ob is None:
             return _lattice_missing(self, self.lattice)
@@ -420,23 +395,11 @@ class SPACEWARP_OT_select_control(bpy.types.Operator):
     control: StringProperty(name="Control", description="'Armature:bone' or 'Object'")
 
     def execute(self, context):
-        ref = ControlRef.parse(self.control)
         try:
-            owner = ref.transform_owner()
+            ControlRef.parse(self.control).select(context)
         except ControlError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
-        ob = ref.object()
-        if ref.is_bone:
-            if context.mode == "POSE" and ob.mode == "POSE":
-                for pb in ob.pose.bones:
-                    pb.select = pb == owner
-            else:
-                owner.select = True
-        else:
-            ob.select_set(True)
-            if context.mode == "OBJECT":
-                context.view_layer.objects.active = ob
         return {"FINISHED"}
 
 
@@ -451,20 +414,6 @@ class SPACEWARP_OT_jump_to_frame(bpy.types.Operator):
     def execute(self, context):
         context.scene.frame_set(self.frame)
         return {"FINISHED"}
-
-
-def _value_tolerance(fcurve, tolerance: float, rotation_tolerance: float) -> float:
-    """A curve's value tolerance: scene units, or radians from degrees for rotations
-    (quaternion and axis components change about half as much as the angle)."""
-    path = fcurve.data_path
-    angle = np.radians(rotation_tolerance)
-    if path.endswith("rotation_euler"):
-        return angle
-    if path.endswith("rotation_quaternion"):
-        return angle / 4.0
-    if path.endswith("rotation_axis_angle"):
-        return angle / 2.0 if fcurve.array_index == 0 else angle / 4.0
-    return tolerance
 
 
 class SPACEWARP_OT_simplify(bpy.types.Operator):
@@ -506,6 +455,7 @@ class SPACEWARP_OT_simplify(bpy.types.Operator):
     )
 
     def _fcurves(self, context):
+        """(F-curves, (first, last) frame or None) for the scope, or (None, why)."""
         scope = self.scope
         selected = getattr(context, "selected_editable_fcurves", None)
         if scope == "SELECTED" or (scope == "AUTO" and selected):
@@ -514,43 +464,26 @@ class SPACEWARP_OT_simplify(bpy.types.Operator):
         if scope == "LATTICE" or (scope == "AUTO" and warp is not None):
             if warp is None:
                 return None, "No Spacewarp lattice to take the baked channels from"
-            from ..scene.bake import transform_fcurves
-
-            refs = [ControlRef(c.target.name, c.bone) for c in warp.spacewarp.controls if c.target]
-            curves = [fc for ref in refs for fc in transform_fcurves(ref)]
-            return curves, (warp.spacewarp.frame_start, warp.spacewarp.frame_end)
-        ob = context.active_object
-        adt = ob.animation_data if ob is not None else None
-        if adt is None or adt.action is None:
+            return baked_fcurves(warp)
+        curves = object_fcurves(context.active_object)
+        if curves is None:
             return None, "The active object has no animation to simplify"
-        from ..scene.actions import channelbag
-
-        bag = channelbag(ob, create=False)
-        return (list(bag.fcurves) if bag else []), None
+        return curves, None
 
     def execute(self, context):
-        from ..scene.simplify import simplify_fcurve
-
         curves, extra = self._fcurves(context)
         if curves is None:
             self.report({"ERROR"}, extra)
             return {"CANCELLED"}
-        first, last = extra if isinstance(extra, tuple) else (None, None)
-        editable = [fc for fc in curves if fc.id_data.library is None and not fc.lock]
-        if not editable:
+        first, last = extra or (None, None)
+        summary = simplify_fcurves(curves, self.tolerance, self.rotation_tolerance, first, last)
+        if not summary.curves:
             self.report({"ERROR"}, "No editable F-curves to simplify")
             return {"CANCELLED"}
-        before = after = 0
-        worst = 0.0
-        for fcurve in editable:
-            tolerance = _value_tolerance(fcurve, self.tolerance, self.rotation_tolerance)
-            result = simplify_fcurve(fcurve, tolerance, first, last)
-            before += result.keys_before
-            after += result.keys_after
-            worst = max(worst, result.max_error / tolerance if tolerance else 0.0)
+        before, after = summary.keys_before, summary.keys_after
         self.report(
             {"INFO"},
-            f"Simplified {len(editable)} curves: {before} keys to {after} "
+            f"Simplified {summary.curves} curves: {before} keys to {after} "
             f"({1 - after / max(before, 1):.0%} fewer)",
         )
         return {"FINISHED"}
@@ -603,7 +536,7 @@ class SPACEWARP_OT_check_lattice(bpy.types.Operator):
         thresholds = stretch_thresholds(context)
         cells = cell_stretch(lattice, thresholds)
         if self.select:
-            _select_points_of_cells(ob, cells.warns)
+            select_points_of_cells(ob, cells.warns)
         total = cells.warns.size
         summary = (
             f"{ob.name}: {int(cells.stretched.sum())} of {total} cells stretched "
@@ -612,27 +545,6 @@ class SPACEWARP_OT_check_lattice(bpy.types.Operator):
         )
         self.report({"WARNING"} if cells.warns.any() else {"INFO"}, summary)
         return {"FINISHED"}
-
-
-def _select_points_of_cells(ob, cell_mask):
-    """Select the corner points of every cell in ``cell_mask`` (l-1, m-1, n-1)."""
-    data = ob.data
-    shape = (data.points_u, data.points_v, data.points_w)
-    selected = np.zeros(shape, dtype=bool)
-    for di in (0, 1):
-        for dj in (0, 1):
-            for dk in (0, 1):
-                selected[
-                    di : shape[0] - 1 + di, dj : shape[1] - 1 + dj, dk : shape[2] - 1 + dk
-                ] |= cell_mask
-    flat = selected.transpose(2, 1, 0).reshape(-1)
-    editing = ob.mode == "EDIT"
-    if editing:
-        # Edit mode works on its own copy of the points: write to the data, then reload it.
-        bpy.ops.object.mode_set(mode="OBJECT")
-    data.points.foreach_set("select", flat)
-    if editing:
-        bpy.ops.object.mode_set(mode="EDIT")
 
 
 _CLASSES = (

@@ -4,6 +4,7 @@ registered in background mode, where ``gpu`` is unavailable."""
 
 import bpy
 
+from ..scene.lattice_object import is_spacewarp_lattice
 from ..scene.overlay_data import warning_geometry
 from .properties import overlay_colors, stretch_thresholds
 
@@ -63,7 +64,7 @@ def _draw():
 
     context = bpy.context
     ob = context.active_object
-    if ob is None or ob.type != "LATTICE" or not ob.spacewarp.is_warp:
+    if not is_spacewarp_lattice(ob):
         return
     if not ob.spacewarp.show_warnings:
         return

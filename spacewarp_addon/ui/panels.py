@@ -2,21 +2,19 @@
 
 import bpy
 
+from ..scene.lattice_object import SAMPLES_KEY, is_spacewarp_lattice
+from ..scene.overlay_data import warnings
+from .properties import stretch_thresholds
+
 
 def _active_spacewarp_lattice(context):
     ob = context.active_object
-    if ob is not None and ob.type == "LATTICE" and ob.spacewarp.is_warp:
-        return ob
-    return None
+    return ob if is_spacewarp_lattice(ob) else None
 
 
 def _draw_warnings(layout, context, warp):
     """Each warning kind with its first frames, a jump button per frame and, for
     cells, a button that selects the offending lattice points."""
-    from ..scene.lattice_object import SAMPLES_KEY
-    from ..scene.overlay_data import warnings
-    from .properties import stretch_thresholds
-
     if SAMPLES_KEY not in warp:
         return
     found = warnings(context, warp, stretch_thresholds(context))

@@ -4,7 +4,8 @@ edits, saving and loading."""
 import bpy
 from bpy.app.handlers import persistent
 
-from ..scene import preview
+from ..scene import frames, preview
+from ..scene.lattice_object import is_spacewarp_lattice
 
 
 def _lattice_ids(name):
@@ -14,7 +15,7 @@ def _lattice_ids(name):
 
 @persistent
 def _on_frame_change(scene, depsgraph=None):
-    if preview.is_suspended():
+    if frames.is_suspended():
         return
     context = bpy.context
     for p in list(preview.running.values()):
@@ -24,13 +25,13 @@ def _on_frame_change(scene, depsgraph=None):
 
 @persistent
 def _on_depsgraph_update(scene, depsgraph):
-    if preview.is_suspended() or not preview.running:
+    if frames.is_suspended() or not preview.running:
         return
     updated = {u.id.original.name for u in depsgraph.updates if u.id is not None}
     context = bpy.context
     for name, p in list(preview.running.items()):
         if updated & _lattice_ids(name):
-            with preview.suspended():
+            with frames.suspended():
                 # The current frame at once; the whole range at the next frame change.
                 p.refresh(context, whole_range=False, depsgraph=depsgraph)
                 p.apply(context)
@@ -64,7 +65,7 @@ def _on_load_post(*_):
     preview.running.clear()
     context = bpy.context
     for ob in bpy.data.objects:
-        if ob.type == "LATTICE" and ob.spacewarp.is_warp and ob.spacewarp.preview:
+        if is_spacewarp_lattice(ob) and ob.spacewarp.preview:
             preview.start(context, ob)
 
 
