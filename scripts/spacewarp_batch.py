@@ -6,37 +6,90 @@ Run either way, with the same options and results:
     python scripts/spacewarp_batch.py INPUT [options]          # with the bpy wheel
 
 INPUT is a .blend (opened with Python script auto-execution off), or a .bvh or
-.fbx clip imported with Blender's bundled importers. Exit status: 0 on success,
-2 on bad input (the reason on stderr), 1 on failure. Outputs are written to
-temporary names and renamed only when everything succeeded: never a partial file.
-
-Many clips: ``--jobs JOBS.json`` (a list of {"input": ..., "output": ..., other
-options by their long names}) runs each job as its own command line in a worker
-process (``--workers N``); ``--print-jobs`` prints those command lines for a
-render farm instead.
+.fbx clip imported with Blender's bundled importers. See ``--help`` (EPILOG
+below) for exit codes, the jobs file and an example.
 """
 
 from __future__ import annotations
 
 import argparse
-import fnmatch
+import contextlib
+import dataclasses
 import json
 import os
 import shlex
+import signal
+import stat
 import subprocess
 import sys
 import tempfile
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT = 0, 1, 2
+#: Exit status after a signal: 128 + its number, as shells report it.
+EXIT_INTERRUPTED = {signal.SIGINT: 130, signal.SIGTERM: 143}
 INPUT_KINDS = (".blend", ".bvh", ".fbx")
+#: The options that name files this command writes, by argparse name.
+OUTPUT_OPTIONS = ("output", "report", "plot", "export_bvh", "export_fbx")
+#: Options holding paths: resolved against a jobs file's folder.
+PATH_OPTIONS = ("input", "preset", *OUTPUT_OPTIONS)
+#: Options that belong to the whole run, never to one job of a jobs file.
+RUN_OPTIONS = ("jobs", "workers", "print_jobs", "job_index", "verbose")
+#: The most frames one run captures.
+MAX_FRAMES = 100_000
+
+EPILOG = """\
+exit status:
+  0    every output written
+  1    failure (a bug, a full disk, an exporter error): nothing written
+  2    bad input (the reason on stderr, one line): nothing written
+  130  interrupted by Ctrl+C (SIGINT), 143 by SIGTERM: nothing written
+
+Outputs are written under temporary names and renamed together once all exist;
+no output may be the input or another output. The last line names every file
+written.
+
+jobs file (--jobs JOBS.json): a JSON list of objects, one per job, with
+"input", "output" and any other option by its long name (dashes or
+underscores); relative paths are relative to the jobs file's folder:
+  [{"input": "walk.bvh", "output": "walk.blend", "preset": "curve.json",
+    "frames": "1:100", "controls": ["walk:Hips"]}]
+--jobs runs every job as its own process (--workers at a time) and prints a
+line per job as it ends ("[2/5] done: walk.blend", "[3/5] bad input (exit 2):
+...", "[4/5] failed (exit 1): ..."), then a summary; it exits 0 only if every
+job did, 2 if the only problems were bad input, else 1. --print-jobs prints one
+self-contained command line per job instead (one task each on a render farm);
+--job-index N runs job N (1-based) of the file in this process.
+
+example:
+  spacewarp_batch.py walk.bvh --preset demo/curve_walk.json -o out.blend --report r.json
+"""
 
 
 class BadInput(Exception):
     """Input the batch refuses, with the reason: exit status 2, nothing written."""
+
+
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM arrived: unwind (cleaning up), then exit 130 or 143.
+
+    A BaseException, so that no ``except Exception`` on the way swallows it."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _interrupt(signum, _frame):
+    raise Interrupted(signum)
+
+
+def catch_signals() -> None:
+    """Ctrl+C and SIGTERM unwind the run (Blender's own handler ignores them)."""
+    for signum in EXIT_INTERRUPTED:
+        signal.signal(signum, _interrupt)
 
 
 # -- command line ------------------------------------------------------------------------
@@ -46,17 +99,25 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="spacewarp_batch.py",
         description="Warp the motion of a clip's controls through a lattice and bake it.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("input", nargs="?", help="INPUT .blend, .bvh or .fbx (with blender: optional)")
-    p.add_argument("-o", "--output", help="OUT.blend to write (required; never the input)")
+    p.add_argument(
+        "-o",
+        "--output",
+        metavar="OUT.blend",
+        help="the .blend to write (required; never the input)",
+    )
     p.add_argument(
         "--controls",
         action="append",
         default=[],
         metavar="SPEC",
         help="a control to warp: ARMATURE:BONE_GLOB, ARMATURE:@BONE_COLLECTION or OBJECT; "
-        "repeatable (default: every animated armature's bones that move in world space, "
-        "the animated bones with no animated ancestor)",
+        "repeatable. Names may contain ':' (char:rig:foot*): the spec splits at the last "
+        "':' whose left part is an existing object (default: every animated armature's "
+        "bones that move in world space, the animated bones with no animated ancestor)",
     )
     source = p.add_mutually_exclusive_group()
     source.add_argument(
@@ -66,27 +127,44 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--interpolation",
         choices=("BEZIER", "LINEAR", "CARDINAL", "CATMULL_ROM", "BSPLINE"),
-        help="interpolation of a lattice built here (default: the preset's, else BEZIER)",
+        help="interpolation of the warp (default: the preset's; for --lattice, the "
+        "lattice's own Blender type)",
     )
-    p.add_argument("--frames", metavar="START:END", help="frame range (default: the scene's)")
-    p.add_argument("--bake", choices=("keep-keys", "all-frames"), default="keep-keys")
+    p.add_argument(
+        "--frames",
+        metavar="START:END",
+        help="frame range (default: the scene's range within the frames the controls' "
+        "animation spans)",
+    )
+    p.add_argument("--bake", choices=("keep-keys", "all-frames"), default="keep-keys", help=" ")
     p.add_argument("--location-tolerance", type=float, default=0.001, help="scene units")
     p.add_argument("--rotation-tolerance", type=float, default=0.1, help="degrees")
-    p.add_argument("--report", help="REPORT.json to write")
-    p.add_argument("--plot", help="PLOT.png to write (needs matplotlib)")
-    p.add_argument("--export-bvh", help="also export the warped armature as OUT.bvh")
-    p.add_argument("--export-fbx", help="also export the scene as OUT.fbx")
-    p.add_argument("--jobs", help="JOBS.json: many clips, each its own command line")
+    p.add_argument("--report", metavar="REPORT.json", help="the report to write")
+    p.add_argument("--plot", metavar="PLOT.png", help="top and side views (needs matplotlib)")
+    p.add_argument("--export-bvh", metavar="OUT.bvh", help="also export the warped armature")
+    p.add_argument("--export-fbx", metavar="OUT.fbx", help="also export the scene")
+    p.add_argument("--jobs", metavar="JOBS.json", help="many clips: see 'jobs file' below")
     p.add_argument("--workers", type=int, default=2, help="parallel jobs with --jobs")
     p.add_argument("--print-jobs", action="store_true", help="with --jobs: only print them")
+    p.add_argument(
+        "--job-index", type=int, metavar="N", help="with --jobs: run only job N (1-based)"
+    )
+    p.add_argument(
+        "--verbose", action="store_true", help="show Blender's and the importers' output"
+    )
+    for action in p._actions:
+        if action.default not in (None, [], False, argparse.SUPPRESS) and action.help:
+            action.help += f" (default: {action.default})"
     return p
 
 
 def script_arguments(argv: list[str]) -> tuple[list[str], bool]:
     """The batch's own arguments, and whether Blender runs the script (its
-    options come after ``--``)."""
+    options come after Blender's ``--``)."""
     if "--" in argv:
-        return argv[argv.index("--") + 1 :], True
+        split = argv.index("--")
+        if {"--python", "-P"} & set(argv[1:split]):
+            return argv[split + 1 :], True
     return argv[1:], False
 
 
@@ -99,22 +177,82 @@ def parse_frames(text: str | None):
         raise BadInput(f"--frames: expected START:END as whole numbers, got {text!r}") from None
     if end <= start:
         raise BadInput(f"--frames: the range must span at least two frames, got {text!r}")
+    if end - start + 1 > MAX_FRAMES:
+        raise BadInput(f"--frames {text}: more than {MAX_FRAMES:,} frames in one run")
     return start, end
 
 
-def _writable(path: str, option: str) -> str:
-    target = Path(path).resolve()
+def _output_path(path: str, option: str) -> Path:
+    """An output's absolute path, checked: a writable folder, and nothing there
+    but (at most) a regular file it may replace."""
+    target = Path(os.path.abspath(path))
     folder = target.parent
     if not folder.is_dir():
         raise BadInput(f"{option}: the folder {folder} does not exist")
     if not os.access(folder, os.W_OK):
         raise BadInput(f"{option}: cannot write in {folder}")
-    if target.is_dir():
-        raise BadInput(f"{option}: {target} is a folder")
-    return str(target)
+    if os.path.lexists(target):
+        mode = os.stat(target).st_mode if target.exists() else 0
+        if stat.S_ISDIR(mode):
+            raise BadInput(f"{option}: {target} is a folder")
+        if not stat.S_ISREG(mode):
+            raise BadInput(f"{option}: {target} is not a regular file (a device, pipe or socket)")
+    return target
 
 
-def validate(args, blender: bool) -> dict:
+def _same_file(a: Path, b: Path) -> bool:
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    with contextlib.suppress(OSError):
+        return os.path.samefile(a, b)
+    return False
+
+
+def check_outputs(args, source: Path | None) -> dict[str, Path]:
+    """Every output option's checked path: none the input (also through a link or
+    another spelling), no two the same file."""
+    outputs = {}
+    for option in OUTPUT_OPTIONS:
+        value = getattr(args, option)
+        if value:
+            flag = "-o/--output" if option == "output" else "--" + option.replace("_", "-")
+            outputs[option] = (flag, _output_path(value, flag))
+    checked = {}
+    for option, (flag, path) in outputs.items():
+        if source is not None and _same_file(path, source):
+            raise BadInput(f"{flag}: {path} is the input; the input is never overwritten")
+        for other, other_path in checked.items():
+            if _same_file(path, other_path):
+                raise BadInput(f"{flag}: {path} is also given as --{other.replace('_', '-')}")
+        checked[option] = path
+    return checked
+
+
+def read_json(path: str, what: str):
+    """A JSON document from ``path``; BadInput for anything that is not one."""
+    try:
+        return json.loads(Path(path).read_bytes().decode("utf-8"))
+    except OSError as error:
+        raise BadInput(f"{what}: {error.strerror or error}: {path}") from None
+    except UnicodeDecodeError:
+        raise BadInput(f"{what}: {path} is not UTF-8 text") from None
+    except json.JSONDecodeError as error:
+        raise BadInput(f"{what}: {path} is not valid JSON ({error})") from None
+    except RecursionError:
+        raise BadInput(f"{what}: {path} is nested too deeply") from None
+
+
+@dataclasses.dataclass(frozen=True)
+class Checked:
+    """What ``validate`` found: the input, the outputs, the preset and frames."""
+
+    source: Path | None
+    outputs: dict[str, Path]
+    preset: object
+    frames: tuple[int, int] | None
+
+
+def validate(args, blender: bool) -> Checked:
     """Everything checkable before Blender works: paths, options, the preset."""
     sys.path.insert(0, str(ROOT))
     from spacewarp_addon.kernel.preset import Preset, PresetError
@@ -123,20 +261,14 @@ def validate(args, blender: bool) -> dict:
         raise BadInput("INPUT is required (a .blend, .bvh or .fbx)")
     source = None
     if args.input is not None:
-        source = Path(args.input).resolve()
+        source = Path(os.path.abspath(args.input))
         if not source.is_file():
             raise BadInput(f"INPUT: no file {source}")
         if source.suffix.lower() not in INPUT_KINDS:
             raise BadInput(f"INPUT: expected {', '.join(INPUT_KINDS)}, got {source.name}")
     if not args.output:
         raise BadInput("-o/--output is required")
-    outputs = {"output": _writable(args.output, "-o/--output")}
-    if source is not None and Path(outputs["output"]) == source:
-        raise BadInput("-o/--output: the input is never overwritten; choose another file")
-    for option in ("report", "plot", "export_bvh", "export_fbx"):
-        value = getattr(args, option)
-        if value:
-            outputs[option] = _writable(value, "--" + option.replace("_", "-"))
+    outputs = check_outputs(args, source)
     if args.plot:
         try:
             import matplotlib  # noqa: F401
@@ -145,25 +277,43 @@ def validate(args, blender: bool) -> dict:
     preset = None
     if args.preset:
         try:
-            preset = Preset.from_json(Path(args.preset).read_text(encoding="utf-8"))
-        except OSError as error:
-            raise BadInput(f"--preset: {error}") from None
+            preset = Preset.from_dict(read_json(args.preset, "--preset"))
         except PresetError as error:
             raise BadInput(f"--preset: {error}") from None
     elif not args.lattice:
         raise BadInput("give the warp: --preset PRESET.json or --lattice NAME")
     for name in ("location_tolerance", "rotation_tolerance"):
-        if not getattr(args, name) > 0:
-            raise BadInput(f"--{name.replace('_', '-')}: expected a number > 0")
-    return {
-        "source": source,
-        "outputs": outputs,
-        "preset": preset,
-        "frames": parse_frames(args.frames),
-    }
+        value = getattr(args, name)
+        if not (value > 0 and value < float("inf")):
+            raise BadInput(f"--{name.replace('_', '-')}: expected a number > 0, got {value}")
+    return Checked(source, outputs, preset, parse_frames(args.frames))
 
 
 # -- in Blender ------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def quiet(verbose: bool):
+    """Blender's and the importers' own output (printed by C code too) off
+    within the block, unless ``verbose``."""
+    if verbose:
+        yield
+        return
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        os.dup2(null, 2)
+        yield
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, null):
+            os.close(fd)
 
 
 def _enable_addon():
@@ -174,10 +324,10 @@ def _enable_addon():
 
     sys.path.insert(0, str(ROOT))
     addon_utils.enable("spacewarp_addon", default_set=True, handle_error=fail)
-    return sys.modules["spacewarp_addon"]
 
 
-def load(source: Path | None):
+def load(source: Path | None, blender: bool) -> None:
+    """Open or import INPUT (a .blend Blender opened already is kept)."""
     import bpy
 
     # No driver expression or text block of a file from elsewhere runs.
@@ -186,153 +336,195 @@ def load(source: Path | None):
         return
     kind = source.suffix.lower()
     if kind == ".blend":
-        bpy.ops.wm.open_mainfile(filepath=str(source), load_ui=False, use_scripts=False)
+        if blender and _same_file(Path(bpy.data.filepath or "."), source):
+            return
+        try:
+            bpy.ops.wm.open_mainfile(filepath=str(source), load_ui=False, use_scripts=False)
+        except RuntimeError:
+            raise BadInput(f"INPUT: {source.name} is not a readable .blend file") from None
         return
     bpy.ops.wm.read_homefile(use_empty=True)
-    if kind == ".bvh":
-        result = bpy.ops.import_anim.bvh(filepath=str(source), update_scene_duration=True)
-    else:
-        result = bpy.ops.import_scene.fbx(filepath=str(source))
+    try:
+        if kind == ".bvh":
+            result = bpy.ops.import_anim.bvh(
+                filepath=str(source), update_scene_duration=True, update_scene_fps=True
+            )
+        else:
+            result = bpy.ops.import_scene.fbx(filepath=str(source))
+    except Exception:  # the importers raise anything on a broken file
+        raise BadInput(f"INPUT: Blender could not import {source.name}") from None
     if result != {"FINISHED"}:
         raise BadInput(f"INPUT: Blender could not import {source.name}")
+    _check_finite_animation(source)
 
 
-def _animated_paths(ob) -> set[str]:
-    from spacewarp_addon.scene.actions import channelbag
-
-    bag = channelbag(ob, create=False) if ob.animation_data else None
-    return {fc.data_path for fc in bag.fcurves} if bag else set()
-
-
-def default_controls(scene):
-    """Every animated armature's bones that move in world space: the animated
-    bones with no animated ancestor (the root and IK controls)."""
-    from spacewarp_addon.scene.controls import ControlRef
-
-    refs = []
-    for ob in scene.objects:
-        if ob.type != "ARMATURE":
-            continue
-        paths = _animated_paths(ob)
-        animated = {pb.name for pb in ob.pose.bones if any(f'"{pb.name}"' in p for p in paths)}
-        for pb in ob.pose.bones:
-            if pb.name in animated and not any(p.name in animated for p in pb.parent_recursive):
-                refs.append(ControlRef(ob.name, pb.name))
-    return refs
-
-
-def resolve_controls(specs: list[str], scene):
-    """Control specs to control records; an unknown one is bad input."""
+def _check_finite_animation(source: Path) -> None:
+    """BadInput if an imported clip holds NaN or infinite key values."""
     import bpy
 
-    from spacewarp_addon.scene.controls import ControlRef
+    import numpy as np
 
-    if not specs:
-        refs = default_controls(scene)
-        if not refs:
-            raise BadInput("--controls: the file has no animated armature; name the controls")
-        return refs
-    refs = []
-    for spec in specs:
-        name, _, pattern = spec.partition(":")
-        ob = bpy.data.objects.get(name)
-        if ob is None:
-            raise BadInput(f"--controls {spec!r}: no object called '{name}'")
-        if not pattern:
-            refs.append(ControlRef(ob.name))
-            continue
-        if ob.type != "ARMATURE":
-            raise BadInput(f"--controls {spec!r}: '{name}' is not an armature")
-        if pattern.startswith("@"):
-            collection = ob.data.collections_all.get(pattern[1:])
-            if collection is None:
-                raise BadInput(
-                    f"--controls {spec!r}: '{name}' has no bone collection '{pattern[1:]}'"
-                )
-            bones = [b.name for b in collection.bones]
-        else:
-            bones = [b.name for b in ob.pose.bones if fnmatch.fnmatchcase(b.name, pattern)]
-        if not bones:
-            raise BadInput(f"--controls {spec!r}: no bone of '{name}' matches")
-        refs.extend(ControlRef(ob.name, bone) for bone in bones)
-    return list(dict.fromkeys(refs))
+    for action in bpy.data.actions:
+        for layer in action.layers:
+            for strip in layer.strips:
+                for bag in strip.channelbags:
+                    for fcurve in bag.fcurves:
+                        keys = np.empty(2 * len(fcurve.keyframe_points), np.float32)
+                        fcurve.keyframe_points.foreach_get("co", keys)
+                        if not np.isfinite(keys).all():
+                            raise BadInput(
+                                f"INPUT: {source.name} holds non-finite values "
+                                f"({fcurve.data_path}[{fcurve.array_index}])"
+                            )
 
 
-def clip_range(refs):
-    """The frames the controls' actions span."""
-    low, high = [], []
-    for ob in {ref.object() for ref in refs}:
-        adt = ob.animation_data
-        if adt is not None and adt.action is not None:
-            start, end = adt.action.frame_range
-            low.append(start)
-            high.append(end)
-    return (min(low), max(high)) if low else None
-
-
-def _lattice_object(name: str, refs, frames, context, options):
+def resolve(args, checked: Checked):
+    """The controls and the frame range; BadInput when they do not make sense."""
     import bpy
 
-    from spacewarp_addon.scene.lattice_object import BLENDER_TO_KERNEL, SAMPLES_KEY
-    from spacewarp_addon.scene.session import build_lattice
-
-    ob = bpy.data.objects.get(name)
-    if ob is None or ob.type != "LATTICE":
-        raise BadInput(f"--lattice: no lattice object called '{name}'")
-    if ob.spacewarp.is_warp and SAMPLES_KEY in ob:
-        return ob
-    # A plain lattice: capture the controls around it and use it as it is.
-    kind = BLENDER_TO_KERNEL[ob.data.interpolation_type_u]
-    built = build_lattice(context, refs, *frames, options.__class__(interpolation=kind))
-    settings, source = built.spacewarp, built
-    ob.spacewarp.is_warp = True
-    for item in settings.controls:
-        new = ob.spacewarp.controls.add()
-        new.target, new.bone = item.target, item.bone
-    ob.spacewarp.frame_start, ob.spacewarp.frame_end = settings.frame_start, settings.frame_end
-    ob.spacewarp.interpolation = kind
-    ob[SAMPLES_KEY] = source[SAMPLES_KEY]
-    bpy.data.objects.remove(built)
-    return ob
-
-
-def per_control_warnings(context, lattice_ob, report) -> list[dict]:
-    from spacewarp_addon.kernel import point_stretch
-    from spacewarp_addon.scene.capture import SampleSet
-    from spacewarp_addon.scene.lattice_object import SAMPLES_KEY, kernel_lattice
-    from spacewarp_addon.ui.properties import stretch_thresholds
-
-    samples = SampleSet.from_idprop(lattice_ob[SAMPLES_KEY])
-    lattice = kernel_lattice(
-        lattice_ob,
-        context.evaluated_depsgraph_get(),
-        interpolation=lattice_ob.spacewarp.interpolation,
+    from spacewarp_addon.scene.actions import animation_span
+    from spacewarp_addon.scene.controls import (
+        ControlError,
+        default_controls,
+        resolve_control_specs,
     )
-    positions = samples.world_matrices()[..., :3, 3]
-    f, c = positions.shape[:2]
-    stretch = point_stretch(lattice, positions.reshape(-1, 3), stretch_thresholds(context))
-    outside = (lattice.outside_distance(positions.reshape(-1, 3)) > 0).reshape(f, c)
-    frames = samples.frames.astype(int)
-    warnings = []
-    for j, ref in enumerate(samples.controls):
-        for kind, mask in (
-            ("stretch", stretch.stretched.reshape(f, c)[:, j]),
-            ("shrink", stretch.shrunk.reshape(f, c)[:, j]),
-            ("fold", stretch.folded.reshape(f, c)[:, j]),
-            ("outside", outside[:, j]),
-        ):
-            if mask.any():
-                warnings.append(
-                    {"kind": kind, "control": ref.label, "frames": frames[mask].tolist()}
-                )
-    from spacewarp_addon.scene.footskate_data import footskate, footskate_warnings
 
-    warnings.extend(footskate_warnings(footskate(context, lattice_ob)))
+    scene = bpy.context.scene
+    try:
+        refs = resolve_control_specs(args.controls) if args.controls else default_controls(scene)
+    except ControlError as error:
+        raise BadInput(f"--controls {error}") from None
+    if not refs:
+        raise BadInput("--controls: the file has no animated armature; name the controls")
+    spans = [s for s in (animation_span(ob) for ob in {r.object() for r in refs}) if s]
+    if not spans:
+        raise BadInput("--controls: none of the controls is animated")
+    first = round(min(a for a, _ in spans))
+    last = round(max(b for _, b in spans))
+    if checked.frames is not None:
+        start, end = checked.frames
+        if end < first or start > last:
+            raise BadInput(
+                f"--frames {start}:{end}: outside the clip, whose animation spans {first} to {last}"
+            )
+    else:
+        start, end = max(scene.frame_start, first), min(scene.frame_end, last)
+        if end <= start:
+            raise BadInput(
+                f"the scene's frames {scene.frame_start} to {scene.frame_end} miss the "
+                f"animation ({first} to {last}): give --frames"
+            )
+        if end - start + 1 > MAX_FRAMES:
+            raise BadInput(f"frames {start} to {end}: more than {MAX_FRAMES:,}; give --frames")
+    if checked.outputs.get("export_bvh") and not any(r.object().type == "ARMATURE" for r in refs):
+        raise BadInput("--export-bvh: no armature among the controls")
+    return refs, (start, end)
+
+
+class Stages:
+    """Seconds per stage of a run, for the report's ``timings``."""
+
+    def __init__(self):
+        self.timings: dict[str, float] = {}
+        self._clock = time.perf_counter()
+
+    def done(self, name: str) -> None:
+        now = time.perf_counter()
+        self.timings[name] = round(now - self._clock, 4)
+        self._clock = now
+
+
+def warp(args, checked: Checked, refs, frames, stages: Stages):
+    """Build or adopt the lattice, apply the preset, bake: (lattice, report)."""
+    import bpy
+
+    from spacewarp_addon.kernel.preset import PresetError
+    from spacewarp_addon.scene.bake import BakeSettings
+    from spacewarp_addon.scene.lattice_object import SAMPLES_KEY, is_spacewarp_lattice
+    from spacewarp_addon.scene.presets import apply_preset
+    from spacewarp_addon.scene.session import (
+        LatticeOptions,
+        SpacewarpError,
+        adopt_lattice,
+        bake,
+        build_lattice,
+    )
+
+    context = bpy.context
+    preset = checked.preset
+    try:
+        if preset is not None:
+            options = LatticeOptions(
+                preset.resolution,
+                preset.padding,
+                preset.orientation,
+                args.interpolation or preset.interpolation,
+            )
+            lattice = build_lattice(context, refs, *frames, options)
+            apply_preset(lattice, preset)
+        else:
+            lattice = bpy.data.objects.get(args.lattice)
+            if lattice is None or lattice.type != "LATTICE":
+                raise BadInput(f"--lattice: no lattice object called '{args.lattice}'")
+            if not (is_spacewarp_lattice(lattice) and SAMPLES_KEY in lattice):
+                adopt_lattice(context, lattice, refs, *frames, args.interpolation)
+            elif args.interpolation:
+                lattice.spacewarp.interpolation = args.interpolation
+        stages.done("lattice")
+        scale = context.scene.unit_settings.scale_length or 1.0
+        settings = BakeSettings(
+            "KEEP_KEYS" if args.bake == "keep-keys" else "ALL_FRAMES",
+            "REFINE",
+            args.location_tolerance / scale,
+            args.rotation_tolerance,
+        )
+        report = bake(context, lattice, settings)
+        stages.done("bake")
+    except (SpacewarpError, PresetError) as error:
+        raise BadInput(str(error)) from None
+    return lattice, report
+
+
+def report_document(args, checked, refs, frames, lattice, report, timings) -> dict:
+    """The --report JSON: settings, per control keys and errors, warnings, timings."""
+    import bpy
+
+    from spacewarp_addon.kernel import StretchThresholds
+    from spacewarp_addon.scene.overlay_data import control_warnings
+
+    warnings = control_warnings(bpy.context, lattice, StretchThresholds())
     for control in report.controls:
         for note in control.notes:
             kind = "constraint" if "constraint" in note else "locked"
             warnings.append({"kind": kind, "control": control.label, "note": note, "frames": []})
-    return warnings
+    source = checked.source
+    return {
+        "input": str(source) if source else bpy.data.filepath,
+        "output": str(checked.outputs["output"]),
+        "settings": {
+            "controls": [r.label for r in refs],
+            "frames": list(frames),
+            "lattice": lattice.name,
+            "preset": args.preset,
+            "interpolation": lattice.spacewarp.interpolation,
+            "bake": args.bake,
+            "location_tolerance": args.location_tolerance,
+            "rotation_tolerance": args.rotation_tolerance,
+        },
+        "controls": [
+            {
+                "name": c.label,
+                "keys_before": c.keys_before,
+                "keys_after": c.keys_after,
+                "fell_back": c.fell_back,
+                "max_location_error": c.max_position_error,
+                "max_rotation_error": c.max_rotation_error,
+            }
+            for c in report.controls
+        ],
+        "warnings": warnings,
+        "timings": timings,
+    }
 
 
 def plot(context, lattice_ob, path: str) -> None:
@@ -343,12 +535,10 @@ def plot(context, lattice_ob, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from spacewarp_addon.kernel import StretchThresholds
     from spacewarp_addon.scene.overlay_data import warning_geometry
-    from spacewarp_addon.ui.properties import overlay_colors, stretch_thresholds
 
-    cells, paths, risks = warning_geometry(
-        context, lattice_ob, stretch_thresholds(context), overlay_colors(context)
-    )
+    cells, paths, risks = warning_geometry(context, lattice_ob, StretchThresholds())
     figure, axes = plt.subplots(1, 2, figsize=(12, 6))
     extent = np.ptp(paths.point_positions, axis=0)
     along = 0 if extent[0] >= extent[1] else 1  # the side view looks across the motion
@@ -379,210 +569,276 @@ def plot(context, lattice_ob, path: str) -> None:
     plt.close(figure)
 
 
-def run(args, checked: dict, blender: bool) -> dict:
-    """Load, warp, bake and write every output (temporary names, then renamed)."""
+class OutputSet:
+    """Outputs written under temporary names beside their final ones, then renamed
+    all together: either every output appears, or none changes. Temporaries
+    never outlive the block (failure, Ctrl+C or SIGTERM included)."""
+
+    def __init__(self, outputs: dict[str, Path]):
+        self.outputs = outputs
+        self.temporaries: dict[str, str] = {}
+        umask = os.umask(0)
+        os.umask(umask)
+        self.mode = 0o666 & ~umask
+
+    def temporary(self, option: str) -> str:
+        """A fresh temporary path for an output (the file does not exist yet)."""
+        final = self.outputs[option]
+        handle, path = tempfile.mkstemp(prefix=".spacewarp-", suffix=final.suffix, dir=final.parent)
+        os.close(handle)
+        os.unlink(path)  # the writer creates it (Blender would keep a .blend1 of an empty one)
+        self.temporaries[option] = path
+        return path
+
+    def commit(self) -> list[Path]:
+        """Rename every temporary to its output; on a failure put back what was there."""
+        backups, done = {}, []
+        try:
+            for option, path in self.temporaries.items():
+                os.chmod(path, self.mode)  # what the user's umask gives, as for any new file
+                final = self.outputs[option]
+                if final.exists():
+                    backup = f"{path}.previous"
+                    os.link(final, backup)
+                    backups[option] = backup
+                os.replace(path, final)
+                done.append(option)
+        except BaseException:
+            for option in done:
+                final = self.outputs[option]
+                if option in backups:
+                    os.replace(backups.pop(option), final)
+                else:
+                    final.unlink(missing_ok=True)
+            raise
+        finally:
+            for backup in backups.values():
+                Path(backup).unlink(missing_ok=True)
+        self.temporaries = {}
+        return [self.outputs[option] for option in done]
+
+    def discard(self) -> None:
+        for path in self.temporaries.values():
+            Path(path).unlink(missing_ok=True)
+        self.temporaries = {}
+
+
+def write(args, checked: Checked, refs, frames, lattice, report, stages: Stages) -> list[Path]:
+    """Every output, all together; returns the files written."""
     import bpy
 
-    timings = {}
-    clock = time.perf_counter()
-
-    def stage(name):
-        nonlocal clock
-        now = time.perf_counter()
-        timings[name] = round(now - clock, 4)
-        clock = now
-
-    _enable_addon()
-    source = checked["source"]
-    if not (
-        blender
-        and source is not None
-        and source.suffix.lower() == ".blend"
-        and Path(bpy.data.filepath or "").resolve() == source
-    ):
-        load(source)
-    stage("load")
-    from spacewarp_addon.kernel.preset import PresetError
-    from spacewarp_addon.scene.bake import BakeSettings
-    from spacewarp_addon.scene.presets import apply_preset
-    from spacewarp_addon.scene.session import LatticeOptions, SpacewarpError, bake, build_lattice
-
     context = bpy.context
-    scene = context.scene
-    refs = resolve_controls(args.controls, scene)
-    span = clip_range(refs)
-    frames = checked["frames"] or (scene.frame_start, scene.frame_end)
-    if span is not None and (frames[0] < span[0] - 1e-6 or frames[1] > span[1] + 1e-6):
-        raise BadInput(
-            f"--frames {frames[0]}:{frames[1]}: outside the clip, which spans "
-            f"{span[0]:g} to {span[1]:g}"
-        )
-    stage("controls")
-    preset = checked["preset"]
+    files = OutputSet(checked.outputs)
     try:
-        if preset is not None:
-            options = LatticeOptions(
-                preset.resolution,
-                preset.padding,
-                preset.orientation,
-                args.interpolation or preset.interpolation,
+        with quiet(args.verbose):
+            bpy.ops.wm.save_as_mainfile(
+                filepath=files.temporary("output"), copy=True, compress=False
             )
-            lattice = build_lattice(context, refs, *frames, options)
-            apply_preset(lattice, preset)
-        else:
-            lattice = _lattice_object(
-                args.lattice,
-                refs,
-                frames,
-                context,
-                LatticeOptions(interpolation=args.interpolation or "BEZIER"),
+            if "plot" in checked.outputs:
+                plot(context, lattice, files.temporary("plot"))
+            if "export_bvh" in checked.outputs:
+                _export_bvh(context, refs, frames, files.temporary("export_bvh"))
+            if "export_fbx" in checked.outputs:
+                bpy.ops.export_scene.fbx(filepath=files.temporary("export_fbx"), bake_anim=True)
+        stages.done("write")
+        if "report" in checked.outputs:
+            document = report_document(args, checked, refs, frames, lattice, report, stages.timings)
+            Path(files.temporary("report")).write_text(
+                json.dumps(document, indent=1), encoding="utf-8"
             )
-        stage("lattice")
-        settings = BakeSettings(
-            "KEEP_KEYS" if args.bake == "keep-keys" else "ALL_FRAMES",
-            "REFINE",
-            args.location_tolerance / (scene.unit_settings.scale_length or 1.0),
-            args.rotation_tolerance,
-        )
-        report = bake(context, lattice, settings)
-        stage("bake")
-    except (SpacewarpError, PresetError) as error:
-        raise BadInput(str(error)) from None
-
-    outputs = checked["outputs"]
-    written: list[tuple[str, str]] = []
-    try:
-        temporary = _temporary(outputs["output"])
-        Path(temporary).unlink()  # else Blender keeps the empty file as a .blend1 backup
-        bpy.ops.wm.save_as_mainfile(filepath=temporary, copy=True, compress=False)
-        written.append((temporary, outputs["output"]))
-        if "plot" in outputs:
-            temporary = _temporary(outputs["plot"])
-            plot(context, lattice, temporary)
-            written.append((temporary, outputs["plot"]))
-        if "export_bvh" in outputs:
-            temporary = _temporary(outputs["export_bvh"])
-            armature = next(r.object() for r in refs if r.object().type == "ARMATURE")
-            context.view_layer.objects.active = armature
-            bpy.ops.export_anim.bvh(filepath=temporary, frame_start=frames[0], frame_end=frames[1])
-            written.append((temporary, outputs["export_bvh"]))
-        if "export_fbx" in outputs:
-            temporary = _temporary(outputs["export_fbx"])
-            bpy.ops.export_scene.fbx(filepath=temporary, bake_anim=True)
-            written.append((temporary, outputs["export_fbx"]))
-        stage("write")
-        document = {
-            "input": str(source) if source else bpy.data.filepath,
-            "output": outputs["output"],
-            "settings": {
-                "controls": [r.label for r in refs],
-                "frames": list(frames),
-                "lattice": lattice.name,
-                "preset": args.preset,
-                "interpolation": lattice.spacewarp.interpolation,
-                "bake": args.bake,
-                "location_tolerance": args.location_tolerance,
-                "rotation_tolerance": args.rotation_tolerance,
-            },
-            "controls": [
-                {
-                    "name": c.label,
-                    "keys_before": c.keys_before,
-                    "keys_after": c.keys_after,
-                    "fell_back": c.fell_back,
-                    "max_location_error": c.max_position_error,
-                    "max_rotation_error": c.max_rotation_error,
-                }
-                for c in report.controls
-            ],
-            "warnings": per_control_warnings(context, lattice, report),
-            "timings": timings,
-        }
-        if "report" in outputs:
-            temporary = _temporary(outputs["report"])
-            Path(temporary).write_text(json.dumps(document, indent=1), encoding="utf-8")
-            written.append((temporary, outputs["report"]))
-        for temporary, final in written:
-            os.replace(temporary, final)
-    except Exception:
-        for temporary, _ in written:
-            Path(temporary).unlink(missing_ok=True)
-        raise
-    return document
+        return files.commit()
+    finally:
+        files.discard()
 
 
-def _temporary(final: str) -> str:
-    folder = str(Path(final).parent)
-    handle, path = tempfile.mkstemp(prefix=".spacewarp-", suffix=Path(final).suffix, dir=folder)
-    os.close(handle)
-    return path
+def _export_bvh(context, refs, frames, path: str) -> None:
+    """The warped armature as BVH, at the scene's frame rate, with rotation-only
+    channels below the root where the clip had them."""
+    import bpy
+
+    from spacewarp_addon.scene.actions import channelbag, path_bone
+
+    armature = next(r.object() for r in refs if r.object().type == "ARMATURE")
+    bag = channelbag(armature, create=False)
+    roots = {b.name for b in armature.data.bones if b.parent is None}
+    moving = {
+        path_bone(fc.data_path)
+        for fc in (bag.fcurves if bag else ())
+        if fc.data_path.endswith(".location")
+    }
+    context.view_layer.objects.active = armature
+    bpy.ops.export_anim.bvh(
+        filepath=path,
+        frame_start=frames[0],
+        frame_end=frames[1],
+        root_transform_only=not (moving - roots),
+    )
+
+
+def run(args, checked: Checked, blender: bool) -> list[Path]:
+    """Load, resolve, warp and write: the files written."""
+    stages = Stages()
+    with quiet(args.verbose):
+        import bpy  # noqa: F401  (Blender's start-up output is quieted too)
+
+        catch_signals()  # again: importing bpy puts Blender's handler back
+        _enable_addon()
+        load(checked.source, blender)
+    stages.done("load")
+    refs, frames = resolve(args, checked)
+    stages.done("controls")
+    with quiet(args.verbose):
+        lattice, report = warp(args, checked, refs, frames, stages)
+    return write(args, checked, refs, frames, lattice, report, stages)
 
 
 # -- many jobs -------------------------------------------------------------------------
 
 
-def job_commands(jobs_file: str) -> list[list[str]]:
-    """Each job of JOBS.json as a self-contained command line."""
-    try:
-        jobs = json.loads(Path(jobs_file).read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as error:
-        raise BadInput(f"--jobs: {error}") from None
+def _job_options() -> dict[str, argparse.Action]:
+    """The options a job may set, by argparse name."""
+    return {a.dest: a for a in parser()._actions if a.dest not in RUN_OPTIONS and a.dest != "help"}
+
+
+def read_jobs(jobs_file: str) -> list[list[str]]:
+    """Each job of JOBS.json as the batch's own argument list (absolute paths);
+    BadInput for a malformed file, naming the job and the key."""
+    jobs = read_json(jobs_file, "--jobs")
     if not isinstance(jobs, list) or not jobs:
         raise BadInput("--jobs: expected a non-empty list of jobs")
-    commands = []
-    for i, job in enumerate(jobs):
+    folder = Path(os.path.abspath(jobs_file)).parent
+    known = _job_options()
+    out = []
+    for number, job in enumerate(jobs, 1):
         if not isinstance(job, dict) or "input" not in job or "output" not in job:
-            raise BadInput(f"--jobs: job {i} needs at least 'input' and 'output'")
-        command = [sys.executable, str(Path(__file__).resolve()), str(job["input"])]
+            raise BadInput(f"--jobs: job {number} needs at least 'input' and 'output'")
+        arguments = []
         for key, value in job.items():
-            if key == "input":
-                continue
-            flag = "--" + key.replace("_", "-")
-            for item in value if isinstance(value, list) else [value]:
-                command += [flag, str(item)]
-        commands.append(command)
-    return commands
+            name = str(key).replace("-", "_")
+            action = known.get(name)
+            if action is None:
+                raise BadInput(f"--jobs: job {number}: unknown option '{key}'")
+            values = value if isinstance(value, list) and name == "controls" else [value]
+            for item in values:
+                if isinstance(item, bool) and action.nargs == 0:
+                    if item:
+                        arguments.append(action.option_strings[-1])
+                    continue
+                if not isinstance(item, str | int | float) or isinstance(item, bool):
+                    raise BadInput(f"--jobs: job {number}: '{key}' must be a string or number")
+                text = str(item)
+                if name in PATH_OPTIONS:
+                    text = str(folder / text)  # absolute: never read as a flag
+                if name == "input":
+                    arguments.insert(0, text)
+                else:
+                    arguments.append(f"{action.option_strings[-1]}={text}")
+        out.append(arguments)
+    return out
 
 
-def run_jobs(args) -> int:
-    commands = job_commands(args.jobs)
+def _command(arguments: list[str], blender: bool) -> list[str]:
+    script = str(Path(__file__).resolve())
+    if blender:
+        import bpy
+
+        return [bpy.app.binary_path, "--background", "--python", script, "--", *arguments]
+    return [sys.executable, script, *arguments]
+
+
+def run_jobs(args, blender: bool) -> int:
+    jobs = read_jobs(args.jobs)
+    if args.job_index is not None:
+        if not 1 <= args.job_index <= len(jobs):
+            raise BadInput(f"--job-index: expected 1 to {len(jobs)}, got {args.job_index}")
+        return main(["spacewarp_batch.py", *jobs[args.job_index - 1]])
+    commands = [_command(arguments, blender) for arguments in jobs]
     if args.print_jobs:
         for command in commands:
             print(shlex.join(command))
         return EXIT_OK
-    with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
-        results = list(
-            pool.map(lambda c: subprocess.run(c, capture_output=True, text=True), commands)
-        )
-    status = EXIT_OK
-    for command, result in zip(commands, results, strict=True):
-        print(f"[{result.returncode}] {shlex.join(command)}")
-        if result.returncode != EXIT_OK:
-            sys.stderr.write(result.stderr)
-            status = max(
-                status, EXIT_FAILURE if result.returncode == EXIT_FAILURE else result.returncode
-            )
-    return status
+    if args.workers < 1:
+        raise BadInput(f"--workers: expected at least 1, got {args.workers}")
+    return _run_processes(commands, args.workers)
+
+
+def _run_processes(commands: list[list[str]], workers: int) -> int:
+    """Run the commands, ``workers`` at a time; a line per job as it ends and a
+    summary. On Ctrl+C or SIGTERM every running job is stopped too."""
+    pending = list(enumerate(commands, 1))
+    running: dict[int, tuple[subprocess.Popen, object]] = {}
+    counts = {"done": 0, "bad input": 0, "failed": 0}
+    started = time.perf_counter()
+    total = len(commands)
+    try:
+        while pending or running:
+            while pending and len(running) < workers:
+                number, command = pending.pop(0)
+                log = tempfile.TemporaryFile(mode="w+")
+                process = subprocess.Popen(
+                    command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+                )
+                running[number] = (process, log)
+            time.sleep(0.05)
+            for number in [n for n, (p, _) in running.items() if p.poll() is not None]:
+                process, log = running.pop(number)
+                log.seek(0)
+                output = log.read()
+                log.close()
+                code = process.returncode
+                kind = "done" if code == 0 else "bad input" if code == EXIT_BAD_INPUT else "failed"
+                counts[kind] += 1
+                finished = sum(counts.values())
+                left = (time.perf_counter() - started) / finished * (total - finished)
+                last = output.strip().splitlines()[-1] if output.strip() else ""
+                status = kind if code == 0 else f"{kind} (exit {code})"
+                print(f"[{number}/{total}] {status}: {last} (about {left:.0f} s left)", flush=True)
+                if code != 0:
+                    sys.stderr.write(output)
+    except Interrupted:
+        for process, _ in running.values():
+            process.terminate()
+        for process, log in running.values():
+            try:
+                process.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                process.kill()
+            log.close()
+        raise
+    print(
+        f"spacewarp_batch: {total} jobs: {counts['done']} done, "
+        f"{counts['bad input']} bad input, {counts['failed']} failed"
+    )
+    if counts["failed"]:
+        return EXIT_FAILURE
+    return EXIT_BAD_INPUT if counts["bad input"] else EXIT_OK
 
 
 def main(argv=None) -> int:
+    catch_signals()
     arguments, blender = script_arguments(sys.argv if argv is None else argv)
-    args = parser().parse_args(arguments)
+    try:
+        args = parser().parse_args(arguments)
+    except SystemExit as exit_status:  # argparse: --help (0) or a usage error (2)
+        return int(exit_status.code or 0)
     try:
         if args.jobs:
-            return run_jobs(args)
+            return run_jobs(args, blender)
         checked = validate(args, blender)
-        document = run(args, checked, blender)
+        written = run(args, checked, blender)
     except BadInput as error:
         print(f"spacewarp_batch: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except Interrupted as interrupted:
+        print(f"spacewarp_batch: interrupted ({interrupted}): nothing written", file=sys.stderr)
+        return EXIT_INTERRUPTED[interrupted.signum]
     except Exception as error:
         import traceback
 
         traceback.print_exc()
         print(f"spacewarp_batch: failed: {error}", file=sys.stderr)
         return EXIT_FAILURE
-    print(f"spacewarp_batch: wrote {document['output']}")
+    print(f"spacewarp_batch: wrote {', '.join(str(p) for p in written)}")
     return EXIT_OK
 
 

@@ -214,7 +214,7 @@ def test_bad_input_exits_2_and_writes_nothing(tmp_path, case, message):
         (tmp_path / "bad.json").write_text(json.dumps(bad))
         args[2] = tmp_path / "bad.json"
     elif case == "frames":
-        args += ["--frames", "500:900"]
+        args += ["--frames", "900:1200"]  # the clip spans 1 to 566
     elif case == "folder":
         args[-1] = tmp_path / "missing" / "out.blend"
     elif case == "overwrite":

@@ -81,7 +81,7 @@ def _with(**changes):
         (_with(resolution=[3, 1, 2]), "'resolution': expected 3 integers"),
         (_with(resolution="3x4x2"), "'resolution': expected list"),
         (_with(interpolation="CUBIC"), "'interpolation': expected one of"),
-        (_with(padding=-1), "'padding': expected a number >= 0"),
+        (_with(padding=-1), "'padding': expected a number from 0 to 10"),
         (_with(padding=True), "'padding': expected int or float"),
         (_with(orientation="LOCAL"), "'orientation': expected one of"),
         (_with(offsets=[[0.0]]), "'offsets': expected shape"),

@@ -9,7 +9,6 @@ parsed as data only, and validated before anything runs.
 
 from __future__ import annotations
 
-import itertools
 import json
 from dataclasses import dataclass
 
@@ -21,6 +20,12 @@ from .lattice import Lattice
 FORMAT = "spacewarp-preset"
 VERSION = 1
 ORIENTATIONS = ("WORLD", "ARMATURE")
+
+#: Limits of what a preset may ask for: Blender's lattices have at most 64
+#: points per axis; padding in fractions of the motion's size; keys over time.
+MAX_RESOLUTION = 64
+MAX_PADDING = 10.0
+MAX_KEYS = 1000
 
 
 class PresetError(ValueError):
@@ -85,15 +90,24 @@ class Preset:
         return json.dumps(self.to_dict(), indent=1)
 
     @classmethod
-    def from_json(cls, text: str) -> Preset:
+    def from_json(cls, text: str | bytes) -> Preset:
+        """A preset from JSON text (or UTF-8 bytes); PresetError for anything
+        that is not a valid preset, never another exception."""
         try:
+            if isinstance(text, bytes):
+                text = text.decode("utf-8")
             data = json.loads(text)
+        except UnicodeDecodeError as error:
+            raise PresetError(f"the preset is not UTF-8 text: {error}") from None
         except json.JSONDecodeError as error:
             raise PresetError(f"the preset is not valid JSON: {error}") from None
+        except RecursionError:
+            raise PresetError("the preset is nested too deeply to be a preset") from None
         return cls.from_dict(data)
 
     @classmethod
     def from_dict(cls, data) -> Preset:
+        """A preset from parsed JSON, every field checked (in time linear in its size)."""
         if not isinstance(data, dict):
             raise PresetError("the preset must be a JSON object")
         if data.get("format") != FORMAT:
@@ -103,57 +117,17 @@ class Preset:
         version = _field(data, "version", int)
         if version != VERSION:
             raise PresetError(f"preset field 'version': expected {VERSION}, got {version!r}")
-        resolution = _field(data, "resolution", list)
-        if len(resolution) != 3 or not all(
-            isinstance(r, int) and not isinstance(r, bool) and r >= 2 for r in resolution
-        ):
-            raise PresetError(
-                f"preset field 'resolution': expected 3 integers >= 2, got {resolution!r}"
-            )
-        interpolation = _field(data, "interpolation", str)
-        if interpolation not in INTERPOLATIONS:
-            raise PresetError(
-                f"preset field 'interpolation': expected one of {INTERPOLATIONS}, "
-                f"got {interpolation!r}"
-            )
+        resolution = _resolution(_field(data, "resolution", list))
+        interpolation = _choice(data, "interpolation", INTERPOLATIONS)
         padding = _field(data, "padding", (int, float))
-        if not np.isfinite(padding) or padding < 0:
-            raise PresetError(f"preset field 'padding': expected a number >= 0, got {padding!r}")
-        orientation = _field(data, "orientation", str)
-        if orientation not in ORIENTATIONS:
+        if not (np.isfinite(padding) and 0 <= padding <= MAX_PADDING):
             raise PresetError(
-                f"preset field 'orientation': expected one of {ORIENTATIONS}, got {orientation!r}"
+                f"preset field 'padding': expected a number from 0 to {MAX_PADDING:g} "
+                f"(fractions of the motion's size), got {padding!r}"
             )
-        shape = (*resolution, 3)
-        if "keys" in data:
-            keys = data["keys"]
-            if not isinstance(keys, list) or len(keys) < 1:
-                raise PresetError("preset field 'keys': expected a list of at least one key")
-            times, offsets = [], []
-            for i, key in enumerate(keys):
-                if not isinstance(key, dict):
-                    raise PresetError(f"preset field 'keys[{i}]': expected an object")
-                time = _field(key, "time", (int, float), f"keys[{i}].time")
-                if not 0.0 <= time <= 1.0:
-                    raise PresetError(
-                        f"preset field 'keys[{i}].time': expected 0 to 1, got {time!r}"
-                    )
-                times.append(float(time))
-                offsets.append(_offsets(key.get("offsets"), shape, f"keys[{i}].offsets"))
-            if any(b <= a for a, b in itertools.pairwise(times)):
-                raise PresetError("preset field 'keys': times must increase")
-        elif "offsets" in data:
-            times, offsets = [0.0], [_offsets(data["offsets"], shape, "offsets")]
-        else:
-            raise PresetError("preset field 'offsets': missing (or give 'keys')")
-        return cls(
-            tuple(resolution),
-            interpolation,
-            float(padding),
-            orientation,
-            np.array(times),
-            np.array(offsets),
-        )
+        orientation = _choice(data, "orientation", ORIENTATIONS)
+        times, offsets = _keys(data, (*resolution, 3))
+        return cls(resolution, interpolation, float(padding), orientation, np.array(times), offsets)
 
     @classmethod
     def from_lattices(
@@ -175,6 +149,49 @@ class Preset:
         )
 
 
+def _resolution(resolution: list) -> tuple[int, int, int]:
+    if len(resolution) != 3 or not all(
+        isinstance(r, int) and not isinstance(r, bool) and 2 <= r <= MAX_RESOLUTION
+        for r in resolution
+    ):
+        raise PresetError(
+            f"preset field 'resolution': expected 3 integers from 2 to {MAX_RESOLUTION} "
+            f"(Blender's lattice limit), got {resolution!r}"
+        )
+    return tuple(resolution)
+
+
+def _choice(data: dict, name: str, choices) -> str:
+    value = _field(data, name, str)
+    if value not in choices:
+        raise PresetError(f"preset field '{name}': expected one of {choices}, got {value!r}")
+    return value
+
+
+def _keys(data: dict, shape) -> tuple[list[float], np.ndarray]:
+    """Normalised times (K,) and offsets (K, l, m, n, 3) of a preset's keys (or
+    of its single ``offsets``)."""
+    if "keys" not in data:
+        if "offsets" not in data:
+            raise PresetError("preset field 'offsets': missing (or give 'keys')")
+        return [0.0], _offsets(data["offsets"], shape, "offsets")[None]
+    keys = data["keys"]
+    if not isinstance(keys, list) or not 1 <= len(keys) <= MAX_KEYS:
+        raise PresetError(f"preset field 'keys': expected a list of 1 to {MAX_KEYS} keys")
+    times, offsets = [], []
+    for i, key in enumerate(keys):
+        if not isinstance(key, dict):
+            raise PresetError(f"preset field 'keys[{i}]': expected an object")
+        time = _field(key, "time", (int, float), f"keys[{i}].time")
+        if not 0.0 <= time <= 1.0:
+            raise PresetError(f"preset field 'keys[{i}].time': expected 0 to 1, got {time!r}")
+        if times and time <= times[-1]:
+            raise PresetError("preset field 'keys': times must increase")
+        times.append(float(time))
+        offsets.append(_offsets(key.get("offsets"), shape, f"keys[{i}].offsets"))
+    return times, np.array(offsets)
+
+
 def _field(data: dict, name: str, kind, label: str | None = None):
     label = label or name
     if name not in data:
@@ -188,9 +205,11 @@ def _field(data: dict, name: str, kind, label: str | None = None):
 
 
 def _offsets(value, shape, label) -> np.ndarray:
+    if not isinstance(value, list):
+        raise PresetError(f"preset field '{label}': expected numbers shaped {shape}")
     try:
         array = np.array(value, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, RecursionError):
         raise PresetError(f"preset field '{label}': expected numbers shaped {shape}") from None
     if array.shape != shape:
         raise PresetError(f"preset field '{label}': expected shape {shape}, got {array.shape}")

@@ -3,6 +3,8 @@ in bulk while every key outside the written range stays exactly as it was."""
 
 from __future__ import annotations
 
+import re
+
 import bpy
 
 import numpy as np
@@ -47,6 +49,60 @@ def channelbag(ob, create: bool):
     if create:
         return compat.ensure_channelbag(action, adt.action_slot)
     return compat.channelbag_for_slot(action, adt.action_slot)
+
+
+def animated_bones(ob) -> set[str]:
+    """Names of the bones of armature ``ob`` that its active action or its NLA
+    strips animate."""
+    names = set()
+    for action, slot in animation_sources(ob):
+        bag = compat.channelbag_for_slot(action, slot)
+        for fcurve in bag.fcurves if bag else ():
+            bone = path_bone(fcurve.data_path)
+            if bone is not None:
+                names.add(bone)
+    return names
+
+
+def animation_sources(ob) -> list[tuple]:
+    """(action, slot) of the object's active action and of each unmuted NLA strip."""
+    adt = ob.animation_data
+    if adt is None:
+        return []
+    out = [(adt.action, adt.action_slot)] if adt.action is not None else []
+    for track in adt.nla_tracks:
+        if track.mute:
+            continue
+        for strip in track.strips:
+            if strip.action is not None and not strip.mute:
+                out.append((strip.action, getattr(strip, "action_slot", None)))
+    return out
+
+
+def animation_span(ob) -> tuple[float, float] | None:
+    """(first, last) frame the object's active action and NLA strips cover, in
+    scene frames; None when it has no animation."""
+    adt = ob.animation_data
+    if adt is None:
+        return None
+    spans = []
+    if adt.action is not None:
+        spans.append(tuple(adt.action.frame_range))
+    for track in adt.nla_tracks:
+        if not track.mute:
+            spans.extend((s.frame_start, s.frame_end) for s in track.strips if not s.mute)
+    if not spans:
+        return None
+    return min(a for a, _ in spans), max(b for _, b in spans)
+
+
+_BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]')
+
+
+def path_bone(data_path: str) -> str | None:
+    """The bone a ``pose.bones["name"]...`` data path addresses, else None."""
+    match = _BONE_PATH.match(data_path)
+    return bpy.utils.unescape_identifier(match.group(1)) if match else None
 
 
 def driven_paths(ob) -> set[tuple[str, int]]:

@@ -7,13 +7,13 @@ Spaces: world; armature (pose matrices); bone-local / object-local channels.
 from __future__ import annotations
 
 import contextlib
-import re
 from dataclasses import dataclass, field
 
 import bpy
 
 import numpy as np
 
+from .actions import path_bone
 from .controls import ControlRef, bones_by_armature, object_controls
 from .frames import evaluating_only, set_frame
 
@@ -154,15 +154,6 @@ def bones_with_ancestors(armature_object, bone_names) -> list[str]:
     return [b.name for b in bones if b.name in wanted]
 
 
-_BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]')
-
-
-def _path_bone(data_path: str) -> str | None:
-    """The bone a ``pose.bones["name"]...`` data path addresses, else None."""
-    match = _BONE_PATH.match(data_path)
-    return bpy.utils.unescape_identifier(match.group(1)) if match else None
-
-
 def dependency_bones(armature_object, bone_names) -> set[str]:
     """Bones whose evaluation the named bones depend on: their ancestors, the
     bones their constraints target and what drives those constraints, closed
@@ -171,7 +162,7 @@ def dependency_bones(armature_object, bone_names) -> set[str]:
     drivers_by_bone: dict[str, list] = {}
     adt = armature_object.animation_data
     for fcurve in adt.drivers if adt else ():
-        bone = _path_bone(fcurve.data_path)
+        bone = path_bone(fcurve.data_path)
         if bone is not None:
             drivers_by_bone.setdefault(bone, []).append(fcurve.driver)
     needed: set[str] = set()
@@ -194,7 +185,7 @@ def dependency_bones(armature_object, bone_names) -> set[str]:
                         if target.id == armature_object and target.bone_target:
                             pending.append(target.bone_target)
                         elif target.id == armature_object:
-                            bone_name = _path_bone(target.data_path)
+                            bone_name = path_bone(target.data_path)
                             if bone_name:
                                 pending.append(bone_name)
     return needed
@@ -219,7 +210,7 @@ def skipping_unneeded_bones(armature_object, bone_names):
         fcurve
         for fcurve in (adt.drivers if adt else ())
         if not fcurve.mute
-        and (_path_bone(fcurve.data_path) or "") not in needed
+        and (path_bone(fcurve.data_path) or "") not in needed
         and fcurve.data_path.startswith("pose.bones[")
     ]
     editable = armature_object.library is None

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import fnmatch
 from dataclasses import dataclass
 
 import bpy
 
 from . import compat
-from .actions import channelbag
+from .actions import animated_bones, channelbag
 
 #: A control's transform channels, in the order the bake writes them.
 TRANSFORM_CHANNELS = (
@@ -41,7 +42,9 @@ class ControlRef:
 
     @classmethod
     def parse(cls, label: str) -> ControlRef:
-        name, _, bone = label.partition(":")
+        """The control a label names. Names may hold ``:`` themselves (Maya and
+        FBX namespaces, ``char:rig:mixamorig:Hips``): see ``split_object_name``."""
+        name, bone = split_object_name(label)
         return cls(name, bone)
 
     def object(self) -> bpy.types.Object:
@@ -126,6 +129,63 @@ def editable_problem(ob) -> str | None:
         if action.library is not None or not action.is_editable:
             return f"the action '{action.name}' of '{ob.name}' is linked and cannot be changed"
     return None
+
+
+def split_object_name(spec: str) -> tuple[str, str]:
+    """(object name, the rest) of ``OBJECT`` or ``OBJECT:REST``: the whole spec
+    if an object has that name, else the split at the last ``:`` whose left part
+    is an existing object, else at the first ``:``."""
+    objects = bpy.data.objects
+    if spec in objects or ":" not in spec:
+        return spec, ""
+    cut = len(spec)
+    while (cut := spec.rfind(":", 0, cut)) > 0:
+        if spec[:cut] in objects:
+            return spec[:cut], spec[cut + 1 :]
+    name, _, rest = spec.partition(":")
+    return name, rest
+
+
+def resolve_control_specs(specs) -> list[ControlRef]:
+    """Controls from specs ``ARMATURE:BONE_GLOB``, ``ARMATURE:@BONE_COLLECTION``
+    or ``OBJECT``, without duplicates; ControlError naming a spec that matches
+    nothing."""
+    refs: list[ControlRef] = []
+    for spec in specs:
+        name, pattern = split_object_name(spec)
+        ob = bpy.data.objects.get(name)
+        if ob is None:
+            raise ControlError(f"{spec!r}: no object called '{name}'")
+        if not pattern:
+            refs.append(ControlRef(ob.name))
+            continue
+        if ob.type != "ARMATURE":
+            raise ControlError(f"{spec!r}: '{name}' is not an armature")
+        if pattern.startswith("@"):
+            collection = ob.data.collections_all.get(pattern[1:])
+            if collection is None:
+                raise ControlError(f"{spec!r}: '{name}' has no bone collection '{pattern[1:]}'")
+            bones = [b.name for b in collection.bones]
+        else:
+            bones = [b.name for b in ob.pose.bones if fnmatch.fnmatchcase(b.name, pattern)]
+        if not bones:
+            raise ControlError(f"{spec!r}: no bone of '{name}' matches")
+        refs.extend(ControlRef(ob.name, bone) for bone in bones)
+    return list(dict.fromkeys(refs))
+
+
+def default_controls(scene) -> list[ControlRef]:
+    """Every animated armature's bones that move in world space: the animated
+    bones with no animated ancestor (the root and IK controls)."""
+    refs = []
+    for ob in scene.objects:
+        if ob.type != "ARMATURE":
+            continue
+        animated = animated_bones(ob)
+        for pb in ob.pose.bones:
+            if pb.name in animated and not any(p.name in animated for p in pb.parent_recursive):
+                refs.append(ControlRef(ob.name, pb.name))
+    return refs
 
 
 def bones_by_armature(refs) -> dict[str, list[str]]:

@@ -15,7 +15,7 @@ from .bake import BakeReport, BakeSettings, bake_steps, check_writable
 from .capture import SampleSet, capture
 from .controls import ControlError, ControlRef, ordered
 from .footskate_data import RISKS_KEY, describe, extra_bones
-from .lattice_object import SAMPLES_KEY, create_lattice_object, warp_options
+from .lattice_object import BLENDER_TO_KERNEL, SAMPLES_KEY, create_lattice_object, warp_options
 from .sources import ActionSnapshot, ensure_sources, forget_sources, restore_sources
 from .warp import KEEP_AXIS, WarpSolution, lattices_at, solve, warp_targets
 
@@ -67,6 +67,7 @@ def _store(ob, refs, start, end, options: LatticeOptions, samples: SampleSet, ri
     """A Spacewarp lattice's settings and captured motion, saved with the file."""
     settings = ob.spacewarp
     settings.is_warp = True
+    settings.controls.clear()
     for ref in refs:
         item = settings.controls.add()
         item.target = ref.object()
@@ -82,21 +83,27 @@ def _store(ob, refs, start, end, options: LatticeOptions, samples: SampleSet, ri
     ob[RISKS_KEY] = json.dumps(risks)
 
 
-def build_lattice(
-    context, refs: list[ControlRef], start: int, end: int, options=LatticeOptions(), progress=None
-):
-    """A Spacewarp lattice object enclosing the controls' motion over frames
-    start..end, its settings and captured source motion stored on it."""
+def _captured(context, refs, start: int, end: int, progress=None):
+    """(controls parents first, their samples, foot-skate risk bones) over start..end."""
     refs = _checked_controls(refs, start, end)
     risks = describe(refs)
     samples = capture(
         context, refs, range(start, end + 1), progress=progress, extra_bones=extra_bones(risks)
     )
-    world = samples.world_matrices()
-    if np.ptp(world, axis=0).max() < 1e-9:
+    if np.ptp(samples.world_matrices(), axis=0).max() < 1e-9:
         raise SpacewarpError(
             f"The selected controls do not move in frames {start} to {end}: nothing to warp"
         )
+    return refs, samples, risks
+
+
+def build_lattice(
+    context, refs: list[ControlRef], start: int, end: int, options=LatticeOptions(), progress=None
+):
+    """A Spacewarp lattice object enclosing the controls' motion over frames
+    start..end, its settings and captured source motion stored on it."""
+    refs, samples, risks = _captured(context, refs, start, end, progress)
+    world = samples.world_matrices()
     lattice = Lattice.enclosing(
         world[..., :3, 3].reshape(-1, 3),
         orientation=_orientation(refs, samples, options),
@@ -105,6 +112,23 @@ def build_lattice(
         interpolation=options.interpolation,
     )
     ob = create_lattice_object(context.collection or context.scene.collection, lattice)
+    _store(ob, refs, start, end, options, samples, risks)
+    return ob
+
+
+def adopt_lattice(context, ob, refs, start: int, end: int, interpolation: str | None = None):
+    """Make a plain lattice object (its shape and box as they are) the Spacewarp
+    lattice of the controls over start..end. ``interpolation`` None keeps the
+    lattice's own Blender type (of its U axis)."""
+    if ob.type != "LATTICE":
+        raise SpacewarpError(f"'{ob.name}' is not a lattice object")
+    refs, samples, risks = _captured(context, refs, start, end)
+    data = ob.data
+    own = BLENDER_TO_KERNEL[data.interpolation_type_u]
+    options = LatticeOptions(
+        resolution=(data.points_u, data.points_v, data.points_w),
+        interpolation=interpolation or own,
+    )
     _store(ob, refs, start, end, options, samples, risks)
     return ob
 
