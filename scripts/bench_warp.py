@@ -32,6 +32,7 @@ sys.path.insert(0, str(ROOT / "tests"))  # the test scenes double as benchmark s
 from scenes import rigify_basic_human
 
 from spacewarp_addon.kernel import Lattice
+from spacewarp_addon.scene import compat
 from spacewarp_addon.scene.bake import BakeSettings, bake_warp
 from spacewarp_addon.scene.capture import capture
 from spacewarp_addon.scene.controls import ControlRef, ordered
@@ -47,7 +48,20 @@ WORLD_CONTROLS = ("torso", "chest", "hips", "foot_ik.L", "foot_ik.R", "hand_ik.L
 #: Knee targets follow the hips through a parent-switch constraint: warping them
 #: with the torso needs a correction pass (a second evaluation of the rig).
 DEPENDENT_CONTROLS = ("thigh_ik_target.L", "thigh_ik_target.R")
-ANIMATED = WORLD_CONTROLS + DEPENDENT_CONTROLS
+#: Issue 9's set: world-space controls mixed with controls whose parents follow
+#: other controls through constraints (the head and the FK arm hang from spine
+#: bones that Copy Transforms follow the torso and chest).
+MIXED_CONTROLS = (
+    "torso",
+    "chest",
+    "head",
+    "foot_ik.L",
+    "foot_ik.R",
+    "hand_ik.L",
+    "hand_ik.R",
+    "upper_arm_fk.L",
+)
+ANIMATED = tuple(dict.fromkeys(WORLD_CONTROLS + DEPENDENT_CONTROLS + MIXED_CONTROLS))
 
 
 def build_scene(frames: int, vertices: int):
@@ -79,8 +93,13 @@ def build_scene(frames: int, vertices: int):
     for f in range(1, frames + 1, 12):
         for name in ANIMATED:
             pb = rig.pose.bones[name]
-            pb.location = rng.normal(scale=0.1, size=3)
-            pb.keyframe_insert("location", frame=f)
+            if pb.bone.use_connect:  # FK bones: rotation only
+                pb.rotation_mode = "XYZ"
+                pb.rotation_euler = rng.normal(scale=0.2, size=3)
+                pb.keyframe_insert("rotation_euler", frame=f)
+            else:
+                pb.location = rng.normal(scale=0.1, size=3)
+                pb.keyframe_insert("location", frame=f)
     bpy.ops.object.mode_set(mode="OBJECT")
     return rig, body
 
@@ -117,7 +136,7 @@ def blender_bake(rig, frames, controls):
     context.view_layer.objects.active = rig
     bpy.ops.object.mode_set(mode="POSE")
     for pb in rig.pose.bones:
-        pb.select = pb.name in controls
+        compat.set_bone_selected(pb, pb.name in controls)
     t0 = time.perf_counter()
     bpy.ops.nla.bake(
         frame_start=1,
@@ -139,7 +158,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
     for label, controls in (
         ("world-space controls", WORLD_CONTROLS),
-        ("with dependent knee targets", ANIMATED),
+        ("with dependent knee targets", WORLD_CONTROLS + DEPENDENT_CONTROLS),
+        ("mixed set (torso, chest, head, IK feet and hands, FK upper arm)", MIXED_CONTROLS),
     ):
         rig, body = build_scene(args.frames, args.vertices)
         print(

@@ -55,6 +55,19 @@ def test_rigify_walk_ik_torso_and_fk_arm(rigify_walk):
     assert "rig:torso" in settings.report
 
 
+def test_controls_below_bones_that_follow_other_controls_are_corrected(rigify_walk):
+    """Rigify's head and FK arm hang below the torso through spine bones whose
+    Copy Transforms follow the chest: the hierarchy alone does not predict them,
+    so the bake must look at what Blender evaluates and correct it."""
+    import bpy
+
+    controls = [f"rig:{n}" for n in ("torso", "chest", "head", "upper_arm_fk.L", "hand_ik.R")]
+    lattice = _build(bpy, controls)
+    bend_lattice(lattice, np.random.default_rng(4), amount=0.3)
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
+    assert_bake_matches_warp(bpy, lattice)
+
+
 def test_undeformed_lattice_changes_no_key(rigify_walk):
     import bpy
 

@@ -217,7 +217,9 @@ def _constraint_targets(owner, con) -> list[tuple]:
 
 def _bones_moved_by_constraints(ob, controls: set[str], moved_objects: set[str]) -> set[str]:
     """Bones of armature ``ob`` that move with the warp through a constraint (or
-    hang below such a bone): the hierarchy model does not predict them."""
+    hang below such a bone): the hierarchy model does not predict them. A bone
+    that hangs below a control counts too when a constraint of its own follows
+    a moved bone (Rigify's spine follows the chest, while it hangs below the torso)."""
     bones = ob.data.bones
     children = {b.name: [c.name for c in b.children] for b in bones}
 
@@ -236,7 +238,7 @@ def _bones_moved_by_constraints(ob, controls: set[str], moved_objects: set[str])
         moved = hierarchy | by_constraint
         found = set()
         for pb in ob.pose.bones:
-            if pb.name in moved:
+            if pb.name in by_constraint:
                 continue
             for con in pb.constraints:
                 for target, subtarget in _constraint_targets(pb, con):

@@ -1,0 +1,56 @@
+"""The kernel's rotation conversions against an independent reference
+(``scipy.spatial.transform.Rotation``) on random rotations, every Euler order."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from spacewarp_addon.kernel.rotation import (
+    EULER_ORDERS,
+    axis_angle_to_matrix,
+    euler_to_matrix,
+    matrix_to_euler,
+    matrix_to_quaternion,
+    quaternion_to_matrix,
+    rotation_angle,
+)
+
+RNG = np.random.default_rng(7)
+REFERENCE = Rotation.random(500, random_state=11)
+
+
+def test_all_six_orders_are_covered():
+    assert sorted(EULER_ORDERS) == sorted(["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"])
+
+
+@pytest.mark.parametrize("order", ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"])
+def test_euler_both_ways_match_scipy(order):
+    # Blender's XYZ applies X first, then Y, then Z: scipy's extrinsic "xyz".
+    angles = RNG.uniform(-np.pi, np.pi, (500, 3))
+    ordered = angles[:, ["XYZ".index(a) for a in order]]
+    expected = Rotation.from_euler(order.lower(), ordered).as_matrix()
+    np.testing.assert_allclose(euler_to_matrix(angles, order), expected, atol=1e-13)
+    back = matrix_to_euler(REFERENCE.as_matrix(), order)
+    np.testing.assert_allclose(euler_to_matrix(back, order), REFERENCE.as_matrix(), atol=1e-12)
+
+
+def test_quaternions_and_axis_angles_match_scipy():
+    xyzw = REFERENCE.as_quat()
+    wxyz = np.column_stack([xyzw[:, 3], xyzw[:, :3]])
+    matrices = REFERENCE.as_matrix()
+    np.testing.assert_allclose(quaternion_to_matrix(wxyz), matrices, atol=1e-13)
+    got = matrix_to_quaternion(matrices)
+    same_sign = np.sign(np.sum(got * wxyz, axis=1))[:, None]
+    np.testing.assert_allclose(got * same_sign, wxyz, atol=1e-12)
+    rotvec = REFERENCE.as_rotvec()
+    angle = np.linalg.norm(rotvec, axis=1)
+    axis_angles = np.column_stack([angle, rotvec / angle[:, None]])
+    np.testing.assert_allclose(axis_angle_to_matrix(axis_angles), matrices, atol=1e-13)
+
+
+def test_rotation_angle_matches_scipy_and_ignores_scale():
+    other = Rotation.random(500, random_state=12)
+    expected = np.degrees((REFERENCE.inv() * other).magnitude())
+    scaled = other.as_matrix() * RNG.uniform(0.5, 2.0, (500, 1, 3))
+    got = rotation_angle(REFERENCE.as_matrix(), scaled)
+    np.testing.assert_allclose(got, expected, atol=1e-6)

@@ -1,0 +1,127 @@
+"""The package's layers: one-way imports (kernel <- scene <- ui), no circles,
+and scene modules that import on their own."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import ROOT
+
+PACKAGE = ROOT / "spacewarp_addon"
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports() -> dict[str, set[str]]:
+    """Module -> the package modules it imports (relative imports, lazy ones too)."""
+    modules = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+    graph = {}
+    for name, path in modules.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        deps = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                target = ".".join(base + ([node.module] if node.module else []))
+                for candidate in (target, *(f"{target}.{a.name}" for a in node.names)):
+                    if candidate in modules and candidate != name:
+                        deps.add(candidate)
+            elif isinstance(node, ast.Import | ast.ImportFrom):
+                names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+                absolute = node.module if isinstance(node, ast.ImportFrom) else None
+                for imported in [*names, absolute]:
+                    assert not (imported or "").startswith("spacewarp_addon"), (
+                        f"{name} imports the package by its absolute name"
+                    )
+        graph[name] = deps
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components with more than one module (Tarjan)."""
+    index, low, stack, on_stack, out = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                out.append(sorted(component))
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_module_imports_one_that_imports_it_back():
+    assert _cycles(_imports()) == []
+
+
+def test_the_cycle_check_finds_a_circle():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert _cycles(graph) == [["a", "b", "c"]]
+
+
+def test_arrows_run_one_way_kernel_scene_ui():
+    layer = {"kernel": 0, "scene": 1, "ui": 2}
+    for module, deps in _imports().items():
+        parts = module.split(".")
+        if len(parts) < 2 or parts[1] not in layer:
+            continue
+        for dep in deps:
+            dep_parts = dep.split(".")
+            if len(dep_parts) > 1 and dep_parts[1] in layer:
+                assert layer[dep_parts[1]] <= layer[parts[1]], f"{module} imports {dep}"
+
+
+def test_the_kernel_imports_neither_bpy_nor_mathutils():
+    for path in (PACKAGE / "kernel").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and not node.level:
+                names = [node.module]
+            else:
+                continue
+            for name in names:
+                assert name.split(".")[0] not in {"bpy", "mathutils", "bpy_extras"}, path
+
+
+#: The live preview is imported only by itself and by the session, which
+#: pauses it while a bake runs.
+PREVIEW_USERS = {"preview", "session"}
+
+
+@pytest.mark.parametrize("module", sorted(p.stem for p in (PACKAGE / "scene").glob("[!_]*.py")))
+def test_each_scene_module_imports_on_its_own(module):
+    code = (
+        "import sys, bpy\n"
+        f"import spacewarp_addon.scene.{module}\n"
+        "print('spacewarp_addon.scene.preview' in sys.modules)\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    loaded = result.stdout.strip().splitlines()[-1] == "True"
+    assert loaded == (module in PREVIEW_USERS)
