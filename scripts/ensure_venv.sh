@@ -1,15 +1,19 @@
-# Sourced by the other scripts: make sure .venv exists with the pinned requirements.
-# The stamp file records which requirements.txt the environment was built from.
+# Sourced by the other scripts: make sure a virtual environment exists with its
+# pinned requirements. VENV (default .venv) and REQUIREMENTS (default
+# requirements.txt) choose which; the stamp file records which requirements
+# file the environment was built from.
 PYTHON=${SPACEWARP_PYTHON:-python3.11}
-stamp=.venv/.requirements.sha256
-want=$(sha256sum requirements.txt | cut -d' ' -f1)
-if [[ ! -x .venv/bin/python || ! -f $stamp || $(cat "$stamp") != "$want" ]]; then
+VENV=${VENV:-.venv}
+REQUIREMENTS=${REQUIREMENTS:-requirements.txt}
+stamp=$VENV/.requirements.sha256
+want=$(sha256sum "$REQUIREMENTS" | cut -d' ' -f1)
+if [[ ! -x $VENV/bin/python || ! -f $stamp || $(cat "$stamp") != "$want" ]]; then
   if ! command -v "$PYTHON" >/dev/null 2>&1; then
-    echo "Spacewarp needs Python 3.11 (bpy 5.0.1 is built for it): $PYTHON not found" >&2
+    echo "Spacewarp needs Python 3.11 (the bpy wheels are built for it): $PYTHON not found" >&2
     exit 2
   fi
-  echo "Setting up .venv with $("$PYTHON" --version) and requirements.txt ..." >&2
-  "$PYTHON" -m venv .venv
-  .venv/bin/python -m pip install --quiet -r requirements.txt >&2
+  echo "Setting up $VENV with $("$PYTHON" --version) and $REQUIREMENTS ..." >&2
+  "$PYTHON" -m venv "$VENV"
+  "$VENV"/bin/python -m pip install --quiet -r "$REQUIREMENTS" >&2
   echo "$want" > "$stamp"
 fi

@@ -842,5 +842,17 @@ def main(argv=None) -> int:
     return EXIT_OK
 
 
+def exit_now(status: int) -> None:
+    """Exit with ``status`` at once. Blender 4.5's module can deadlock in its
+    static destructors at interpreter exit (a file-closing thread it waits for),
+    so once bpy is loaded the process ends without running them; every output
+    and temporary file is already settled by then."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if "bpy" in sys.modules:
+        os._exit(status)
+    sys.exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())

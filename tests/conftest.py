@@ -94,3 +94,19 @@ def rigify_cycle_file(addon, tmp_path_factory):
 def rigify_cycle(rigify_cycle_file):
     """Rigify's basic human with a hand-keyed walk cycle (see scenes.make_rigify_cycle)."""
     return _reopen(rigify_cycle_file)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    """End the test process at once once pytest is done: Blender 4.5's module
+    can deadlock in its static destructors at interpreter exit (a file-closing
+    thread it waits for). pytest has printed its summary; its exit status is
+    kept."""
+    if "bpy" in sys.modules:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(getattr(config, "spacewarp_exit_status", 0))
+
+
+def pytest_sessionfinish(session, exitstatus):
+    session.config.spacewarp_exit_status = int(exitstatus)

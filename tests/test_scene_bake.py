@@ -265,10 +265,11 @@ def test_simplify_finds_a_known_answer(empty_scene):
     slopes = np.array([0.1, 0.0, -0.05, 0.08, 0.0])
     frames = np.arange(1, 81)
     ob.animation_data_create()
+    from spacewarp_addon.scene import compat
     from spacewarp_addon.scene.actions import channelbag as bag_of
 
     bag = bag_of(ob, create=True)
-    fcurve = bag.fcurves.ensure("location", index=0)
+    fcurve = compat.ensure_fcurve(bag, "location", 0)
     # A key on every frame, its handles on the known spline: the dense curve is it.
     from spacewarp_addon.kernel.curves import HermiteCurve, fit
 

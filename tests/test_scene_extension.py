@@ -43,7 +43,7 @@ def test_manifest_follows_the_design_card():
     assert manifest["schema_version"] == "1.0.0"
     assert manifest["id"] == "spacewarp"
     assert manifest["type"] == "add-on"
-    assert manifest["blender_version_min"] == "4.2.0"
+    assert manifest["blender_version_min"] == "4.5.0"  # the oldest release tested: 4.5 LTS
     assert manifest["license"] == ["SPDX:GPL-3.0-or-later"]
     # Files only, for presets: no network, clipboard or devices.
     assert manifest["permissions"].keys() == {"files"}

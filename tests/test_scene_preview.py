@@ -188,9 +188,11 @@ def test_select_control_selects_the_bone_or_object(empty_scene):
     rig, prop, _ = _scene(bpy)
     assert bpy.ops.spacewarp.select_control(control="Prop") == {"FINISHED"}
     assert prop.select_get()
-    rig.pose.bones["bone1"].select = False
+    from spacewarp_addon.scene import compat
+
+    compat.set_bone_selected(rig.pose.bones["bone1"], False)
     assert bpy.ops.spacewarp.select_control(control="Rig:bone1") == {"FINISHED"}
-    assert rig.pose.bones["bone1"].select
+    assert compat.is_bone_selected(rig.pose.bones["bone1"])
     import pytest
 
     with pytest.raises(RuntimeError, match="no bone 'nope'"):

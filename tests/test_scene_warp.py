@@ -14,6 +14,7 @@ from scenes import (
     source_samples,
 )
 
+from spacewarp_addon.scene import compat
 from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
 
 
@@ -117,7 +118,7 @@ def test_two_armatures_and_an_empty_in_one_lattice(empty_scene):
     bpy.ops.object.mode_set(mode="POSE")
     for ob in (a, b):
         for pb in ob.pose.bones:
-            pb.select = pb.name in ("bone1", "bone2")
+            compat.set_bone_selected(pb, pb.name in ("bone1", "bone2"))
     assert len(bpy.context.selected_pose_bones) == 4
     result = bpy.ops.spacewarp.build_lattice()
     bpy.ops.object.mode_set(mode="OBJECT")

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..kernel.channels import channel_tolerance, rotation_matrices
 from ..kernel.rotation import rotation_angle
+from . import compat
 from .actions import channelbag, evaluate, read_keys, write_keys
 from .capture import SampleSet, capture, dependency_bones
 from .controls import ControlRef, bones_by_armature, editable_problem, object_controls
@@ -170,7 +171,7 @@ def _write_solution(solution: ControlSolution, frames, settings: BakeSettings) -
         path = ref.data_path_prefix + name
         fcurve = bag.fcurves.find(path, index=index)
         existed = fcurve is not None and len(fcurve.keyframe_points) > 0
-        fcurve = fcurve or bag.fcurves.ensure(path, index=index, group_name=ref.group_name)
+        fcurve = fcurve or compat.ensure_fcurve(bag, path, index, ref.group_name)
         originals[(name, index)] = (read_keys(fcurve), existed)
         curves[(name, index)] = fcurve
 

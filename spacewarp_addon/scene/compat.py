@@ -3,6 +3,8 @@
 
 - Channelbags: 5.0's ``bpy_extras.anim_utils`` has ``action_ensure_channelbag_for_slot``,
   4.5's does not (the layer / strip / channelbag calls below exist in both).
+- F-curves: 5.0's channelbag ``fcurves.ensure(path, index, group_name)`` does
+  not exist in 4.5, whose ``fcurves.new`` takes no group.
 - Selection: a pose bone's selection lives on ``PoseBone.select`` in 5.0 and on
   its ``Bone.select`` in 4.5.
 """
@@ -33,6 +35,25 @@ def ensure_channelbag(action, slot):
     layer = action.layers[0] if len(action.layers) else action.layers.new("Layer")
     strip = layer.strips[0] if len(layer.strips) else layer.strips.new(type="KEYFRAME")
     return strip.channelbag(slot, ensure=True)
+
+
+#: Whether channelbag F-curve collections have ``ensure`` (Blender 5.0 and later).
+FCURVES_ENSURE = "ensure" in bpy.types.ActionChannelbagFCurves.bl_rna.functions
+
+
+def ensure_fcurve(bag, data_path: str, index: int, group_name: str = ""):
+    """The F-curve of ``data_path[index]`` in channelbag ``bag``, made when missing
+    (in the group ``group_name``, made when missing too)."""
+    fcurve = bag.fcurves.find(data_path, index=index)
+    if fcurve is not None:
+        return fcurve
+    if FCURVES_ENSURE:
+        return bag.fcurves.ensure(data_path, index=index, group_name=group_name)
+    fcurve = bag.fcurves.new(data_path, index=index)
+    if group_name:
+        group = next((g for g in bag.groups if g.name == group_name), None)
+        fcurve.group = group or bag.groups.new(group_name)
+    return fcurve
 
 
 def assign_action(ob, action, slot) -> None:

@@ -32,9 +32,7 @@ def copy_keys(source_bag, target_bag) -> None:
     for twin in source_bag.fcurves:
         if target_bag.fcurves.find(twin.data_path, index=twin.array_index) is None:
             group = twin.group.name if twin.group else ""
-            fcurve = target_bag.fcurves.new(
-                twin.data_path, index=twin.array_index, group_name=group
-            )
+            fcurve = compat.ensure_fcurve(target_bag, twin.data_path, twin.array_index, group)
             write_keys(fcurve, read_keys(twin))
 
 

@@ -44,3 +44,5 @@ seen["uninstall"] = sorted(result)
 package_dir = os.path.dirname(seen["module_file"]) if seen["module_file"] else None
 seen["package_dir_after_uninstall"] = bool(package_dir and os.path.exists(package_dir))
 print("SPACEWARP_INSTALL " + json.dumps(seen))
+sys.stdout.flush()
+os._exit(0)  # Blender 4.5 can deadlock in its static destructors at exit
