@@ -461,6 +461,19 @@ def channel_tolerance(channel: str, index: int, location: float, rotation_degree
 
 #: Value tolerance of scale channels (a factor).
 SCALE_TOLERANCE = 1e-4
+#: The bake's default tolerances: scene units, and degrees of the whole rotation.
+DEFAULT_LOCATION_TOLERANCE = 1e-3
+DEFAULT_ROTATION_TOLERANCE = 0.1
+#: A change of a channel component below this share of its tolerance is no change.
+UNCHANGED_SHARE = 0.01
+#: float32 relative precision: captured values are float32, so a change within a
+#: few of its ulps is round-off, whatever the tolerance.
+FLOAT32_EPSILON = float(np.finfo(np.float32).eps)
+
+
+def default_tolerance(channel: str, index: int) -> float:
+    """``channel_tolerance`` with the bake's default tolerances."""
+    return channel_tolerance(channel, index, DEFAULT_LOCATION_TOLERANCE, DEFAULT_ROTATION_TOLERANCE)
 
 
 def rotation_matrices(rotation: np.ndarray, rotation_mode: str) -> np.ndarray:

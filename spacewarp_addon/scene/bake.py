@@ -10,7 +10,12 @@ import bpy
 
 import numpy as np
 
-from ..kernel.channels import channel_tolerance, rotation_matrices
+from ..kernel.channels import (
+    DEFAULT_LOCATION_TOLERANCE,
+    DEFAULT_ROTATION_TOLERANCE,
+    channel_tolerance,
+    rotation_matrices,
+)
 from ..kernel.rotation import rotation_angle
 from . import compat
 from .actions import channelbag, evaluate, read_keys, write_keys
@@ -116,8 +121,8 @@ class BakeSettings:
 
     mode: str = "KEEP_KEYS"
     fallback: str = "REFINE"
-    location_tolerance: float = 1e-3
-    rotation_tolerance: float = 0.1
+    location_tolerance: float = DEFAULT_LOCATION_TOLERANCE
+    rotation_tolerance: float = DEFAULT_ROTATION_TOLERANCE
     simplify: bool = False
 
     def tolerance(self, channel: str, index: int) -> float:
@@ -160,7 +165,7 @@ def write_solutions(
 
 def _write_solution(solution: ControlSolution, frames, settings: BakeSettings) -> list:
     """The ``ChannelFit`` of every channel component of one control the warp changes."""
-    components = solution.changed_components()
+    components = solution.changed_components(settings.tolerance)
     if not components:
         return []
     ref = solution.ref

@@ -35,7 +35,11 @@ class ChannelFit:
 
     @property
     def fell_back(self) -> bool:
-        return self.method in ("refine", "channel")
+        """Whether it needed more than its own keys: keys added (refine), or the
+        channel keyed again (channel)."""
+        return self.method == "channel" or (
+            self.method == "refine" and self.keys_after > self.keys_before
+        )
 
 
 def half_frame_samples(frames: np.ndarray, targets: np.ndarray):

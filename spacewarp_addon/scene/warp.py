@@ -9,6 +9,7 @@ connected channels as they were.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import bpy
@@ -17,11 +18,14 @@ import numpy as np
 
 from ..kernel import Lattice, warp_matrices
 from ..kernel.channels import (
+    FLOAT32_EPSILON,
+    UNCHANGED_SHARE,
     BoneRest,
     Channels,
     compose_basis,
     decompose_basis,
     decompose_many,
+    default_tolerance,
     keep_unwritable,
     rotation_matrices,
     rotation_path,
@@ -35,10 +39,6 @@ from .capture import ArmatureSamples, SampleSet
 from .controls import ControlRef
 from .frames import evaluating_only, set_frame
 from .lattice_object import is_animated, kernel_lattice
-
-#: Changes smaller than this (scene units, radians or scale factors) leave a
-#: channel component unwritten: the warp does not change it.
-UNCHANGED = 1e-6
 
 
 @dataclass
@@ -73,16 +73,29 @@ class ControlSolution:
         """(F,) degrees between achieved and target orientations."""
         return rotation_angle(self.achieved, self.target)
 
-    def changed_components(self) -> list[tuple[str, int, np.ndarray]]:
+    def changed_components(self, tolerance=default_tolerance) -> list[tuple[str, int, np.ndarray]]:
         """(channel path, index, values (F,)) of every writable component the
-        warp changes, channel by channel (location, rotation, scale)."""
+        warp changes, channel by channel (location, rotation, scale).
+
+        A change counts when it exceeds ``UNCHANGED_SHARE`` of the component's
+        tolerance (``tolerance(channel, index)``, the bake's) and the float32
+        round-off of its captured values: an undeformed lattice writes nothing."""
         new = self.channels
         values = new.components()
+        original = self.original.components()
+        names = tuple(new.component_names())
+        noise = 4.0 * FLOAT32_EPSILON * np.abs(original).max(axis=0)
+        thresholds = np.maximum(_tolerance_shares(names, tolerance), noise)
         # All components side by side: one comparison per control, not one per channel.
-        moved = (np.abs(values - self.original.components()) > UNCHANGED).any(axis=0)
-        names = new.component_names()
+        moved = (np.abs(values - original) > thresholds).any(axis=0)
         mask = np.concatenate([self.writable[p] for p in ("location", new.rotation_path, "scale")])
         return [(*names[k], values[:, k]) for k in np.flatnonzero(moved & mask)]
+
+
+@functools.lru_cache(maxsize=256)
+def _tolerance_shares(names: tuple, tolerance) -> np.ndarray:
+    """(components,) ``UNCHANGED_SHARE`` of each named component's tolerance."""
+    return UNCHANGED_SHARE * np.array([tolerance(name, index) for name, index in names])
 
 
 @dataclass
