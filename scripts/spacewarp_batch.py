@@ -98,6 +98,9 @@ def catch_signals() -> None:
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="spacewarp_batch.py",
+        usage="spacewarp_batch.py INPUT -o OUT.blend (--preset PRESET.json | --lattice NAME) "
+        "[options]\n       spacewarp_batch.py --jobs JOBS.json [--workers N | --print-jobs | "
+        "--job-index N]",
         description="Warp the motion of a clip's controls through a lattice and bake it.",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -343,6 +346,8 @@ def load(source: Path | None, blender: bool) -> None:
         except RuntimeError:
             raise BadInput(f"INPUT: {source.name} is not a readable .blend file") from None
         return
+    if kind == ".bvh":
+        _check_bvh(source)
     bpy.ops.wm.read_homefile(use_empty=True)
     try:
         if kind == ".bvh":
@@ -356,6 +361,28 @@ def load(source: Path | None, blender: bool) -> None:
     if result != {"FINISHED"}:
         raise BadInput(f"INPUT: Blender could not import {source.name}")
     _check_finite_animation(source)
+
+
+def _check_bvh(source: Path) -> None:
+    """BadInput unless the file is BVH text whose motion numbers are all finite
+    (Blender's importer turns NaN into rotations of its own without a word)."""
+    import numpy as np
+
+    try:
+        text = source.read_text(encoding="utf-8", errors="replace")
+    except OSError as error:
+        raise BadInput(f"INPUT: {error.strerror}: {source}") from None
+    head, _, motion = text.partition("MOTION")
+    if not head.lstrip().startswith("HIERARCHY") or not motion:
+        raise BadInput(f"INPUT: {source.name} is not a BVH file (no HIERARCHY and MOTION)")
+    lines = motion.splitlines()
+    frame_time = next((i for i, line in enumerate(lines) if "Frame Time" in line), None)
+    try:
+        values = np.array(" ".join(lines[frame_time + 1 :]).split(), dtype=float)
+    except (TypeError, ValueError):
+        raise BadInput(f"INPUT: {source.name} has motion values that are not numbers") from None
+    if not np.isfinite(values).all():
+        raise BadInput(f"INPUT: {source.name} holds non-finite motion values (NaN or inf)")
 
 
 def _check_finite_animation(source: Path) -> None:

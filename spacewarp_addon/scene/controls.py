@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import bpy
 
 from . import compat
-from .actions import animated_bones, channelbag
+from .actions import animated_bones, animation_sources, channelbag
 
 #: A control's transform channels, in the order the bake writes them.
 TRANSFORM_CHANNELS = (
@@ -120,14 +120,41 @@ def selected_controls(context) -> list[ControlRef]:
 
 
 def editable_problem(ob) -> str | None:
-    """Why the animation of ``ob`` cannot be written, or None."""
+    """Why the animation of ``ob`` cannot be written so that Blender plays what
+    is written, or None: linked data, an action blended over the NLA (Add,
+    Combine, partial influence) or edited in tweak mode, or an action slot that
+    other objects play too (baking one would move the others)."""
     if ob.library is not None or not ob.is_editable:
         return f"'{ob.name}' is linked from a library and cannot be changed"
     adt = ob.animation_data
-    if adt is not None and adt.action is not None:
-        action = adt.action
-        if action.library is not None or not action.is_editable:
-            return f"the action '{action.name}' of '{ob.name}' is linked and cannot be changed"
+    if adt is None or adt.action is None:
+        return None
+    action = adt.action
+    if action.library is not None or not action.is_editable:
+        return f"the action '{action.name}' of '{ob.name}' is linked and cannot be changed"
+    if adt.use_tweak_mode:
+        return (
+            f"'{ob.name}' is in NLA tweak mode (its action '{action.name}' plays through "
+            "a strip's timing): exit tweak mode first"
+        )
+    if adt.action_blend_type != "REPLACE" or adt.action_influence < 1.0:
+        return (
+            f"the action '{action.name}' of '{ob.name}' is blended over its NLA strips "
+            f"({adt.action_blend_type.title()}, influence {adt.action_influence:g}): keys "
+            "written there would not give the warped motion; set its blending to Replace "
+            "at full influence, or bake the NLA stack into one action first"
+        )
+    sharing = [
+        other.name
+        for other in bpy.data.objects
+        if other != ob and (action, adt.action_slot) in animation_sources(other)
+    ]
+    if sharing:
+        return (
+            f"the action '{action.name}' of '{ob.name}' is also played by "
+            f"{', '.join(sorted(sharing))}: baking would move them too; give '{ob.name}' "
+            "its own copy first (Object > Relations > Make Single User > Object Animation)"
+        )
     return None
 
 

@@ -130,6 +130,28 @@ def is_spacewarp_lattice(ob) -> bool:
     return ob is not None and ob.type == "LATTICE" and ob.spacewarp.is_warp
 
 
+def lattice_of_selection(context):
+    """The Spacewarp lattice of the selected controls (pose bones, objects) or,
+    failing that, of the active object: the one holding most of them, the
+    latest built on a tie; None when no lattice warps any of them. What Bake
+    and Revert use in Pose Mode right after Build, with no lattice named."""
+    selected = {(pb.id_data.name, pb.name) for pb in context.selected_pose_bones or ()}
+    selected |= {(ob.name, "") for ob in context.selected_objects or ()}
+    active = context.active_object
+    best, best_score = None, (0, False)
+    for ob in sorted(context.scene.objects, key=lambda o: o.name):
+        if not is_spacewarp_lattice(ob):
+            continue
+        controls = {(c.target.name, c.bone) for c in ob.spacewarp.controls if c.target}
+        score = (
+            len(controls & selected),
+            any(name == getattr(active, "name", None) for name, _ in controls),
+        )
+        if score > (0, False) and score >= best_score:
+            best, best_score = ob, score
+    return best
+
+
 def select_points_of_cells(ob, cell_mask) -> None:
     """Select the corner points of every cell in ``cell_mask`` (l-1, m-1, n-1)
     of lattice object ``ob`` and deselect the others, in Edit Mode too."""

@@ -18,7 +18,12 @@ from ..kernel import cell_stretch
 from ..kernel.preset import Preset, PresetError
 from ..scene.bake import BakeSettings
 from ..scene.controls import ControlError, ControlRef, selected_controls
-from ..scene.lattice_object import is_spacewarp_lattice, kernel_lattice, select_points_of_cells
+from ..scene.lattice_object import (
+    is_spacewarp_lattice,
+    kernel_lattice,
+    lattice_of_selection,
+    select_points_of_cells,
+)
 from ..scene.presets import apply_preset, preset_of
 from ..scene.session import (
     LatticeOptions,
@@ -48,9 +53,13 @@ def _named_or_active_lattice(context, name: str):
 
 
 def spacewarp_lattice(context, name: str = ""):
-    """The named or active lattice if it is a Spacewarp lattice, else None."""
+    """The named Spacewarp lattice; with no name the active object if it is one,
+    else the lattice of the selected controls (Pose Mode right after Build);
+    None if there is none."""
     ob = _named_or_active_lattice(context, name)
-    return ob if is_spacewarp_lattice(ob) else None
+    if is_spacewarp_lattice(ob):
+        return ob
+    return None if name else lattice_of_selection(context)
 
 
 @contextlib.contextmanager

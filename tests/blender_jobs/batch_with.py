@@ -1,0 +1,48 @@
+"""Run the batch command with one step made to fail or stall, for the tests:
+
+    python batch_with.py MODE [batch options...]
+
+MODE: ``fail-plot`` (the plot writes half a file, then raises), ``fail-rename``
+(the second rename of the outputs fails), ``stall-commit`` (prints STALLED, with
+every temporary written, and waits before renaming).
+"""
+
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
+import spacewarp_batch as batch
+
+mode = sys.argv[1]
+if mode == "fail-plot":
+
+    def plot(context, lattice_ob, path):
+        Path(path).write_bytes(b"half a picture")
+        raise RuntimeError("the plot failed half-way")
+
+    batch.plot = plot
+elif mode == "fail-rename":
+    real_replace = os.replace
+    calls = []
+
+    def replace(source, target):
+        calls.append(target)
+        if len(calls) == 2:
+            raise OSError(28, "No space left on device")
+        return real_replace(source, target)
+
+    os.replace = replace
+elif mode == "stall-commit":
+    real_commit = batch.OutputSet.commit
+
+    def commit(self):
+        print("STALLED", flush=True)
+        time.sleep(60)
+        return real_commit(self)
+
+    batch.OutputSet.commit = commit
+else:
+    raise SystemExit(f"unknown mode {mode}")
+batch.exit_now(batch.main(["spacewarp_batch.py", *sys.argv[2:]]))
