@@ -381,7 +381,7 @@ class SPACEWARP_OT_load_preset(_PresetFile, bpy.types.Operator, ImportHelper):
         if ob is None:
             return _lattice_missing(self, self.lattice)
         try:
-            with open(self.filepath, encoding="utf-8") as handle:
+            with open(self.filepath, "rb") as handle:
                 preset = Preset.from_json(handle.read())
             apply_preset(ob, preset)
         except OSError as error:
