@@ -2,6 +2,7 @@
 (the bpy wheel), all in this one process, with a throwaway user profile."""
 
 import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -13,7 +14,9 @@ sys.path.insert(0, str(ROOT))
 
 # Blender reads its user profile when bpy is first imported: point it at a
 # throwaway folder so tests never touch (or depend on) a real one.
-os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="spacewarp-profile-"))
+_PROFILE = None
+if "BLENDER_USER_RESOURCES" not in os.environ:
+    _PROFILE = os.environ["BLENDER_USER_RESOURCES"] = tempfile.mkdtemp(prefix="spacewarp-profile-")
 
 #: The add-on's module name when loaded as an extension from the test repo.
 ADDON_MODULE = "bl_ext.spacewarp_dev.spacewarp"
@@ -102,6 +105,8 @@ def pytest_unconfigure(config):
     can deadlock in its static destructors at interpreter exit (a file-closing
     thread it waits for). pytest has printed its summary; its exit status is
     kept."""
+    if _PROFILE is not None:
+        shutil.rmtree(_PROFILE, ignore_errors=True)
     if "bpy" in sys.modules:
         sys.stdout.flush()
         sys.stderr.flush()

@@ -1,5 +1,6 @@
 """The batch command, run in its own processes as a pipeline would."""
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -12,6 +13,8 @@ BATCH = ROOT / "scripts" / "spacewarp_batch.py"
 WALK = ROOT / "tests" / "data" / "cmu_12_03_walk.bvh"
 KICK = ROOT / "tests" / "data" / "cmu_10_01_soccer_kick.bvh"
 PRESET = ROOT / "demo" / "curve_walk.json"
+#: --plot needs matplotlib, an optional dependency of the batch command only.
+HAVE_MATPLOTLIB = importlib.util.find_spec("matplotlib") is not None
 
 
 def batch(*args, timeout=300):
@@ -78,8 +81,6 @@ def test_a_bvh_clip_with_a_preset(tmp_path, addon):
         out,
         "--report",
         tmp_path / "report.json",
-        "--plot",
-        tmp_path / "plot.png",
         "--export-bvh",
         tmp_path / "walk.bvh",
     )
@@ -91,7 +92,6 @@ def test_a_bvh_clip_with_a_preset(tmp_path, addon):
     assert control["name"] == "cmu_12_03_walk:Hips"
     assert {"keys_before", "keys_after", "fell_back", "max_location_error"} <= control.keys()
     assert set(report["timings"]) == {"load", "controls", "lattice", "bake", "write"}
-    assert (tmp_path / "plot.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "walk.bvh").read_text().startswith("HIERARCHY")
     assert not list(tmp_path.glob(".spacewarp-*"))
     warped = _hips_keys(bpy, out)
@@ -110,6 +110,15 @@ def test_a_bvh_clip_with_a_preset(tmp_path, addon):
         warped[('pose.bones["Hips"].location', 0)][200:],
         source[('pose.bones["Hips"].location', 0)][200:],
     )
+
+
+@pytest.mark.skipif(not HAVE_MATPLOTLIB, reason="matplotlib is not installed (needed by --plot)")
+def test_the_plot_is_a_picture(tmp_path):
+    args = [WALK, "--preset", PRESET, "--frames", "2:60", "-o", tmp_path / "w.blend"]
+    result = batch(*args, "--plot", tmp_path / "plot.png")
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert (tmp_path / "plot.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "plot.png").stat().st_size > 20000  # two views, not an empty canvas
 
 
 def test_blender_and_the_wheel_give_the_same_result(tmp_path, addon):

@@ -2,6 +2,7 @@
 outputs, all-or-nothing writes, signals, permissions, bad input, many jobs.
 Every run is a real subprocess, as a pipeline runs it."""
 
+import importlib.util
 import json
 import os
 import shutil
@@ -105,7 +106,10 @@ def test_a_failed_step_writes_nothing_and_keeps_what_was_there(tmp_path, clip, m
     out = tmp_path / "out.blend"
     out.write_bytes(b"an earlier result")
     args = [mode, source, "--preset", PRESET, "--frames", "2:30", "-o", out]
-    args += ["--report", tmp_path / "r.json", "--plot", tmp_path / "p.png"]
+    args += ["--report", tmp_path / "r.json", "--export-bvh", tmp_path / "o.bvh"]
+    if mode == "fail-plot":
+        pytest.importorskip("matplotlib", reason="matplotlib is not installed (needed by --plot)")
+        args += ["--plot", tmp_path / "p.png"]
     result = batch(*args, script=WITH)
     assert result.returncode == 1, result.stderr[-2000:]
     assert out.read_bytes() == b"an earlier result"
@@ -164,8 +168,10 @@ def test_jobs_stop_their_children_on_sigterm(tmp_path, clip):
 @pytest.mark.parametrize("umask", [0o022, 0o077])
 def test_outputs_get_the_permissions_of_the_umask(tmp_path, clip, umask):
     source, _ = clip
-    outputs = {"-o": "out.blend", "--report": "r.json", "--plot": "p.png"}
+    outputs = {"-o": "out.blend", "--report": "r.json"}
     outputs |= {"--export-bvh": "out.bvh", "--export-fbx": "out.fbx"}
+    if importlib.util.find_spec("matplotlib") is not None:  # optional, for --plot
+        outputs["--plot"] = "p.png"
     args = [source, "--preset", PRESET, "--frames", "2:20"]
     for flag, name in outputs.items():
         args += [flag, tmp_path / name]
