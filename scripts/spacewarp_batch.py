@@ -664,7 +664,7 @@ def write(args, checked: Checked, refs, frames, lattice, report, stages: Stages)
             if "plot" in checked.outputs:
                 plot(context, lattice, files.temporary("plot"))
             if "export_bvh" in checked.outputs:
-                _export_bvh(context, refs, frames, files.temporary("export_bvh"))
+                _export_bvh(context, refs, frames, files.temporary("export_bvh"), checked.source)
             if "export_fbx" in checked.outputs:
                 bpy.ops.export_scene.fbx(filepath=files.temporary("export_fbx"), bake_anim=True)
         stages.done("write")
@@ -678,11 +678,13 @@ def write(args, checked: Checked, refs, frames, lattice, report, stages: Stages)
         files.discard()
 
 
-def _export_bvh(context, refs, frames, path: str) -> None:
+def _export_bvh(context, refs, frames, path: str, source: Path | None) -> None:
     """The warped armature as BVH, at the scene's frame rate, with rotation-only
-    channels below the root where the clip had them."""
+    channels below the root where the clip had them, in the source's axes when
+    the source is a BVH clip (Blender's exporter writes its own, Z up)."""
     import bpy
 
+    from spacewarp_addon.kernel.bvh import Y_UP_TO_Z_UP, change_bvh_axes
     from spacewarp_addon.scene.actions import channelbag, path_bone
 
     armature = next(r.object() for r in refs if r.object().type == "ARMATURE")
@@ -700,6 +702,10 @@ def _export_bvh(context, refs, frames, path: str) -> None:
         frame_end=frames[1],
         root_transform_only=not (moving - roots),
     )
+    if source is not None and source.suffix.lower() == ".bvh":
+        # The importer's default axes (forward -Z, up Y) undone.
+        written = Path(path).read_text(encoding="utf-8")
+        Path(path).write_text(change_bvh_axes(written, Y_UP_TO_Z_UP.T), encoding="utf-8")
 
 
 def run(args, checked: Checked, blender: bool) -> list[Path]:

@@ -401,3 +401,43 @@ def test_explicit_interpolation_is_used_for_a_plain_lattice_and_names_hold_colon
     assert report["settings"]["interpolation"] == "BEZIER"
     assert report["settings"]["controls"] == ["char:rig:mixamorig:Spine"]
     assert report["controls"][0]["keys_after"] > 0
+
+
+def test_the_bvh_export_stands_in_for_the_source(tmp_path, addon):
+    """Same frame rate, the source's axes, rotation-only joints below the root:
+    imported as the source was, it is the baked armature."""
+    import bpy
+
+    import numpy as np
+
+    out, exported = tmp_path / "w.blend", tmp_path / "w.bvh"
+    args = [WALK, "--preset", PRESET, "--frames", "2:80", "--bake", "all-frames", "-o", out]
+    result = batch(*args, "--export-bvh", exported)
+    assert result.returncode == 0, result.stderr[-3000:]
+    text = exported.read_text()
+
+    def frame_time(document):
+        line = next(line for line in document.splitlines() if line.startswith("Frame Time"))
+        return float(line.split(":")[1])
+
+    assert abs(frame_time(text) - frame_time(WALK.read_text())) < 1e-6  # 120 fps in and out
+    channels = [line.split()[1] for line in text.splitlines() if "CHANNELS" in line]
+    assert channels[0] == "6" and set(channels[1:]) == {"3"}
+
+    def world_heads(rig, frames):
+        out = []
+        for frame in frames:
+            bpy.context.scene.frame_set(frame)
+            out.append([rig.matrix_world @ pb.head for pb in rig.pose.bones])
+        return np.array(out)
+
+    frames = [2, 30, 55, 80]
+    bpy.ops.wm.open_mainfile(filepath=str(out), load_ui=False, use_scripts=False)
+    baked = next(ob for ob in bpy.data.objects if ob.type == "ARMATURE")
+    expected = world_heads(baked, frames)
+    names = [pb.name for pb in baked.pose.bones]
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.import_anim.bvh(filepath=str(exported), frame_start=2)
+    again = bpy.context.active_object
+    assert [pb.name for pb in again.pose.bones] == names
+    np.testing.assert_allclose(world_heads(again, frames), expected, atol=2e-3)
