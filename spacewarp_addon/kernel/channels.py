@@ -247,30 +247,26 @@ def solve_chain(
     new_pose = old_pose.copy()
     basis = np.full_like(old_pose, np.nan)
     targeted_bones = frozenset(targets)
-    plan = None if cache is None else cache.get(targeted_bones)
+    cache = {} if cache is None else cache
+    plan = cache.get(targeted_bones)
     if plan is None:
-        plan = _levels(bones, targeted_bones)
-        if cache is not None:
-            cache[targeted_bones] = plan
-    for number, (members, flags, parents, rest, offset, parent_rest, first) in enumerate(plan):
+        plan = cache[targeted_bones] = _levels(bones, targeted_bones)
+    for number, group in enumerate(plan):
+        members, flags, parents, rest, offset, parent_rest, first = group
         targeted = np.array([i in targets for i in members])
-        inverses = None
         if first:
             # Parents that do not move: the same parent transform at every solve.
             key = (targeted_bones, "transform", number)
-            if cache is not None and key in cache:
-                new_t, inverses = cache[key]
-            else:
-                new_t = _group_transform(
+            if key not in cache:
+                transform = _group_transform(
                     flags, rest, offset, parent_rest, old_pose, parents, frames
                 )
-                inverses = _inverses(_take(new_t, targeted)) if targeted.any() else None
-                if cache is not None:
-                    cache[key] = (new_t, inverses)
-            old_t = new_t
+                inverses = _inverses(_take(transform, targeted)) if targeted.any() else None
+                cache[key] = (transform, inverses)
+            new_t, inverses = cache[key]
         else:
             new_t = _group_transform(flags, rest, offset, parent_rest, new_pose, parents, frames)
-            old_t = None
+            inverses = None
         group_basis = np.empty((frames, len(members), 4, 4))
         if targeted.any():
             chosen = [i for i in members if i in targets]
@@ -278,23 +274,46 @@ def solve_chain(
             wanted = pose_to_basis(sub, np.stack([targets[i] for i in chosen], axis=1), inverses)
             group_basis[:, targeted] = wanted if settle is None else settle(chosen, wanted)
         if (~targeted).any():
-            # Bones that follow their parents keep their captured basis, the same
-            # at every solve with these frames.
             key = (targeted_bones, "followers", number)
-            followers = None if cache is None else cache.get(key)
-            if followers is None:
-                if old_t is None:
-                    old_t = _group_transform(
-                        flags, rest, offset, parent_rest, old_pose, parents, frames
-                    )
-                others = [i for i in members if i not in targets]
-                followers = pose_to_basis(_take(old_t, ~targeted), old_pose[:, others])
-                if cache is not None:
-                    cache[key] = followers
-            group_basis[:, ~targeted] = followers
+            if key not in cache:
+                cache[key] = _follower_bases(group, targeted, old_pose, targets)
+            group_basis[:, ~targeted] = cache[key]
         basis[:, members] = group_basis
         new_pose[:, members] = basis_to_pose(new_t, group_basis)
     return new_pose, basis
+
+
+def _follower_bases(group, targeted, old_pose, targets) -> np.ndarray:
+    """The captured bases (F, n, 4, 4) of a level group's bones that only follow
+    their parents: the same at every solve with these frames."""
+    members, flags, parents, rest, offset, parent_rest, _ = group
+    frames = old_pose.shape[0]
+    old_t = _group_transform(flags, rest, offset, parent_rest, old_pose, parents, frames)
+    others = [i for i in members if i not in targets]
+    return pose_to_basis(_take(old_t, ~targeted), old_pose[:, others])
+
+
+def poses_from_bases(bones: list[BoneRest], poses: np.ndarray, indices, bases) -> np.ndarray:
+    """Pose matrices (F, n, 4, 4), armature space, of the bones ``indices`` with
+    bases (F, n, 4, 4), below their parents' poses in ``poses`` (F, B, 4, 4)."""
+    frames = poses.shape[0]
+    out = np.empty_like(bases)
+    groups: dict = {}
+    for j, i in enumerate(indices):
+        groups.setdefault(_flag_key(bones[i]), []).append(j)
+    for cols in groups.values():
+        members = [indices[j] for j in cols]
+        flags = bones[members[0]]
+        rest = np.array([bones[i].matrix_local for i in members])
+        offset = parent_rest = None
+        parents = [bones[i].parent for i in members]
+        if flags.parent >= 0:
+            offsets = [bones[i].offset for i in members]
+            offset = None if any(o is None for o in offsets) else np.array(offsets)
+            parent_rest = np.array([bones[p].matrix_local for p in parents])
+        transform = _group_transform(flags, rest, offset, parent_rest, poses, parents, frames)
+        out[:, cols] = basis_to_pose(transform, bases[:, cols])
+    return out
 
 
 def _group_transform(flags, rest, offset, parent_rest, poses, parents, frames):

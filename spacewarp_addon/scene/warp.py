@@ -27,6 +27,7 @@ from ..kernel.channels import (
     decompose_many,
     default_tolerance,
     keep_unwritable,
+    poses_from_bases,
     rotation_matrices,
     rotation_path,
     shifted_onto,
@@ -262,6 +263,13 @@ class _ArmaturePlan:
     inverse_world: np.ndarray
     chain_cache: dict = field(default_factory=dict)
 
+    @functools.cached_property
+    def settle_in_chain(self) -> frozenset:
+        """Controls with channels they may not write that other captured bones
+        hang below: their settled pose must be known before their children's."""
+        parents = {rest.parent for rest in self.rests}
+        return frozenset(b for b, c in self.controls.items() if not c.free and b in parents)
+
 
 def _armature_plan(samples: SampleSet, arm: ArmatureSamples) -> _ArmaturePlan:
     ob = bpy.data.objects[arm.name]
@@ -361,10 +369,10 @@ class Solver:
         settled = {}
 
         def settle(indices, wanted):
-            # Only bones with channels they may not write change their pose
-            # (their children must follow the settled one); the others are
-            # converted all at once after the chain.
-            limited = [j for j, b in enumerate(indices) if not plan.controls[b].free]
+            # Only bones whose locked channels change their pose *and* that
+            # others hang below are settled within the chain (their children
+            # follow the settled pose); all others are converted at once after it.
+            limited = [j for j, b in enumerate(indices) if b in plan.settle_in_chain]
             if not limited:
                 return wanted
             result = wanted.copy()
@@ -379,9 +387,16 @@ class Solver:
         new_pose, wanted = solve_chain(
             plan.rests, arm.pose[frames], targets_by_bone, settle, chain_cache
         )
-        free = [b for b in bones if plan.controls[b].free]
-        if free:
-            self._convert(plan, free, wanted[:, free], frames, frames_key, settled)
+        after = [b for b in bones if b not in plan.settle_in_chain]
+        if after:
+            bases = self._convert(plan, after, wanted[:, after], frames, frames_key, settled)
+            # Locked bones settled after the chain: their poses from their settled bases.
+            late = [j for j, b in enumerate(after) if not plan.controls[b].free]
+            if late:
+                indices = [after[j] for j in late]
+                new_pose[:, indices] = poses_from_bases(
+                    plan.rests, new_pose, indices, bases[:, late]
+                )
         posed_world = arm.world[frames][:, None] @ new_pose[:, bones]
         out = {}
         for j, b in enumerate(bones):
