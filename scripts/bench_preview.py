@@ -116,8 +116,8 @@ def main(argv=None):
         f"({len(controls) * args.frames} samples)"
     )
     print(f"  plain frame_set of the scene (reference): {reference * 1e3:7.2f} ms")
-    print(f"  preview, lattice edit -> current frame:    {current * 1e3:7.2f} ms (goal 16 ms)")
-    print(f"  preview, lattice edit -> whole range:      {full * 1e3:7.2f} ms (goal 100 ms)")
+    print(f"  preview, lattice edit -> current frame:    {current * 1e3:7.2f} ms (goal 8 ms)")
+    print(f"  preview, lattice edit -> whole range:      {full * 1e3:7.2f} ms (goal 60 ms)")
     print(f"  of the current frame's update, the channel solve: {solve * 1e3:7.2f} ms")
     print(f"  ratios to frame_set: {current / reference:.1f}x and {full / reference:.1f}x")
 
