@@ -19,9 +19,10 @@ from ..kernel.channels import (
 from ..kernel.rotation import rotation_angle
 from . import compat
 from .actions import channelbag, evaluate, read_keys, write_keys
+from .affine_keys import affine_fits
 from .capture import SampleSet, capture, dependency_bones
 from .controls import ControlRef, bones_by_armature, editable_problem, object_controls
-from .keyfit import keep_keys, new_channel, write_every_frame
+from .keyfit import ChannelFit, keep_keys, new_channel, write_every_frame
 from .warp import ControlSolution, WarpSolution, solve
 
 #: Correction passes for controls whose parents move through constraints.
@@ -187,10 +188,25 @@ def _write_solution(solution: ControlSolution, frames, settings: BakeSettings) -
             curves[(name, index)], existed, frames, values, tolerance, fit_settings, name, index
         )
 
-    results = {(name, index): fit(name, index, values) for name, index, values in components}
+    exact = {}
+    if settings.mode == "KEEP_KEYS":
+        sources = _group_sources(bag, ref, solution, curves, originals)
+        exact = affine_fits(
+            solution,
+            components,
+            {**sources[0], **curves},
+            {**sources[1], **originals},
+            frames,
+            settings.tolerance,
+            lambda name, index, keys, error: ChannelFit(name, index, keys, keys, error, "affine"),
+        )
+    results = {
+        (name, index): exact.get((name, index)) or fit(name, index, values)
+        for name, index, values in components
+    }
     # Components within tolerance can still make a rotation that is not: refit
     # them tighter, from the original keys, until the whole rotation is.
-    rotation = [(n, i, v) for n, i, v in components if n == rotation_path]
+    rotation = [(n, i, v) for n, i, v in components if n == rotation_path and (n, i) not in exact]
     shrink = 1.0
     while rotation and settings.mode == "KEEP_KEYS":
         rotation_curves = {(n, i): curves[(n, i)] for n, i, _ in rotation}
@@ -204,6 +220,25 @@ def _write_solution(solution: ControlSolution, frames, settings: BakeSettings) -
         if shrink <= 0.1:
             break
     return list(results.values())
+
+
+def _group_sources(bag, ref, solution, curves, originals):
+    """({(channel, index): F-curve}, {(channel, index): (keys, had keys)}) of the
+    components of the channels an affine map can mix that the warp leaves alone
+    (the sources of the others), as they are before any write."""
+    found, keys = {}, {}
+    widths = {"location": 3, "rotation_quaternion": 4}
+    for name, width in widths.items():
+        if name not in solution.writable:
+            continue
+        for index in range(width):
+            if (name, index) in curves:
+                continue
+            fcurve = bag.fcurves.find(ref.data_path_prefix + name, index=index)
+            if fcurve is not None and len(fcurve.keyframe_points):
+                found[(name, index)] = fcurve
+                keys[(name, index)] = (read_keys(fcurve), True)
+    return found, keys
 
 
 def _constraint_targets(owner, con) -> list[tuple]:
