@@ -172,7 +172,8 @@ def main(argv=None):
             "  Spacewarp: "
             + ", ".join(f"{k} {v:.3f} s" for k, v in stages.items())
             + f"; total {total:.3f} s (correction passes {report.passes - 1}); largest miss "
-            f"{max(c.max_position_error for c in report.controls):.1e}"
+            f"{max(c.max_position_error for c in report.controls):.1e}; largest curve error "
+            f"{report.curve_position_error:.1e}"
         )
         bake = blender_bake(rig, args.frames, controls)
         print(f"  Blender nla.bake (visual keying): {bake:.3f} s")

@@ -544,8 +544,12 @@ def report_document(args, checked, refs, frames, lattice, report, timings) -> di
                 "keys_before": c.keys_before,
                 "keys_after": c.keys_after,
                 "fell_back": c.fell_back,
-                "max_location_error": c.max_position_error,
-                "max_rotation_error": c.max_rotation_error,
+                # The F-curves written, at every frame: scene units and degrees.
+                "max_location_error": c.curve_position_error,
+                "max_rotation_error": c.curve_rotation_error,
+                **(
+                    {"target_miss": [c.max_position_error, c.max_rotation_error]} if c.notes else {}
+                ),
             }
             for c in report.controls
         ],

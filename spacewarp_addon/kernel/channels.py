@@ -371,6 +371,11 @@ class Channels:
     def __len__(self) -> int:
         return len(self.location)
 
+    def copy(self) -> Channels:
+        return Channels(
+            self.location.copy(), self.rotation.copy(), self.scale.copy(), self.rotation_mode
+        )
+
     @property
     def rotation_path(self) -> str:
         return rotation_path(self.rotation_mode)

@@ -22,6 +22,7 @@ from .actions import channelbag, evaluate, read_keys, write_keys
 from .affine_keys import affine_fits
 from .capture import SampleSet, capture, dependency_bones
 from .controls import ControlRef, bones_by_armature, editable_problem, object_controls
+from .curve_errors import curve_errors
 from .keyfit import ChannelFit, keep_keys, new_channel, write_every_frame
 from .warp import ControlSolution, WarpSolution, solve
 
@@ -31,7 +32,13 @@ MAX_PASSES = 3
 
 @dataclass
 class ControlReport:
-    """One control after a bake: its keys, its channels, how close it got."""
+    """One control after a bake: its keys, its channels, how close it got.
+
+    ``curve_position_error`` (scene units) and ``curve_rotation_error``
+    (degrees) are the largest errors of the F-curves written, at every frame;
+    ``max_position_error`` and ``max_rotation_error`` the solve's own miss of
+    the warp's target, which only locked, driven or constrained channels make.
+    """
 
     label: str
     keys_before: int
@@ -40,6 +47,8 @@ class ControlReport:
     max_rotation_error: float
     channels: list  # ChannelFit of every channel component written
     notes: list[str]
+    curve_position_error: float = 0.0
+    curve_rotation_error: float = 0.0
 
     @property
     def channels_written(self) -> list[str]:
@@ -55,8 +64,10 @@ class ControlReport:
             "label": self.label,
             "keys_before": self.keys_before,
             "keys_after": self.keys_after,
-            "max_position_error": self.max_position_error,
-            "max_rotation_error": self.max_rotation_error,
+            "curve_position_error": self.curve_position_error,
+            "curve_rotation_error": self.curve_rotation_error,
+            "solve_position_miss": self.max_position_error,
+            "solve_rotation_miss": self.max_rotation_error,
             "channels": [c.__dict__ for c in self.channels],
             "fell_back": self.fell_back,
             "notes": self.notes,
@@ -65,23 +76,45 @@ class ControlReport:
 
 @dataclass
 class BakeReport:
-    """What a bake did, per control, and the warnings of the warp."""
+    """What a bake did, per control, and the warnings of the warp. Lengths are
+    in scene units; ``unit_system`` and ``scale_length`` (metres per unit, 1 with
+    no unit system) are the scene's, for stating them with their unit."""
 
     controls: list[ControlReport] = field(default_factory=list)
     outside_frames: dict[str, list[int]] = field(default_factory=dict)
     folded_frames: dict[str, list[int]] = field(default_factory=dict)
     passes: int = 1
+    unit_system: str = "METRIC"
+    scale_length: float = 1.0
+
+    def length(self, value: float) -> str:
+        """A length in scene units as Blender writes it, with its unit ("0.93 mm")."""
+        text = bpy.utils.units.to_string(
+            self.unit_system, "LENGTH", value * self.scale_length, precision=3
+        )
+        return text if self.unit_system != "NONE" else f"{value:.3g} units"
+
+    @property
+    def curve_position_error(self) -> float:
+        return max((c.curve_position_error for c in self.controls), default=0.0)
+
+    @property
+    def curve_rotation_error(self) -> float:
+        return max((c.curve_rotation_error for c in self.controls), default=0.0)
 
     def summary(self) -> str:
         written = sum(1 for c in self.controls if c.channels_written)
-        worst = max((c.max_position_error for c in self.controls), default=0.0)
-        text = f"Baked {written} of {len(self.controls)} controls (largest miss {worst:.4g})"
+        text = (
+            f"Baked {written} of {len(self.controls)} controls (largest curve error "
+            f"{self.length(self.curve_position_error)}, {self.curve_rotation_error:.3g} deg)"
+        )
         fell_back = sum(len(c.fell_back) for c in self.controls)
         if fell_back:
             text += f"; {fell_back} channels fell back"
-        limited = [c.label for c in self.controls if c.notes]
+        limited = [c for c in self.controls if c.notes]
         if limited:
-            text += f"; limited: {', '.join(limited)}"
+            misses = ", ".join(f"{c.label} {self.length(c.max_position_error)}" for c in limited)
+            text += f"; limited (distance from the target): {misses}"
         if self.outside_frames:
             text += f"; outside the lattice: {', '.join(self.outside_frames)}"
         if self.folded_frames:
@@ -91,11 +124,16 @@ class BakeReport:
     def as_text(self) -> str:
         lines = [self.summary(), ""]
         for c in self.controls:
-            lines.append(
-                f"{c.label}: keys {c.keys_before} -> {c.keys_after}, "
-                f"position error {c.max_position_error:.3g}, rotation error "
-                f"{c.max_rotation_error:.3g} deg"
+            line = (
+                f"{c.label}: keys {c.keys_before} -> {c.keys_after}, curve error "
+                f"{self.length(c.curve_position_error)}, {c.curve_rotation_error:.3g} deg"
             )
+            if c.notes:
+                line += (
+                    f"; from the target {self.length(c.max_position_error)}, "
+                    f"{c.max_rotation_error:.3g} deg"
+                )
+            lines.append(line)
             lines.extend(f"    fell back: {channel}" for channel in c.fell_back)
             lines.extend(f"    {note}" for note in c.notes)
         return "\n".join(lines)
@@ -362,7 +400,7 @@ def bake_steps(context, warp: WarpSolution, settings: BakeSettings = BakeSetting
     passes = 1
     if risky:
         passes = yield from _correct(context, risky, solutions, written, samples.frames, settings)
-    return _report(warp, solutions, written, before, passes)
+    return _report(context, warp, solutions, written, before, passes)
 
 
 def _correct(context, risky, solutions, written, frames, settings):
@@ -394,12 +432,28 @@ def _correct(context, risky, solutions, written, frames, settings):
     return passes
 
 
-def _report(warp: WarpSolution, solutions, written, before, passes) -> BakeReport:
+def _written_curves(ref: ControlRef, fits) -> dict:
+    """(channel, index) -> F-curve of every component a bake wrote."""
+    bag = channelbag(ref.object(), create=False)
+    found = {}
+    for fit in fits:
+        fcurve = bag.fcurves.find(ref.data_path_prefix + fit.path, index=fit.index)
+        if fcurve is not None:
+            found[(fit.path, fit.index)] = fcurve
+    return found
+
+
+def _report(context, warp: WarpSolution, solutions, written, before, passes) -> BakeReport:
     samples = warp.samples
-    report = BakeReport(passes=passes)
+    units = context.scene.unit_settings
+    report = BakeReport(
+        passes=passes, unit_system=units.system, scale_length=units.scale_length or 1.0
+    )
     for c, ref in enumerate(samples.controls):
         solution = solutions[ref]
         label = ref.label
+        curves = _written_curves(ref, written[label])
+        position, rotation = curve_errors(solution, curves, samples.frames)
         report.controls.append(
             ControlReport(
                 label,
@@ -409,6 +463,8 @@ def _report(warp: WarpSolution, solutions, written, before, passes) -> BakeRepor
                 float(solution.rotation_error.max()),
                 written[label],
                 solution.notes,
+                position,
+                rotation,
             )
         )
         outside = np.flatnonzero(warp.outside_distance[:, c] > 0)
