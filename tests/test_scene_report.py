@@ -17,7 +17,7 @@ def test_the_report_is_the_error_of_the_written_curves(rigify_cycle, addon):
     bend_lattice(lattice, np.random.default_rng(70), amount=0.35)
     settings = bake.BakeSettings(location_tolerance=0.004)
     report = session.bake(bpy.context, lattice, settings)
-    expected, actual, source, _ = expected_and_actual(bpy, lattice)
+    expected, actual, _, _ = expected_and_actual(bpy, lattice)
     # Measured independently: the controls as Blender plays them now, at every frame.
     distance = np.linalg.norm(actual[..., :3, 3] - expected[..., :3, 3], axis=-1).max(axis=0)
     for c, control in enumerate(report.controls):

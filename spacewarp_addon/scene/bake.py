@@ -68,7 +68,7 @@ class ControlReport:
             "curve_rotation_error": self.curve_rotation_error,
             "solve_position_miss": self.max_position_error,
             "solve_rotation_miss": self.max_rotation_error,
-            "channels": [c.__dict__ for c in self.channels],
+            "channels": [c.as_dict() for c in self.channels],
             "fell_back": self.fell_back,
             "notes": self.notes,
         }
@@ -452,8 +452,10 @@ def _report(context, warp: WarpSolution, solutions, written, before, passes) -> 
     for c, ref in enumerate(samples.controls):
         solution = solutions[ref]
         label = ref.label
-        curves = _written_curves(ref, written[label])
-        position, rotation = curve_errors(solution, curves, samples.frames)
+        fits = written[label]
+        unmeasured = [fit for fit in fits if fit.played is None]
+        curves = _written_curves(ref, unmeasured)
+        position, rotation = curve_errors(solution, fits, curves, samples.frames)
         report.controls.append(
             ControlReport(
                 label,

@@ -12,7 +12,7 @@ through the per-frame targets).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,7 +31,20 @@ class ChannelFit:
     keys_before: int
     keys_after: int
     error: float
-    method: str  # "values", "handles", "refine", "channel", "all frames", "new"
+    method: str  # "values", "handles", "refine", "channel", "all frames", "new", "affine"
+    #: (F,) what the written curve plays at every frame of the range, where the
+    #: fit measured it (saves evaluating it again for the report).
+    played: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+    def as_dict(self) -> dict:
+        return {
+            "path": self.path,
+            "index": self.index,
+            "keys_before": self.keys_before,
+            "keys_after": self.keys_after,
+            "error": self.error,
+            "method": self.method,
+        }
 
     @property
     def fell_back(self) -> bool:
@@ -52,7 +65,14 @@ def half_frame_samples(frames: np.ndarray, targets: np.ndarray):
 
 def curve_error(fcurve, samples: np.ndarray, targets: np.ndarray) -> float:
     """Largest difference between the played curve and ``targets`` at ``samples``."""
-    return float(np.abs(evaluate(fcurve, samples) - targets).max())
+    return measured(fcurve, samples, targets)[0]
+
+
+def measured(fcurve, samples: np.ndarray, targets: np.ndarray) -> tuple[float, np.ndarray]:
+    """(largest difference from ``targets``, the curve's values) at ``samples``:
+    every frame and half frame of a range, whose whole frames are ``[::2]``."""
+    values = evaluate(fcurve, samples)
+    return float(np.abs(values - targets).max()), values
 
 
 def _is_cyclic(fcurve) -> bool:
@@ -91,11 +111,16 @@ def write_every_frame(fcurve, frames, targets, path, index, simplify_tolerance=N
     ``simplify_tolerance``, simplify the result after and measure its error."""
     before = len(fcurve.keyframe_points)
     rewrite_range(fcurve, frames, targets, frames[0], frames[-1])
-    error = 0.0
+    error, played = 0.0, None
     if simplify_tolerance is not None:
         simplify_fcurve(fcurve, simplify_tolerance, frames[0], frames[-1])
-        error = curve_error(fcurve, *half_frame_samples(frames, targets))
-    return ChannelFit(path, index, before, len(fcurve.keyframe_points), error, "all frames")
+        error, values = measured(fcurve, *half_frame_samples(frames, targets))
+        played = values[::2]
+    elif not any(not m.mute for m in fcurve.modifiers if m.type != "CYCLES"):
+        # A key on every frame: at its keys a curve plays the keys' (float32) values.
+        played = np.asarray(targets, np.float32).astype(float)
+    keys = len(fcurve.keyframe_points)
+    return ChannelFit(path, index, before, keys, error, "all frames", played)
 
 
 def new_channel(fcurve, frames, targets, tolerance, path, index) -> ChannelFit:
@@ -103,9 +128,8 @@ def new_channel(fcurve, frames, targets, tolerance, path, index) -> ChannelFit:
     samples, wanted = half_frame_samples(frames, targets)
     curve = simplify(samples, wanted, tolerance, frames)
     write_curve(fcurve, curve, frames[0], frames[-1])
-    return ChannelFit(
-        path, index, 0, len(fcurve.keyframe_points), curve_error(fcurve, samples, wanted), "new"
-    )
+    error, values = measured(fcurve, samples, wanted)
+    return ChannelFit(path, index, 0, len(fcurve.keyframe_points), error, "new", values[::2])
 
 
 def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> ChannelFit:
@@ -127,9 +151,9 @@ def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> Chan
 
     # 1. The keys' own values at their frames, their own handles.
     write_keys(fcurve, _set_inside(original, inside, values))
-    error = curve_error(fcurve, samples, wanted)
+    error, played = measured(fcurve, samples, wanted)
     if error <= tolerance:
-        return ChannelFit(path, index, before, before, error, "values")
+        return ChannelFit(path, index, before, before, error, "values", played[::2])
 
     # 2. Least-squares handles (Bezier keys only), values kept.
     bezier = enum_value("interpolation", "BEZIER")
@@ -137,9 +161,9 @@ def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> Chan
         span = (samples >= key_frames[0]) & (samples <= key_frames[-1])
         curve = fit(key_frames, samples[span], wanted[span], values=values, periodic=cyclic)
         write_keys(fcurve, _set_inside(original, inside, values, curve.handles()))
-        error = curve_error(fcurve, samples, wanted)
+        error, played = measured(fcurve, samples, wanted)
         if error <= tolerance:
-            return ChannelFit(path, index, before, before, error, "handles")
+            return ChannelFit(path, index, before, before, error, "handles", played[::2])
 
     # 3. The fallback the user chose.
     write_keys(fcurve, original)
@@ -152,12 +176,13 @@ def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> Chan
                 knots, samples, wanted, tolerance * 0.9, candidates=frames, periodic=periodic
             )
             write_curve(fcurve, curve, first, last)
-            error = curve_error(fcurve, samples, wanted)
+            error, played = measured(fcurve, samples, wanted)
             if error <= tolerance:
                 keys = len(fcurve.keyframe_points)
-                return ChannelFit(path, index, before, keys, error, "refine")
+                return ChannelFit(path, index, before, keys, error, "refine", played[::2])
             write_keys(fcurve, original)
     rewrite_range(fcurve, frames, targets, first, last)
     simplify_fcurve(fcurve, tolerance * 0.9, first, last)
-    error = curve_error(fcurve, samples, wanted)
-    return ChannelFit(path, index, before, len(fcurve.keyframe_points), error, "channel")
+    error, played = measured(fcurve, samples, wanted)
+    keys = len(fcurve.keyframe_points)
+    return ChannelFit(path, index, before, keys, error, "channel", played[::2])
