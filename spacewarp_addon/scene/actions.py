@@ -203,6 +203,11 @@ def sample(fcurve, frames) -> np.ndarray:
             modifier.mute = False
 
 
+def is_cyclic(fcurve) -> bool:
+    """Whether a Cycles modifier repeats the curve beyond its keys."""
+    return any(m.type == "CYCLES" and not m.mute for m in fcurve.modifiers)
+
+
 def key_values(fcurve) -> np.ndarray:
     """(K, 2) frame, value of every key."""
     flat = np.empty(2 * len(fcurve.keyframe_points), dtype=np.float32)

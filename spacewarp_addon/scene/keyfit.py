@@ -18,7 +18,7 @@ import numpy as np
 
 from ..kernel.curves import evaluate as evaluate_spline
 from ..kernel.curves import finite_difference_slopes, fit, refine_spans, simplify
-from .actions import enum_value, evaluate, read_keys, rewrite_range, write_keys
+from .actions import enum_value, evaluate, is_cyclic, read_keys, rewrite_range, write_keys
 from .simplify import simplify_fcurve, write_curve
 
 
@@ -73,10 +73,6 @@ def measured(fcurve, samples: np.ndarray, targets: np.ndarray) -> tuple[float, n
     every frame and half frame of a range, whose whole frames are ``[::2]``."""
     values = evaluate(fcurve, samples)
     return float(np.abs(values - targets).max()), values
-
-
-def _is_cyclic(fcurve) -> bool:
-    return any(m.type == "CYCLES" and not m.mute for m in fcurve.modifiers)
 
 
 def _inside(keys, first, last):
@@ -144,7 +140,7 @@ def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> Chan
     key_frames = original["co"][0::2][inside].astype(float)
     slopes = finite_difference_slopes(frames, targets)
     values = evaluate_spline(frames, targets, slopes, key_frames)
-    cyclic = _is_cyclic(fcurve) and inside[0] and inside[-1] and len(key_frames) > 1
+    cyclic = is_cyclic(fcurve) and inside[0] and inside[-1] and len(key_frames) > 1
     if cyclic:
         # A cycle stays a cycle: its first and last keys agree.
         values[0] = values[-1] = (values[0] + values[-1]) / 2.0

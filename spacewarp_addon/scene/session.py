@@ -16,6 +16,7 @@ from .capture import SampleSet, capture
 from .controls import ControlError, ControlRef, ordered
 from .footskate_data import RISKS_KEY, describe, extra_bones
 from .lattice_object import BLENDER_TO_KERNEL, SAMPLES_KEY, create_lattice_object, warp_options
+from .simplify import remember_written
 from .sources import ActionSnapshot, ensure_sources, forget_sources, restore_sources
 from .warp import KEEP_AXIS, WarpSolution, lattices_at, solve, warp_targets
 
@@ -185,6 +186,7 @@ def _bake(context, ob, warp: WarpSolution, settings: BakeSettings):
                 forget_sources(ob.spacewarp, created)
             snapshot.discard()
     ob.spacewarp.report = report.as_text()
+    remember_written(ob, report)
     return report
 
 

@@ -3,13 +3,16 @@ within a maximum value error of the original at every frame and quarter frame.""
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+
+import bpy
 
 import numpy as np
 
 from ..kernel.channels import channel_tolerance
-from ..kernel.curves import HermiteCurve, simplify
-from .actions import channelbag, key_values, rewrite_range, sample
+from ..kernel.curves import HermiteCurve, fit, max_error, simplify
+from .actions import channelbag, is_cyclic, key_values, rewrite_range, sample
 from .controls import ControlRef
 
 #: Samples per frame where the error is checked (every frame and quarter frame).
@@ -21,6 +24,7 @@ class SimplifyResult:
     keys_before: int
     keys_after: int
     max_error: float
+    skipped: str = ""  # why the curve was left as it was, where that is worth saying
 
 
 def sample_frames(first: float, last: float) -> np.ndarray:
@@ -47,6 +51,8 @@ def simplify_fcurve(fcurve, tolerance: float, first=None, last=None) -> Simplify
     first and last key) so that its value stays within ``tolerance`` of what it
     was, at every frame and quarter frame. Keys outside stay as they were."""
     keys = key_values(fcurve)
+    if not np.isfinite(keys).all():
+        return SimplifyResult(len(keys), len(keys), 0.0, "it has keys that are not numbers")
     if len(keys) < 3:
         return SimplifyResult(len(keys), len(keys), 0.0)
     first = keys[0, 0] if first is None else first
@@ -58,6 +64,12 @@ def simplify_fcurve(fcurve, tolerance: float, first=None, last=None) -> Simplify
     candidates = candidates[(candidates >= first) & (candidates <= last)]
     curve = simplify(frames, targets, tolerance, candidates)
     before = len(keys)
+    if is_cyclic(fcurve) and first <= keys[0, 0] + 1e-4 and last >= keys[-1, 0] - 1e-4:
+        # A cycle stays one: its end keys keep their values and share their slope.
+        values = np.interp(curve.knots, frames, targets)
+        curve = fit(curve.knots, frames, targets, values=values, periodic=True)
+        if max_error(curve, frames, targets) > tolerance:
+            return SimplifyResult(before, before, 0.0)
     if len(curve.knots) >= len(inside):
         return SimplifyResult(before, before, 0.0)
     write_curve(fcurve, curve, first, last)
@@ -67,11 +79,13 @@ def simplify_fcurve(fcurve, tolerance: float, first=None, last=None) -> Simplify
 
 @dataclass(frozen=True)
 class SimplifySummary:
-    """What ``simplify_fcurves`` did: curves simplified and their keys."""
+    """What ``simplify_fcurves`` did: curves simplified and their keys, and the
+    curves left as they were with the reason ("rig pose.bones[...].location[0]: ...")."""
 
     curves: int
     keys_before: int
     keys_after: int
+    skipped: tuple[str, ...] = ()
 
 
 def editable_fcurves(fcurves) -> list:
@@ -86,6 +100,7 @@ def simplify_fcurves(
     (``channel_tolerance``: scene units for locations and other values, degrees
     as a whole rotation for rotations); see ``simplify_fcurve``."""
     before = after = 0
+    skipped = []
     curves = editable_fcurves(fcurves)
     for fcurve in curves:
         channel = fcurve.data_path.rpartition(".")[2]
@@ -95,14 +110,36 @@ def simplify_fcurves(
         result = simplify_fcurve(fcurve, tolerance, first, last)
         before += result.keys_before
         after += result.keys_after
-    return SimplifySummary(len(curves), before, after)
+        if result.skipped:
+            name = f"{fcurve.id_data.name} {fcurve.data_path}[{fcurve.array_index}]"
+            skipped.append(f"{name}: {result.skipped}")
+    return SimplifySummary(len(curves), before, after, tuple(skipped))
+
+
+#: Where a Spacewarp lattice keeps the channels its last bake wrote (JSON list of
+#: [control label, channel, index]).
+WRITTEN_KEY = "_spacewarp_written"
+
+
+def remember_written(lattice_object, report) -> None:
+    """Keep which channels a bake wrote (what Simplify on baked channels takes)."""
+    written = [[c.label, f.path, f.index] for c in report.controls for f in c.channels]
+    lattice_object[WRITTEN_KEY] = json.dumps(written)
 
 
 def baked_fcurves(lattice_object) -> tuple[list, tuple[int, int]]:
-    """The transform F-curves of a Spacewarp lattice's controls, and its frame range."""
+    """The F-curves the lattice's last bake wrote (none before a bake), and its
+    frame range: channels the warp did not change are never touched."""
     settings = lattice_object.spacewarp
-    refs = [ControlRef(c.target.name, c.bone) for c in settings.controls if c.target]
-    curves = [fc for ref in refs for fc in ref.transform_fcurves()]
+    curves = []
+    for label, channel, index in json.loads(lattice_object.get(WRITTEN_KEY, "[]")):
+        ref = ControlRef.parse(label)
+        bag = (
+            channelbag(ref.object(), create=False) if ref.object_name in bpy.data.objects else None
+        )
+        fcurve = bag.fcurves.find(ref.data_path_prefix + channel, index=index) if bag else None
+        if fcurve is not None:
+            curves.append(fcurve)
     return curves, (settings.frame_start, settings.frame_end)
 
 

@@ -490,11 +490,13 @@ class SPACEWARP_OT_simplify(bpy.types.Operator):
             self.report({"ERROR"}, "No editable F-curves to simplify")
             return {"CANCELLED"}
         before, after = summary.keys_before, summary.keys_after
-        self.report(
-            {"INFO"},
+        text = (
             f"Simplified {summary.curves} curves: {before} keys to {after} "
-            f"({1 - after / max(before, 1):.0%} fewer)",
+            f"({1 - after / max(before, 1):.0%} fewer)"
         )
+        if summary.skipped:
+            text += f"; left as they were: {'; '.join(summary.skipped)}"
+        self.report({"WARNING"} if summary.skipped else {"INFO"}, text)
         return {"FINISHED"}
 
 

@@ -1,0 +1,48 @@
+"""Cycles stay cycles: Simplify takes only the channels the bake wrote, and a
+cyclic curve it simplifies keeps its Cycles modifier, its loop value and slope."""
+
+import numpy as np
+from scenes import RIGIFY_CONTROLS, control_fcurves
+
+from spacewarp_addon.scene.actions import read_keys
+from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
+
+
+def _slopes_at_the_loop(fcurve, h=1e-3):
+    first = fcurve.keyframe_points[0].co.x
+    last = fcurve.keyframe_points[-1].co.x
+    before = (fcurve.evaluate(last) - fcurve.evaluate(last - h)) / h
+    after = (fcurve.evaluate(first + h) - fcurve.evaluate(first)) / h
+    return fcurve.evaluate(first), fcurve.evaluate(last), before, after
+
+
+def test_simplify_takes_only_the_baked_channels_and_keeps_cycles(rigify_cycle):
+    import bpy
+
+    rig = rigify_cycle
+    controls = ";".join(f"rig:{n}" for n in RIGIFY_CONTROLS)
+    assert bpy.ops.spacewarp.build_lattice(controls=controls) == {"FINISHED"}
+    lattice = [ob for ob in bpy.data.objects if ob.type == "LATTICE"][-1]
+    rest = kernel_lattice(lattice)
+    # A move along world X: only the controls' X locations change.
+    write_points(lattice, rest.with_points(rest.rest_points + np.array([0.3, 0.0, 0.0])))
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
+    before = {key: read_keys(fc) for key, fc in control_fcurves(rig, RIGIFY_CONTROLS).items()}
+    baked = {key for key in before if len(before[key]["interpolation"]) == 49}
+    assert baked and all(key[1] == 0 and key[0].endswith("location") for key in baked)
+
+    assert bpy.ops.spacewarp.simplify(scope="LATTICE", lattice=lattice.name) == {"FINISHED"}
+
+    curves = control_fcurves(rig, RIGIFY_CONTROLS)
+    for key, keys in before.items():
+        after = read_keys(curves[key])
+        if key not in baked:  # never touched: identical to the last bit
+            for name, values in keys.items():
+                np.testing.assert_array_equal(after[name], values, err_msg=f"{key} {name}")
+            continue
+        assert len(after["interpolation"]) < 49
+        fcurve = curves[key]
+        assert [m.type for m in fcurve.modifiers] == ["CYCLES"]
+        start, end, slope_in, slope_out = _slopes_at_the_loop(fcurve)
+        assert abs(start - end) < 1e-6, key
+        assert abs(slope_in - slope_out) < 1e-3, key  # no kink at the loop
