@@ -46,3 +46,63 @@ def test_simplify_takes_only_the_baked_channels_and_keeps_cycles(rigify_cycle):
         start, end, slope_in, slope_out = _slopes_at_the_loop(fcurve)
         assert abs(start - end) < 1e-6, key
         assert abs(slope_in - slope_out) < 1e-3, key  # no kink at the loop
+
+
+def _positions(bpy, rig, bones, frames):
+    out = []
+    for frame in frames:
+        bpy.context.scene.frame_set(frame)
+        out.append([np.array(rig.matrix_world @ rig.pose.bones[b].matrix)[:3, 3] for b in bones])
+    return np.array(out)  # (F, C, 3)
+
+
+def test_an_in_place_cycle_stays_a_cycle(rigify_cycle):
+    import bpy
+
+    from scenes import bend_lattice
+
+    rig = rigify_cycle
+    controls = ";".join(f"rig:{n}" for n in RIGIFY_CONTROLS)
+    assert bpy.ops.spacewarp.build_lattice(controls=controls) == {"FINISHED"}
+    lattice = [ob for ob in bpy.data.objects if ob.type == "LATTICE"][-1]
+    source = _positions(bpy, rig, RIGIFY_CONTROLS, range(1, 61))
+    bend_lattice(lattice, np.random.default_rng(80), amount=0.3)
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    curves = control_fcurves(rig, RIGIFY_CONTROLS)
+    assert any("rotation" in key[0] for key in curves)  # new channels were needed
+    for key, fcurve in curves.items():
+        assert [m.type for m in fcurve.modifiers] == ["CYCLES"], key
+    warped = _positions(bpy, rig, RIGIFY_CONTROLS, range(1, 61))
+    # Past the range it repeats: frame 49 + f plays frame 1 + f.
+    np.testing.assert_allclose(warped[48:60], warped[0:12], atol=1e-5)
+
+    # And the loop has no kink the source did not have (metres per frame).
+    def kink(p):
+        return np.linalg.norm((p[49] - p[48]) - (p[48] - p[47]), axis=-1)
+
+    assert (kink(warped) <= kink(source) + 2e-3).all(), (kink(warped), kink(source))
+
+
+def test_a_travelling_cycle_does_not_jump_past_the_range(rigify_cycle):
+    import bpy
+
+    from scenes import bend_lattice
+    from test_scene_affine import _travel
+
+    rig = rigify_cycle
+    _travel(rig)
+    controls = ";".join(f"rig:{n}" for n in RIGIFY_CONTROLS)
+    assert bpy.ops.spacewarp.build_lattice(controls=controls) == {"FINISHED"}
+    lattice = [ob for ob in bpy.data.objects if ob.type == "LATTICE"][-1]
+    bend_lattice(lattice, np.random.default_rng(81), amount=0.4)
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    warped = _positions(bpy, rig, RIGIFY_CONTROLS, range(1, 60))
+    steps = np.linalg.norm(np.diff(warped, axis=0), axis=-1)  # (F-1, C) metres per frame
+    inside, past = steps[:47].max(axis=0), steps[47:].max(axis=0)
+    assert (past <= inside * 1.5 + 1e-3).all(), (past, inside)
+    unrolled = [f for f in control_fcurves(rig, RIGIFY_CONTROLS).values() if not f.modifiers]
+    assert unrolled and "cycle unrolled" in lattice.spacewarp.report
+    # Revert gives every cycle back.
+    assert bpy.ops.spacewarp.revert(lattice=lattice.name) == {"FINISHED"}
+    for key, fcurve in control_fcurves(rig, RIGIFY_CONTROLS).items():
+        assert [m.type for m in fcurve.modifiers] == ["CYCLES"], key

@@ -205,7 +205,33 @@ def sample(fcurve, frames) -> np.ndarray:
 
 def is_cyclic(fcurve) -> bool:
     """Whether a Cycles modifier repeats the curve beyond its keys."""
-    return any(m.type == "CYCLES" and not m.mute for m in fcurve.modifiers)
+    return cycles_modifier(fcurve) is not None
+
+
+def cycles_modifier(fcurve):
+    """The curve's first unmuted Cycles modifier, or None."""
+    return next((m for m in fcurve.modifiers if m.type == "CYCLES" and not m.mute), None)
+
+
+def repeats_plainly(fcurve) -> bool:
+    """Whether a Cycles modifier repeats the curve as it is (no offset): its
+    first and last keys must then agree, or the motion jumps at the loop."""
+    cycles = cycles_modifier(fcurve)
+    return cycles is not None and "REPEAT_OFFSET" not in (cycles.mode_before, cycles.mode_after)
+
+
+#: The settings of a Cycles modifier that ``copy_cycles`` carries over.
+_CYCLES_SETTINGS = ("mode_before", "mode_after", "cycles_before", "cycles_after", "mute")
+
+
+def copy_cycles(source, target) -> None:
+    """Give ``target`` exactly the Cycles modifiers of ``source`` (none if it has none)."""
+    for modifier in [m for m in target.modifiers if m.type == "CYCLES"]:
+        target.modifiers.remove(modifier)
+    for modifier in (m for m in source.modifiers if m.type == "CYCLES"):
+        twin = target.modifiers.new("CYCLES")
+        for name in _CYCLES_SETTINGS:
+            setattr(twin, name, getattr(modifier, name))
 
 
 def key_values(fcurve) -> np.ndarray:

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .actions import evaluate, write_keys
+from .actions import cycles_modifier, evaluate, is_cyclic, repeats_plainly, write_keys
 from .simplify import sample_frames
 
 #: Relative size of what a channel map may miss and still count as exact:
@@ -124,6 +124,17 @@ def _write_mapped(group, i, row, shift, old, sources, values_at, checks, toleran
             return None
         else:
             mixed.append((weight, source_keys, k))
+    # A plain cycle mixed with one that repeats with an offset (a travel) repeats
+    # with an offset too: x'(t + P) = x'(t) + weight * offset.
+    cycles = cycles_modifier(fcurve)
+    modes = None
+    travels = any(
+        abs(weight) > 1e-12 and is_cyclic(sources[k][0]) and not repeats_plainly(sources[k][0])
+        for weight, _, k in mixed
+    )
+    if cycles is not None and repeats_plainly(fcurve) and travels:
+        modes = cycles.mode_before, cycles.mode_after
+        cycles.mode_before = cycles.mode_after = "REPEAT_OFFSET"
     new_keys = {name: values.copy() for name, values in keys.items()}
     for attribute in ("co", "handle_left", "handle_right"):
         heights = np.full(len(keys["interpolation"]), constant, dtype=float)
@@ -135,6 +146,8 @@ def _write_mapped(group, i, row, shift, old, sources, values_at, checks, toleran
     error = float(np.abs(evaluate(fcurve, checks) - expected).max())
     scale = max(1.0, float(np.abs(expected).max()))
     if not error <= min(tolerance(group, i), 1e-5 * scale):
+        if modes is not None:
+            cycles.mode_before, cycles.mode_after = modes
         write_keys(fcurve, keys)
         return None
     return make_fit(group, i, len(keys["interpolation"]), error)

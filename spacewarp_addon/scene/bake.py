@@ -4,6 +4,7 @@ through constraints, and the report."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import bpy
@@ -18,7 +19,7 @@ from ..kernel.channels import (
 )
 from ..kernel.rotation import rotation_angle
 from . import compat
-from .actions import channelbag, evaluate, read_keys, write_keys
+from .actions import channelbag, copy_cycles, evaluate, read_keys, repeats_plainly, write_keys
 from .affine_keys import affine_fits
 from .capture import SampleSet, capture, dependency_bones
 from .controls import ControlRef, bones_by_armature, editable_problem, object_controls
@@ -135,6 +136,7 @@ class BakeReport:
                 )
             lines.append(line)
             lines.extend(f"    fell back: {channel}" for channel in c.fell_back)
+            lines.extend(f"    {f.path}[{f.index}]: {f.note}" for f in c.channels if f.note)
             lines.extend(f"    {note}" for note in c.notes)
         return "\n".join(lines)
 
@@ -238,6 +240,8 @@ def _write_solution(solution: ControlSolution, frames, settings: BakeSettings) -
             settings.tolerance,
             lambda name, index, keys, error: ChannelFit(name, index, keys, keys, error, "affine"),
         )
+    others = [c for c in components if (c[0], c[1]) not in exact]
+    unrolled = _unroll_broken_cycles(curves, originals, others, settings)
     results = {
         (name, index): exact.get((name, index)) or fit(name, index, values)
         for name, index, values in components
@@ -257,7 +261,45 @@ def _write_solution(solution: ControlSolution, frames, settings: BakeSettings) -
             results[(name, index)] = fit(name, index, values, shrink, fallback)
         if shrink <= 0.1:
             break
+    added = _cycle_new_channels(ref, curves, originals, components, settings)
+    for key, note in {**unrolled, **added}.items():
+        results[key] = dataclasses.replace(results[key], note=note)
     return list(results.values())
+
+
+def _unroll_broken_cycles(curves, originals, components, settings) -> dict:
+    """Drop the Cycles modifier of curves that repeat plainly but whose warped
+    motion no longer does (it would jump at every loop): past the range they
+    then hold. Returns {(channel, index): note} of those."""
+    notes = {}
+    for name, index, values in components:
+        fcurve = curves[(name, index)]
+        if not originals[(name, index)][1] or not repeats_plainly(fcurve):
+            continue
+        if abs(values[-1] - values[0]) > settings.tolerance(name, index):
+            for modifier in [m for m in fcurve.modifiers if m.type == "CYCLES"]:
+                fcurve.modifiers.remove(modifier)
+            notes[(name, index)] = (
+                "cycle unrolled: the warped motion does not repeat (it holds past the range)"
+            )
+    return notes
+
+
+def _cycle_new_channels(ref, curves, originals, components, settings) -> dict:
+    """Give new channels of a control whose channels repeat plainly the same
+    Cycles modifier, where their warped motion repeats too. Returns
+    {(channel, index): note} of those."""
+    template = next((fc for fc in ref.transform_fcurves() if repeats_plainly(fc)), None)
+    notes = {}
+    if template is None:
+        return notes
+    for name, index, values in components:
+        if originals[(name, index)][1]:
+            continue
+        if abs(values[-1] - values[0]) <= settings.tolerance(name, index):
+            copy_cycles(template, curves[(name, index)])
+            notes[(name, index)] = "new channel: cycles like the control's others"
+    return notes
 
 
 def _group_sources(bag, ref, solution, curves, originals):

@@ -18,7 +18,15 @@ import numpy as np
 
 from ..kernel.curves import evaluate as evaluate_spline
 from ..kernel.curves import finite_difference_slopes, fit, refine_spans, simplify
-from .actions import enum_value, evaluate, is_cyclic, read_keys, rewrite_range, write_keys
+from .actions import (
+    enum_value,
+    evaluate,
+    is_cyclic,
+    read_keys,
+    repeats_plainly,
+    rewrite_range,
+    write_keys,
+)
 from .simplify import simplify_fcurve, write_curve
 
 
@@ -35,6 +43,8 @@ class ChannelFit:
     #: (F,) what the written curve plays at every frame of the range, where the
     #: fit measured it (saves evaluating it again for the report).
     played: np.ndarray | None = field(default=None, repr=False, compare=False)
+    #: What else happened to the curve, for the report (its cycle unrolled or added).
+    note: str = ""
 
     def as_dict(self) -> dict:
         return {
@@ -44,6 +54,7 @@ class ChannelFit:
             "keys_after": self.keys_after,
             "error": self.error,
             "method": self.method,
+            "note": self.note,
         }
 
     @property
@@ -141,8 +152,9 @@ def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> Chan
     slopes = finite_difference_slopes(frames, targets)
     values = evaluate_spline(frames, targets, slopes, key_frames)
     cyclic = is_cyclic(fcurve) and inside[0] and inside[-1] and len(key_frames) > 1
-    if cyclic:
-        # A cycle stays a cycle: its first and last keys agree.
+    if cyclic and repeats_plainly(fcurve):
+        # A plain cycle stays one: its first and last keys agree (a cycle with
+        # offset keeps its own ends: the offset is their difference).
         values[0] = values[-1] = (values[0] + values[-1]) / 2.0
 
     # 1. The keys' own values at their frames, their own handles.

@@ -5,7 +5,7 @@ from __future__ import annotations
 import bpy
 
 from . import compat
-from .actions import read_keys, write_keys
+from .actions import copy_cycles, read_keys, write_keys
 
 SOURCE_SUFFIX = ".spacewarp_source"
 
@@ -21,19 +21,22 @@ def _channelbags(action):
 
 
 def copy_keys(source_bag, target_bag) -> None:
-    """Make every F-curve of ``target_bag`` hold exactly the keys of its twin in
-    ``source_bag``; F-curves the source does not have are removed."""
+    """Make every F-curve of ``target_bag`` hold exactly the keys and Cycles
+    modifiers of its twin in ``source_bag``; F-curves the source does not have
+    are removed."""
     for fcurve in list(target_bag.fcurves):
         twin = source_bag.fcurves.find(fcurve.data_path, index=fcurve.array_index)
         if twin is None:
             target_bag.fcurves.remove(fcurve)
         else:
             write_keys(fcurve, read_keys(twin))
+            copy_cycles(twin, fcurve)  # a bake may unroll a cycle
     for twin in source_bag.fcurves:
         if target_bag.fcurves.find(twin.data_path, index=twin.array_index) is None:
             group = twin.group.name if twin.group else ""
             fcurve = compat.ensure_fcurve(target_bag, twin.data_path, twin.array_index, group)
             write_keys(fcurve, read_keys(twin))
+            copy_cycles(twin, fcurve)
 
 
 def ensure_sources(settings, objects) -> int:
