@@ -191,6 +191,13 @@ def fcurve_snapshot(ob) -> dict:
     return {(fc.data_path, fc.array_index): key_values(fc) for fc in bag.fcurves}
 
 
+def assert_same_snapshot(after: dict, before: dict) -> None:
+    """Two ``fcurve_snapshot``s hold the same curves with the very same keys."""
+    assert after.keys() == before.keys()
+    for key, keys in before.items():
+        np.testing.assert_array_equal(after[key], keys, err_msg=str(key))
+
+
 def make_rigify_cycle(bpy, path: str, length: int = 48) -> None:
     """Rigify's basic human with an in-place walk cycle keyed by hand: torso, IK
     feet and hands, a key every 12 frames, Bezier, the last key equal to the
@@ -246,3 +253,22 @@ def world_errors(bpy, lattice_ob):
     e = expected[..., :3, :3] / np.linalg.norm(expected[..., :3, :3], axis=-2)[..., None, :]
     cos = (np.trace(np.swapaxes(a, -1, -2) @ e, axis1=-2, axis2=-1) - 1) / 2
     return position, np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+
+def fail_write_at(monkeypatch, addon, call: int) -> list:
+    """Make the bake's ``write_solutions`` raise RuntimeError("injected failure")
+    at its ``call``-th call (1-based). Returns the list its calls append to."""
+    import sys
+
+    bake_module = sys.modules[addon.__name__ + ".scene.bake"]
+    original = bake_module.write_solutions
+    calls = []
+
+    def failing(solutions, frames, settings):
+        calls.append(1)
+        if len(calls) == call:
+            raise RuntimeError("injected failure")
+        return original(solutions, frames, settings)
+
+    monkeypatch.setattr(bake_module, "write_solutions", failing)
+    return calls

@@ -5,8 +5,10 @@ import pytest
 from conftest import ROOT
 from scenes import (
     RIGIFY_CONTROLS,
+    assert_same_snapshot,
     bend_lattice,
     control_fcurves,
+    fail_write_at,
     fcurve_snapshot,
     keyed_empty,
     world_errors,
@@ -222,26 +224,11 @@ def test_an_error_in_the_middle_of_a_bake_leaves_every_action_as_it_was(
     actions = sorted(a.name for a in bpy.data.actions)
     lattice = _build(bpy, [f"rig:{n}" for n in CYCLE_CONTROLS])
     bend_lattice(lattice, np.random.default_rng(40), amount=0.3)
-    import sys
-
-    bake_module = sys.modules[addon.__name__ + ".scene.bake"]
-    original = bake_module.write_solutions
-    calls = []
-
-    def failing(solutions, frames, settings):
-        calls.append(1)
-        if len(calls) == 3:
-            raise RuntimeError("injected failure")
-        return original(solutions, frames, settings)
-
-    monkeypatch.setattr(bake_module, "write_solutions", failing)
+    calls = fail_write_at(monkeypatch, addon, 3)
     with pytest.raises(RuntimeError, match="injected failure"):
         bpy.ops.spacewarp.bake(lattice=lattice.name)
     assert len(calls) == 3
-    after = fcurve_snapshot(rig)
-    assert after.keys() == before.keys()
-    for key, keys in before.items():
-        np.testing.assert_array_equal(after[key], keys)
+    assert_same_snapshot(fcurve_snapshot(rig), before)
     assert sorted(a.name for a in bpy.data.actions) == actions
     assert len(lattice.spacewarp.sources) == 0
 

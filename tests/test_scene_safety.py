@@ -3,12 +3,18 @@ refuses without its source, actions Blender would not play as written are
 refused, an undeformed lattice writes nothing, and Bake finds its lattice."""
 
 import json
-import sys
 
 import numpy as np
 import pytest
 from conftest import ROOT
-from scenes import RIGIFY_CONTROLS, bend_lattice, fcurve_snapshot, keyed_empty
+from scenes import (
+    RIGIFY_CONTROLS,
+    assert_same_snapshot,
+    bend_lattice,
+    fail_write_at,
+    fcurve_snapshot,
+    keyed_empty,
+)
 
 from spacewarp_addon.scene.keyfit import ChannelFit
 
@@ -28,23 +34,10 @@ def test_a_failed_second_bake_keeps_the_first(rigify_cycle, monkeypatch, addon):
     first = fcurve_snapshot(rig)
     actions = sorted(a.name for a in bpy.data.actions)
     bend_lattice(lattice, np.random.default_rng(61), amount=0.3)
-    bake_module = sys.modules[addon.__name__ + ".scene.bake"]
-    original = bake_module.write_solutions
-    calls = []
-
-    def failing(solutions, frames, settings):
-        calls.append(1)
-        if len(calls) == 2:
-            raise RuntimeError("injected failure")
-        return original(solutions, frames, settings)
-
-    monkeypatch.setattr(bake_module, "write_solutions", failing)
+    fail_write_at(monkeypatch, addon, 2)
     with pytest.raises(RuntimeError, match="injected failure"):
         bpy.ops.spacewarp.bake(lattice=lattice.name)
-    after = fcurve_snapshot(rig)
-    assert after.keys() == first.keys()
-    for key, keys in first.items():
-        np.testing.assert_array_equal(after[key], keys)
+    assert_same_snapshot(fcurve_snapshot(rig), first)
     assert sorted(a.name for a in bpy.data.actions) == actions
     assert len(lattice.spacewarp.sources) == 1
 

@@ -522,7 +522,12 @@ def _report(context, warp: WarpSolution, solutions, written, before, passes) -> 
 
 def bake_warp(context, warp: WarpSolution, settings: BakeSettings = BakeSettings(), progress=None):
     """``bake_steps`` run to the end; ``progress(done, total)`` after each step."""
-    steps = bake_steps(context, warp, settings)
+    return run_steps(bake_steps(context, warp, settings), progress)
+
+
+def run_steps(steps, progress=None):
+    """A bake generator run to the end: its report. ``progress(done, total)``
+    is called after each step."""
     while True:
         try:
             done, total = next(steps)

@@ -56,13 +56,6 @@ def ensure_fcurve(bag, data_path: str, index: int, group_name: str = ""):
     return fcurve
 
 
-def assign_action(ob, action, slot) -> None:
-    """Make ``action`` and its ``slot`` the object's active animation."""
-    adt = ob.animation_data or ob.animation_data_create()
-    adt.action = action
-    adt.action_slot = slot
-
-
 def is_bone_selected(pose_bone) -> bool:
     return pose_bone.select if POSE_BONE_SELECT else pose_bone.bone.select
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..kernel import Lattice, polar_rotation
 from . import preview
-from .bake import BakeReport, BakeSettings, bake_steps, check_writable
+from .bake import BakeReport, BakeSettings, bake_steps, check_writable, run_steps
 from .capture import SampleSet, capture
 from .controls import ControlError, ControlRef, ordered
 from .footskate_data import RISKS_KEY, describe, extra_bones
@@ -193,14 +193,7 @@ def _bake(context, ob, warp: WarpSolution, settings: BakeSettings):
 def bake(context, ob, settings: BakeSettings, progress=None) -> BakeReport:
     """Bake the warp of Spacewarp lattice ``ob`` to the end (see ``start_bake``);
     ``progress(done, total)`` after each step. Returns the report."""
-    steps = start_bake(context, ob, settings)
-    while True:
-        try:
-            done, total = next(steps)
-        except StopIteration as stop:
-            return stop.value
-        if progress is not None:
-            progress(done, total)
+    return run_steps(start_bake(context, ob, settings), progress)
 
 
 def missing_sources(ob) -> list[str]:
