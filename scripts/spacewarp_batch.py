@@ -82,8 +82,20 @@ class Interrupted(BaseException):
         self.signum = signum
 
 
+#: The signal that arrived, if any: raised again at the next stage, in case it
+#: came while Blender ran a Python callback of its own (which swallows errors).
+_received: list[int] = []
+
+
 def _interrupt(signum, _frame):
+    _received.append(signum)
     raise Interrupted(signum)
+
+
+def stop_if_interrupted() -> None:
+    """Raise ``Interrupted`` if a signal arrived and was swallowed on the way."""
+    if _received:
+        raise Interrupted(_received[0])
 
 
 def catch_signals() -> None:
@@ -623,6 +635,7 @@ class OutputSet:
 
     def commit(self) -> list[Path]:
         """Rename every temporary to its output; on a failure put back what was there."""
+        stop_if_interrupted()
         backups, done = {}, []
         try:
             for option, path in self.temporaries.items():
@@ -722,10 +735,12 @@ def run(args, checked: Checked, blender: bool) -> list[Path]:
         _enable_addon()
         load(checked.source, blender)
     stages.done("load")
+    stop_if_interrupted()
     refs, frames = resolve(args, checked)
     stages.done("controls")
     with quiet(args.verbose):
         lattice, report = warp(args, checked, refs, frames, stages)
+    stop_if_interrupted()
     return write(args, checked, refs, frames, lattice, report, stages)
 
 
