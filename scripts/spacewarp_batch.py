@@ -180,7 +180,9 @@ def script_arguments(argv: list[str]) -> tuple[list[str], bool]:
         split = argv.index("--")
         if {"--python", "-P"} & set(argv[1:split]):
             return argv[split + 1 :], True
-    return argv[1:], False
+    arguments = argv[1:]
+    # "python spacewarp_batch.py -- OPTIONS" works too (the farm template's form).
+    return (arguments[1:] if arguments[:1] == ["--"] else arguments), False
 
 
 def parse_frames(text: str | None):
@@ -740,6 +742,14 @@ def run(args, checked: Checked, blender: bool) -> list[Path]:
     stages.done("controls")
     with quiet(args.verbose):
         lattice, report = warp(args, checked, refs, frames, stages)
+    # A progress line a farm's task log shows.
+    written = sum(1 for c in report.controls if c.channels_written)
+    print(
+        f"spacewarp_batch: captured {frames[1] - frames[0] + 1} frames of {len(refs)} controls, "
+        f"baked {written}; largest curve error {report.length(report.curve_position_error)}, "
+        f"{report.curve_rotation_error:.3g} deg",
+        flush=True,
+    )
     stop_if_interrupted()
     return write(args, checked, refs, frames, lattice, report, stages)
 

@@ -179,10 +179,12 @@ def test_outputs_get_the_permissions_of_the_umask(tmp_path, clip, umask):
     assert result.returncode == 0, result.stderr[-2000:]
     for name in outputs.values():
         assert stat.S_IMODE(os.stat(tmp_path / name).st_mode) == 0o666 & ~umask, name
-    # Quiet by default; the last line names every file written.
+    # Quiet by default (a progress line, no importer chatter); the last line
+    # names every file written.
     lines = result.stdout.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("spacewarp_batch: wrote ")
-    written = lines[0].removeprefix("spacewarp_batch: wrote ").split(", ")
+    assert len(lines) == 2 and lines[0].startswith("spacewarp_batch: captured 19 frames of 1 ")
+    assert lines[1].startswith("spacewarp_batch: wrote ")
+    written = lines[1].removeprefix("spacewarp_batch: wrote ").split(", ")
     assert sorted(written) == sorted(str(tmp_path / n) for n in outputs.values())
 
 
