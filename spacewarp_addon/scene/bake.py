@@ -89,11 +89,14 @@ class BakeReport:
     scale_length: float = 1.0
 
     def length(self, value: float) -> str:
-        """A length in scene units as Blender writes it, with its unit ("0.93 mm")."""
-        text = bpy.utils.units.to_string(
-            self.unit_system, "LENGTH", value * self.scale_length, precision=3
-        )
-        return text if self.unit_system != "NONE" else f"{value:.3g} units"
+        """A length in scene units with its unit: millimetres below a metre in
+        metric scenes ("0.93 mm"), Blender's own units in imperial ones."""
+        metres = value * self.scale_length
+        if self.unit_system == "METRIC":
+            return f"{metres:.3g} m" if metres >= 1.0 else f"{metres * 1000.0:.3g} mm"
+        if self.unit_system == "IMPERIAL":
+            return bpy.utils.units.to_string("IMPERIAL", "LENGTH", metres, precision=3)
+        return f"{value:.3g} units"
 
     @property
     def curve_position_error(self) -> float:
