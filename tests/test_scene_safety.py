@@ -165,3 +165,23 @@ def test_a_broken_preset_is_reported_without_a_traceback(empty_scene, tmp_path, 
     with pytest.raises(RuntimeError, match="Could not write the preset") as error:
         bpy.ops.spacewarp.save_preset(filepath=str(tmp_path), lattice=lattice.name)
     assert "Traceback" not in str(error.value)
+
+
+def test_a_control_animated_only_through_nla_is_warped(empty_scene):
+    import bpy
+
+    from scenes import assert_bake_matches_warp
+
+    first, _ = _two_props(bpy)
+    adt = first.animation_data
+    action = adt.action
+    track = adt.nla_tracks.new()
+    track.strips.new("Walk", 1, action)
+    adt.action = None
+    lattice = _build(bpy, ["First"])
+    bend_lattice(lattice, np.random.default_rng(66), amount=0.3)
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
+    assert_bake_matches_warp(bpy, lattice)
+    assert adt.action is not None and adt.action != action  # the strip's action is untouched
+    assert bpy.ops.spacewarp.revert(lattice=lattice.name) == {"FINISHED"}
+    assert adt.action is None and track.strips[0].action == action
