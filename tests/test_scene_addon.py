@@ -35,8 +35,9 @@ def test_register_unregister_register_leaves_nothing_behind(addon):
     addon_utils.enable(ADDON_MODULE, default_set=True, handle_error=_raise)
     assert all(_registered(bpy).values())
     prefs = bpy.context.preferences.addons[ADDON_MODULE].preferences
-    assert prefs.shrink_threshold == pytest.approx(0.5)
-    assert prefs.stretch_threshold == pytest.approx(2.0)
+    # Defaults that warn where feet visibly slide (1.15x, 0.87x).
+    assert prefs.shrink_threshold == pytest.approx(0.87)
+    assert prefs.stretch_threshold == pytest.approx(1.15)
 
 
 def _raise(error):
@@ -93,11 +94,12 @@ def test_check_lattice_with_prefs_thresholds(empty_scene, addon):
 
     ob = _lattice(bpy, scale_x=6.0)
     prefs = bpy.context.preferences.addons[ADDON_MODULE].preferences
+    default = prefs.stretch_threshold
     prefs.stretch_threshold = 50.0
     try:
         assert bpy.ops.spacewarp.check_lattice(select=True) == {"FINISHED"}
     finally:
-        prefs.stretch_threshold = 2.0
+        prefs.stretch_threshold = default
     selected = np.zeros(len(ob.data.points), dtype=bool)
     ob.data.points.foreach_get("select", selected)
     assert not selected.any()
@@ -226,3 +228,15 @@ def test_build_starts_from_the_preferences(empty_scene, addon):
     finally:
         prefs.resolution = (4, 4, 4)
         prefs.interpolation = "BEZIER"
+
+
+def test_check_lattice_warns_at_a_stretch_that_makes_feet_slide(empty_scene):
+    import bpy
+
+    ob = _lattice(bpy, scale_x=1.0)
+    for point in ob.data.points:
+        point.co_deform = (point.co[0] * 1.6, point.co[1], point.co[2])  # 1.6x along X
+    assert bpy.ops.spacewarp.check_lattice(select=True) == {"FINISHED"}
+    selected = np.zeros(len(ob.data.points), dtype=bool)
+    ob.data.points.foreach_get("select", selected)
+    assert selected.all()  # every cell is stretched 1.6x: every one warns

@@ -19,10 +19,14 @@ from .rotation import FOLD_TOLERANCE, fold_measure, to_soa
 
 @dataclass(frozen=True)
 class StretchThresholds:
-    """Principal stretch limits: below ``shrink`` or above ``stretch`` warns."""
+    """Principal stretch limits: below ``shrink`` or above ``stretch`` warns.
 
-    shrink: float = 0.5
-    stretch: float = 2.0
+    The defaults warn where feet visibly slide: an FK foot carried by a warped
+    root slides at about (stretch - 1) times the root's speed, so 15% is already
+    several millimetres a frame in a walk."""
+
+    shrink: float = 0.87
+    stretch: float = 1.15
 
     def __post_init__(self):
         if not (0.0 < self.shrink <= 1.0 <= self.stretch):
