@@ -39,6 +39,8 @@ PATH_OPTIONS = ("input", "preset", *OUTPUT_OPTIONS)
 RUN_OPTIONS = ("jobs", "workers", "print_jobs", "job_index", "verbose")
 #: The most frames one run captures.
 MAX_FRAMES = 100_000
+#: --amount of --variations by default, in box fractions.
+DEFAULT_AMOUNT = 0.02
 
 EPILOG = """\
 exit status:
@@ -139,6 +141,27 @@ def parser() -> argparse.ArgumentParser:
         "--lattice", help="an existing Spacewarp or plain lattice object in the file"
     )
     source.add_argument("--preset", help="a warp preset PRESET.json to apply")
+    source.add_argument(
+        "--variations",
+        type=int,
+        metavar="N",
+        help="crowd variations: N warps through random smooth lattices, each baked into "
+        "its own copy of the actions (<action>.var01 ...), every cell within the stretch "
+        "limits (1 to 1000)",
+    )
+    p.add_argument("--seed", type=int, help="with --variations: variation n uses SEED + n - 1")
+    p.add_argument(
+        "--amount",
+        type=float,
+        help="with --variations: the largest offset of a lattice point, in fractions of "
+        "the box (more than 0, at most 0.5; default 0.02, what a 4 x 4 x 4 lattice takes "
+        "within the 1.15x stretch limit)",
+    )
+    p.add_argument(
+        "--ground-plane",
+        action="store_true",
+        help="with --variations: offsets in the ground plane only (no lift)",
+    )
     p.add_argument(
         "--interpolation",
         choices=("BEZIER", "LINEAR", "CARDINAL", "CATMULL_ROM", "BSPLINE"),
@@ -259,6 +282,23 @@ def read_json(path: str, what: str):
         raise BadInput(f"{what}: {path} is nested too deeply") from None
 
 
+def _check_variations(args) -> None:
+    if args.variations is None:
+        for name in ("seed", "amount"):
+            if getattr(args, name) is not None:
+                raise BadInput(f"--{name} goes with --variations")
+        if args.ground_plane:
+            raise BadInput("--ground-plane goes with --variations")
+        return
+    if not 1 <= args.variations <= 1000:
+        raise BadInput(f"--variations: expected 1 to 1000, got {args.variations}")
+    amount = DEFAULT_AMOUNT if args.amount is None else args.amount
+    if not 0.0 < amount <= 0.5:
+        raise BadInput(
+            f"--amount: expected more than 0 and at most 0.5 box fractions, got {amount}"
+        )
+
+
 @dataclasses.dataclass(frozen=True)
 class Checked:
     """What ``validate`` found: the input, the outputs, the preset and frames."""
@@ -297,8 +337,9 @@ def validate(args, blender: bool) -> Checked:
             preset = Preset.from_dict(read_json(args.preset, "--preset"))
         except PresetError as error:
             raise BadInput(f"--preset: {error}") from None
-    elif not args.lattice:
-        raise BadInput("give the warp: --preset PRESET.json or --lattice NAME")
+    elif not args.lattice and args.variations is None:
+        raise BadInput("give the warp: --preset PRESET.json, --lattice NAME or --variations N")
+    _check_variations(args)
     for name in ("location_tolerance", "rotation_tolerance"):
         value = getattr(args, name)
         if not (value > 0 and value < float("inf")):
@@ -476,7 +517,8 @@ class Stages:
 
 
 def warp(args, checked: Checked, refs, frames, stages: Stages):
-    """Build or adopt the lattice, apply the preset, bake: (lattice, report)."""
+    """Build or adopt the lattice, apply the preset (or draw the variations), bake:
+    (lattice, report, variations)."""
     import bpy
 
     from spacewarp_addon.kernel.preset import PresetError
@@ -493,8 +535,12 @@ def warp(args, checked: Checked, refs, frames, stages: Stages):
 
     context = bpy.context
     preset = checked.preset
+    variations = []
     try:
-        if preset is not None:
+        if args.variations is not None:
+            options = LatticeOptions(interpolation=args.interpolation or "BEZIER")
+            lattice = build_lattice(context, refs, *frames, options)
+        elif preset is not None:
             options = LatticeOptions(
                 preset.resolution,
                 preset.padding,
@@ -519,14 +565,30 @@ def warp(args, checked: Checked, refs, frames, stages: Stages):
             args.location_tolerance / scale,
             args.rotation_tolerance,
         )
-        report = bake(context, lattice, settings)
+        if args.variations is not None:
+            from spacewarp_addon.kernel import StretchThresholds
+            from spacewarp_addon.scene.variations import make_variations
+
+            variations = make_variations(
+                context,
+                lattice,
+                args.variations,
+                args.seed or 0,
+                DEFAULT_AMOUNT if args.amount is None else args.amount,
+                settings,
+                StretchThresholds(),
+                args.ground_plane,
+            )
+            report = variations[0].report
+        else:
+            report = bake(context, lattice, settings)
         stages.done("bake")
     except (SpacewarpError, PresetError) as error:
         raise BadInput(str(error)) from None
-    return lattice, report
+    return lattice, report, variations
 
 
-def report_document(args, checked, refs, frames, lattice, report, timings) -> dict:
+def report_document(args, checked, refs, frames, lattice, report, timings, variations=()) -> dict:
     """The --report JSON: settings, per control keys and errors, warnings, timings."""
     import bpy
 
@@ -568,12 +630,50 @@ def report_document(args, checked, refs, frames, lattice, report, timings) -> di
             for c in report.controls
         ],
         "warnings": warnings,
+        "variations": [
+            {
+                "number": v.number,
+                "seed": v.seed,
+                "actions": v.actions,
+                "max_stretch": v.max_stretch,
+                "draws": v.draws,
+                "max_location_error": v.report.curve_position_error,
+                "max_rotation_error": v.report.curve_rotation_error,
+                "warnings": _stretch_warnings(v.lattice, refs, lattice),
+            }
+            for v in variations
+        ],
         "timings": timings,
     }
 
 
-def plot(context, lattice_ob, path: str) -> None:
-    """Top and side views: source and warped paths, the lattice cage, points by stretch."""
+def _stretch_warnings(kernel_lattice, refs, lattice_ob) -> list[dict]:
+    """Stretch, shrink and fold warnings of one variation's lattice on the source."""
+    from spacewarp_addon.kernel import StretchThresholds, point_stretch
+    from spacewarp_addon.scene.capture import SampleSet
+    from spacewarp_addon.scene.lattice_object import SAMPLES_KEY
+
+    samples = SampleSet.from_idprop(lattice_ob[SAMPLES_KEY])
+    positions = samples.world_matrices()[..., :3, 3]
+    f, c = positions.shape[:2]
+    stretch = point_stretch(kernel_lattice, positions.reshape(-1, 3), StretchThresholds())
+    frames = samples.frames.astype(int)
+    out = []
+    for kind, mask in (
+        ("stretch", stretch.stretched),
+        ("shrink", stretch.shrunk),
+        ("fold", stretch.folded),
+    ):
+        for j, ref in enumerate(samples.controls):
+            hit = mask.reshape(f, c)[:, j]
+            if hit.any():
+                out.append({"kind": kind, "control": ref.label, "frames": frames[hit].tolist()})
+    return out
+
+
+def plot(context, lattice_ob, path: str, variations=()) -> None:
+    """Top and side views: source and warped paths, the lattice cage, points by
+    stretch; with variations, every variation's path of the first control."""
     import matplotlib
     import numpy as np
 
@@ -596,6 +696,12 @@ def plot(context, lattice_ob, path: str) -> None:
         source, warped = paths.line_positions[:half], paths.line_positions[half:]
         axis.scatter(source[:, a], source[:, b], s=2, color=(0.4, 0.4, 0.9), label="source")
         axis.scatter(warped[:, a], warped[:, b], s=4, c=paths.point_colors[:, :3], label="warped")
+        for variation in variations:
+            from spacewarp_addon.kernel import deform
+
+            first = source.reshape(-1, paths.line_positions.shape[-1])[:, :3]
+            moved = deform(variation.lattice, first)
+            axis.scatter(moved[:, a], moved[:, b], s=1, alpha=0.5)
         if len(risks.point_positions):
             axis.scatter(
                 risks.point_positions[:, a],
@@ -669,7 +775,9 @@ class OutputSet:
         self.temporaries = {}
 
 
-def write(args, checked: Checked, refs, frames, lattice, report, stages: Stages) -> list[Path]:
+def write(
+    args, checked: Checked, refs, frames, lattice, report, stages: Stages, variations=()
+) -> list[Path]:
     """Every output, all together; returns the files written."""
     import bpy
 
@@ -681,14 +789,16 @@ def write(args, checked: Checked, refs, frames, lattice, report, stages: Stages)
                 filepath=files.temporary("output"), copy=True, compress=False
             )
             if "plot" in checked.outputs:
-                plot(context, lattice, files.temporary("plot"))
+                plot(context, lattice, files.temporary("plot"), variations)
             if "export_bvh" in checked.outputs:
                 _export_bvh(context, refs, frames, files.temporary("export_bvh"), checked.source)
             if "export_fbx" in checked.outputs:
                 bpy.ops.export_scene.fbx(filepath=files.temporary("export_fbx"), bake_anim=True)
         stages.done("write")
         if "report" in checked.outputs:
-            document = report_document(args, checked, refs, frames, lattice, report, stages.timings)
+            document = report_document(
+                args, checked, refs, frames, lattice, report, stages.timings, variations
+            )
             Path(files.temporary("report")).write_text(
                 json.dumps(document, indent=1), encoding="utf-8"
             )
@@ -741,7 +851,7 @@ def run(args, checked: Checked, blender: bool) -> list[Path]:
     refs, frames = resolve(args, checked)
     stages.done("controls")
     with quiet(args.verbose):
-        lattice, report = warp(args, checked, refs, frames, stages)
+        lattice, report, variations = warp(args, checked, refs, frames, stages)
     # A progress line a farm's task log shows.
     written = sum(1 for c in report.controls if c.channels_written)
     print(
@@ -751,7 +861,7 @@ def run(args, checked: Checked, blender: bool) -> list[Path]:
         flush=True,
     )
     stop_if_interrupted()
-    return write(args, checked, refs, frames, lattice, report, stages)
+    return write(args, checked, refs, frames, lattice, report, stages, variations)
 
 
 # -- many jobs -------------------------------------------------------------------------

@@ -107,9 +107,9 @@ def test_the_kernel_imports_neither_bpy_nor_mathutils():
                 assert name.split(".")[0] not in {"bpy", "mathutils", "bpy_extras"}, path
 
 
-#: The live preview is imported only by itself and by the session, which
-#: pauses it while a bake runs.
-PREVIEW_USERS = {"preview", "session"}
+#: The live preview is imported only by itself, by the session, which pauses it
+#: while a bake runs, and by what bakes through the session (variations).
+PREVIEW_USERS = {"preview", "session", "variations"}
 
 
 @pytest.mark.parametrize("module", sorted(p.stem for p in (PACKAGE / "scene").glob("[!_]*.py")))

@@ -394,6 +394,57 @@ class SPACEWARP_OT_load_preset(_PresetFile, bpy.types.Operator, ImportHelper):
         return {"FINISHED"}
 
 
+class SPACEWARP_OT_make_variations(bpy.types.Operator):
+    """Bake crowd variations of the lattice's controls: each through its own random
+    smooth lattice, into its own copy of the actions (<action>.var01 ...), every
+    cell within the stretch warnings. The source actions stay as they are"""
+
+    bl_idname = "spacewarp.make_variations"
+    bl_label = "Make Variations"
+    bl_options = {"REGISTER", "UNDO"}
+
+    lattice: StringProperty(name="Lattice", description="Spacewarp lattice (default: active)")
+    count: IntProperty(name="Variations", default=8, min=1, max=1000)
+    seed: IntProperty(name="Seed", description="Variation n uses Seed + n - 1", default=0)
+    amount: FloatProperty(
+        name="Amount",
+        description="Largest offset of a lattice point, in fractions of the box",
+        default=0.02,
+        min=0.001,
+        max=0.5,
+    )
+    ground_plane: BoolProperty(name="Ground Plane Only", default=False)
+
+    def execute(self, context):
+        from ..scene.variations import make_variations
+
+        ob = spacewarp_lattice(context, self.lattice)
+        if ob is None:
+            return _lattice_missing(self, self.lattice)
+        wm = context.window_manager
+        wm.progress_begin(0, self.count)
+        try:
+            made = make_variations(
+                context,
+                ob,
+                self.count,
+                self.seed,
+                self.amount,
+                thresholds=stretch_thresholds(context),
+                ground_plane=self.ground_plane,
+            )
+        except SpacewarpError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        finally:
+            wm.progress_end()
+        names = ", ".join(name for v in made[:3] for name in v.actions.values())
+        self.report(
+            {"INFO"}, f"Made {len(made)} variations ({names}{', ...' if len(made) > 3 else ''})"
+        )
+        return {"FINISHED"}
+
+
 class SPACEWARP_OT_select_control(bpy.types.Operator):
     """Select this warped control (its bone in Pose Mode, or the object)"""
 
@@ -566,6 +617,7 @@ _CLASSES = (
     SPACEWARP_OT_check_lattice,
     SPACEWARP_OT_jump_to_frame,
     SPACEWARP_OT_select_control,
+    SPACEWARP_OT_make_variations,
     SPACEWARP_OT_save_preset,
     SPACEWARP_OT_load_preset,
 )

@@ -62,6 +62,7 @@ class VIEW3D_PT_spacewarp(bpy.types.Panel):
             column.operator("spacewarp.bake", icon="REC")
             column.operator("spacewarp.revert", icon="LOOP_BACK")
             column.operator("spacewarp.simplify", icon="IPO_BEZIER")
+            column.operator("spacewarp.make_variations", icon="MOD_PARTICLES")
             row = column.row(align=True)
             row.operator("spacewarp.save_preset", icon="EXPORT")
             row.operator("spacewarp.load_preset", icon="IMPORT")

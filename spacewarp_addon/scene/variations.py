@@ -1,0 +1,118 @@
+"""Crowd variations: many warped clips from one, each through its own random
+smooth lattice (kernel/variations.py), baked into its own copy of each warped
+object's action (``<action>.var01`` ...). The source actions stay active and
+untouched; a failure leaves no variation behind."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import bpy
+
+import numpy as np
+
+from ..kernel import StretchThresholds
+from ..kernel.variations import draw_variation
+from .bake import BakeReport, BakeSettings
+from .controls import ControlRef
+from .lattice_object import kernel_lattice, warp_options, write_points
+from .session import SpacewarpError, bake
+from .sources import ensure_sources, forget_sources
+
+
+@dataclass
+class Variation:
+    """One variation: its number (1-based), seed, the actions baked for it
+    (object name -> action name), its largest cell stretch, draws needed, its
+    report and its kernel lattice."""
+
+    number: int
+    seed: int
+    actions: dict[str, str]
+    max_stretch: float
+    draws: int
+    report: BakeReport
+    lattice: object
+
+
+def variation_seed(seed: int, number: int) -> int:
+    """The seed of variation ``number`` of a run seeded ``seed``: ``--variations 1
+    --seed`` with it makes that variation again."""
+    return seed + number - 1
+
+
+def _owners(lattice_object):
+    refs = [
+        ControlRef(c.target.name, c.bone) for c in lattice_object.spacewarp.controls if c.target
+    ]
+    owners = list(dict.fromkeys(ref.object() for ref in refs))
+    for ob in owners:
+        adt = ob.animation_data
+        if adt is None or adt.action is None:
+            raise SpacewarpError(f"'{ob.name}' has no action to make variations of")
+    return owners
+
+
+def make_variations(
+    context,
+    lattice_object,
+    count: int,
+    seed: int,
+    amount: float,
+    settings: BakeSettings | None = None,
+    thresholds: StretchThresholds | None = None,
+    ground_plane: bool = False,
+) -> list[Variation]:
+    """Bake ``count`` variations of a Spacewarp lattice's controls, variation n
+    through a random smooth lattice drawn from ``variation_seed(seed, n)`` with
+    offsets up to ``amount`` box fractions, every cell within ``thresholds``.
+    The lattice is left at rest and the source actions active."""
+    settings = settings or BakeSettings()
+    thresholds = thresholds or StretchThresholds()
+    if not 1 <= count <= 1000:
+        raise SpacewarpError(f"variations: expected 1 to 1000, got {count}")
+    owners = _owners(lattice_object)
+    rest = kernel_lattice(lattice_object, **warp_options(lattice_object.spacewarp))
+    rest = rest.with_points(rest.rest_points)
+    sources = {ob: (ob.animation_data.action, ob.animation_data.action_slot) for ob in owners}
+    # The source actions themselves are what every variation's bake starts from.
+    created = ensure_sources(lattice_object.spacewarp, owners)
+    made, results = [], []
+    try:
+        for number in range(1, count + 1):
+            own_seed = variation_seed(seed, number)
+            try:
+                lattice, stretch, draws = draw_variation(
+                    rest, np.random.default_rng(own_seed), amount, thresholds, ground_plane
+                )
+            except ValueError as error:
+                raise SpacewarpError(f"variation {number}: {error}") from None
+            write_points(lattice_object, lattice)
+            actions = {}
+            for ob, (action, slot) in sources.items():
+                copy = action.copy()
+                copy.name = f"{action.name}.var{number:02d}"
+                copy.use_fake_user = True  # kept in the file, though no object plays it
+                made.append(copy)
+                ob.animation_data.action = copy
+                ob.animation_data.action_slot = copy.slots.get(slot.identifier) if slot else None
+                actions[ob.name] = copy.name
+            report = bake(context, lattice_object, settings)
+            results.append(Variation(number, own_seed, actions, stretch, draws, report, lattice))
+            _play(sources)
+    except BaseException:
+        _play(sources)
+        for action in made:
+            bpy.data.actions.remove(action)
+        forget_sources(lattice_object.spacewarp, created)
+        raise
+    finally:
+        write_points(lattice_object, rest)
+    return results
+
+
+def _play(sources) -> None:
+    """Every object plays its source action again."""
+    for ob, (action, slot) in sources.items():
+        ob.animation_data.action = action
+        ob.animation_data.action_slot = slot
