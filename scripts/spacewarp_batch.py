@@ -516,47 +516,54 @@ class Stages:
         self._clock = now
 
 
+def _lattice(context, args, checked: Checked, refs, frames):
+    """The Spacewarp lattice of the run: built for a preset or variations, or
+    the file's own (a plain one adopted)."""
+    import bpy
+
+    from spacewarp_addon.scene.lattice_object import SAMPLES_KEY, is_spacewarp_lattice
+    from spacewarp_addon.scene.presets import apply_preset
+    from spacewarp_addon.scene.session import LatticeOptions, adopt_lattice, build_lattice
+
+    preset = checked.preset
+    if args.variations is not None:
+        options = LatticeOptions(interpolation=args.interpolation or "BEZIER")
+        return build_lattice(context, refs, *frames, options)
+    if preset is not None:
+        options = LatticeOptions(
+            preset.resolution,
+            preset.padding,
+            preset.orientation,
+            args.interpolation or preset.interpolation,
+        )
+        lattice = build_lattice(context, refs, *frames, options)
+        apply_preset(lattice, preset)
+        return lattice
+    lattice = bpy.data.objects.get(args.lattice)
+    if lattice is None or lattice.type != "LATTICE":
+        raise BadInput(f"--lattice: no lattice object called '{args.lattice}'")
+    if not (is_spacewarp_lattice(lattice) and SAMPLES_KEY in lattice):
+        adopt_lattice(context, lattice, refs, *frames, args.interpolation)
+    elif args.interpolation:
+        lattice.spacewarp.interpolation = args.interpolation
+    return lattice
+
+
 def warp(args, checked: Checked, refs, frames, stages: Stages):
     """Build or adopt the lattice, apply the preset (or draw the variations), bake:
     (lattice, report, variations)."""
     import bpy
 
+    from spacewarp_addon.kernel import StretchThresholds
     from spacewarp_addon.kernel.preset import PresetError
     from spacewarp_addon.scene.bake import BakeSettings
-    from spacewarp_addon.scene.lattice_object import SAMPLES_KEY, is_spacewarp_lattice
-    from spacewarp_addon.scene.presets import apply_preset
-    from spacewarp_addon.scene.session import (
-        LatticeOptions,
-        SpacewarpError,
-        adopt_lattice,
-        bake,
-        build_lattice,
-    )
+    from spacewarp_addon.scene.session import SpacewarpError, bake
+    from spacewarp_addon.scene.variations import make_variations
 
     context = bpy.context
-    preset = checked.preset
     variations = []
     try:
-        if args.variations is not None:
-            options = LatticeOptions(interpolation=args.interpolation or "BEZIER")
-            lattice = build_lattice(context, refs, *frames, options)
-        elif preset is not None:
-            options = LatticeOptions(
-                preset.resolution,
-                preset.padding,
-                preset.orientation,
-                args.interpolation or preset.interpolation,
-            )
-            lattice = build_lattice(context, refs, *frames, options)
-            apply_preset(lattice, preset)
-        else:
-            lattice = bpy.data.objects.get(args.lattice)
-            if lattice is None or lattice.type != "LATTICE":
-                raise BadInput(f"--lattice: no lattice object called '{args.lattice}'")
-            if not (is_spacewarp_lattice(lattice) and SAMPLES_KEY in lattice):
-                adopt_lattice(context, lattice, refs, *frames, args.interpolation)
-            elif args.interpolation:
-                lattice.spacewarp.interpolation = args.interpolation
+        lattice = _lattice(context, args, checked, refs, frames)
         stages.done("lattice")
         scale = context.scene.unit_settings.scale_length or 1.0
         settings = BakeSettings(
@@ -566,15 +573,13 @@ def warp(args, checked: Checked, refs, frames, stages: Stages):
             args.rotation_tolerance,
         )
         if args.variations is not None:
-            from spacewarp_addon.kernel import StretchThresholds
-            from spacewarp_addon.scene.variations import make_variations
-
+            amount = DEFAULT_AMOUNT if args.amount is None else args.amount
             variations = make_variations(
                 context,
                 lattice,
                 args.variations,
                 args.seed or 0,
-                DEFAULT_AMOUNT if args.amount is None else args.amount,
+                amount,
                 settings,
                 StretchThresholds(),
                 args.ground_plane,
