@@ -415,7 +415,8 @@ def load(source: Path | None, blender: bool) -> None:
         raise BadInput(f"INPUT: Blender could not import {source.name}") from None
     if result != {"FINISHED"}:
         raise BadInput(f"INPUT: Blender could not import {source.name}")
-    _check_finite_animation(source)
+    if kind == ".fbx":  # a BVH's numbers were checked in its text already
+        _check_finite_animation(source)
 
 
 def _check_bvh(source: Path) -> None:

@@ -272,3 +272,11 @@ def fail_write_at(monkeypatch, addon, call: int) -> list:
 
     monkeypatch.setattr(bake_module, "write_solutions", failing)
     return calls
+
+
+def build_spacewarp(bpy, bones, armature: str = "rig"):
+    """Build a Spacewarp lattice around ``armature``'s ``bones`` with the operator;
+    returns the new lattice object."""
+    controls = ";".join(f"{armature}:{name}" for name in bones)
+    assert bpy.ops.spacewarp.build_lattice(controls=controls) == {"FINISHED"}
+    return [ob for ob in bpy.data.objects if ob.type == "LATTICE" and ob.spacewarp.is_warp][-1]

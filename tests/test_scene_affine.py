@@ -4,7 +4,7 @@ no key added, exact between frames."""
 
 import numpy as np
 import pytest
-from scenes import RIGIFY_CONTROLS, control_fcurves, source_samples
+from scenes import RIGIFY_CONTROLS, build_spacewarp, control_fcurves, source_samples
 
 from spacewarp_addon.kernel import warp_matrices
 from spacewarp_addon.scene.actions import read_keys
@@ -45,9 +45,7 @@ def test_an_affine_warp_keeps_the_keys_and_is_exact_between_frames(rigify_cycle,
     rig = rigify_cycle
     if travel:
         _travel(rig)
-    controls = ";".join(f"rig:{n}" for n in RIGIFY_CONTROLS)
-    assert bpy.ops.spacewarp.build_lattice(controls=controls) == {"FINISHED"}
-    lattice_ob = [ob for ob in bpy.data.objects if ob.type == "LATTICE"][-1]
+    lattice_ob = build_spacewarp(bpy, RIGIFY_CONTROLS)
     rest = kernel_lattice(lattice_ob)
     rest = rest.with_points(rest.rest_points)
     matrix, shift = _affine(kind)

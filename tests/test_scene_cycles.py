@@ -2,7 +2,7 @@
 cyclic curve it simplifies keeps its Cycles modifier, its loop value and slope."""
 
 import numpy as np
-from scenes import RIGIFY_CONTROLS, control_fcurves
+from scenes import RIGIFY_CONTROLS, build_spacewarp, control_fcurves
 
 from spacewarp_addon.scene.actions import read_keys
 from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
@@ -20,9 +20,7 @@ def test_simplify_takes_only_the_baked_channels_and_keeps_cycles(rigify_cycle):
     import bpy
 
     rig = rigify_cycle
-    controls = ";".join(f"rig:{n}" for n in RIGIFY_CONTROLS)
-    assert bpy.ops.spacewarp.build_lattice(controls=controls) == {"FINISHED"}
-    lattice = [ob for ob in bpy.data.objects if ob.type == "LATTICE"][-1]
+    lattice = build_spacewarp(bpy, RIGIFY_CONTROLS)
     rest = kernel_lattice(lattice)
     # A move along world X: only the controls' X locations change.
     write_points(lattice, rest.with_points(rest.rest_points + np.array([0.3, 0.0, 0.0])))
@@ -62,9 +60,7 @@ def test_an_in_place_cycle_stays_a_cycle(rigify_cycle):
     from scenes import bend_lattice
 
     rig = rigify_cycle
-    controls = ";".join(f"rig:{n}" for n in RIGIFY_CONTROLS)
-    assert bpy.ops.spacewarp.build_lattice(controls=controls) == {"FINISHED"}
-    lattice = [ob for ob in bpy.data.objects if ob.type == "LATTICE"][-1]
+    lattice = build_spacewarp(bpy, RIGIFY_CONTROLS)
     source = _positions(bpy, rig, RIGIFY_CONTROLS, range(1, 61))
     bend_lattice(lattice, np.random.default_rng(80), amount=0.3)
     assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
@@ -91,9 +87,7 @@ def test_a_travelling_cycle_does_not_jump_past_the_range(rigify_cycle):
 
     rig = rigify_cycle
     _travel(rig)
-    controls = ";".join(f"rig:{n}" for n in RIGIFY_CONTROLS)
-    assert bpy.ops.spacewarp.build_lattice(controls=controls) == {"FINISHED"}
-    lattice = [ob for ob in bpy.data.objects if ob.type == "LATTICE"][-1]
+    lattice = build_spacewarp(bpy, RIGIFY_CONTROLS)
     bend_lattice(lattice, np.random.default_rng(81), amount=0.4)
     assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
     warped = _positions(bpy, rig, RIGIFY_CONTROLS, range(1, 60))

@@ -3,7 +3,7 @@
 import sys
 
 import numpy as np
-from scenes import RIGIFY_CONTROLS, bend_lattice, expected_and_actual
+from scenes import RIGIFY_CONTROLS, bend_lattice, build_spacewarp, expected_and_actual
 
 
 def test_the_report_is_the_error_of_the_written_curves(rigify_cycle, addon):
@@ -11,9 +11,7 @@ def test_the_report_is_the_error_of_the_written_curves(rigify_cycle, addon):
 
     session = sys.modules[addon.__name__ + ".scene.session"]
     bake = sys.modules[addon.__name__ + ".scene.bake"]
-    controls = ";".join(f"rig:{n}" for n in RIGIFY_CONTROLS)
-    assert bpy.ops.spacewarp.build_lattice(controls=controls) == {"FINISHED"}
-    lattice = [ob for ob in bpy.data.objects if ob.type == "LATTICE"][-1]
+    lattice = build_spacewarp(bpy, RIGIFY_CONTROLS)
     bend_lattice(lattice, np.random.default_rng(70), amount=0.35)
     settings = bake.BakeSettings(location_tolerance=0.004)
     report = session.bake(bpy.context, lattice, settings)
@@ -28,3 +26,19 @@ def test_the_report_is_the_error_of_the_written_curves(rigify_cycle, addon):
     worst = report.length(report.curve_position_error)
     assert worst.endswith("mm") and worst in report.summary()
     assert max(c.max_position_error for c in report.controls) < 1e-9  # the solve itself is exact
+
+
+def test_warnings_from_the_cache_are_the_callers_own(rigify_cycle, addon):
+    import bpy
+
+    overlay_data = sys.modules[addon.__name__ + ".scene.overlay_data"]
+    kernel = sys.modules[addon.__name__ + ".kernel"]
+    lattice = build_spacewarp(bpy, RIGIFY_CONTROLS)
+    bend_lattice(lattice, np.random.default_rng(71), amount=0.6)
+    thresholds = kernel.StretchThresholds()
+    first = overlay_data.control_warnings(bpy.context, lattice, thresholds)
+    assert first  # a strong bend warns somewhere
+    expected = [dict(w) for w in first]
+    first.append({"kind": "locked", "control": "rig:torso", "frames": []})  # as the batch does
+    first[0]["frames"] = []
+    assert overlay_data.control_warnings(bpy.context, lattice, thresholds) == expected

@@ -91,12 +91,10 @@ def test_bad_variation_options_are_bad_input(tmp_path, extra, message):
 def test_make_variations_from_the_panel(rigify_cycle):
     import bpy
 
-    from scenes import RIGIFY_CONTROLS, fcurve_snapshot
+    from scenes import RIGIFY_CONTROLS, build_spacewarp, fcurve_snapshot
 
     rig = rigify_cycle
-    controls = ";".join(f"rig:{n}" for n in RIGIFY_CONTROLS)
-    assert bpy.ops.spacewarp.build_lattice(controls=controls) == {"FINISHED"}
-    lattice = [ob for ob in bpy.data.objects if ob.type == "LATTICE"][-1]
+    lattice = build_spacewarp(bpy, RIGIFY_CONTROLS)
     before = fcurve_snapshot(rig)
     source = rig.animation_data.action
     assert bpy.ops.spacewarp.make_variations(lattice=lattice.name, count=3, seed=4) == {"FINISHED"}

@@ -70,7 +70,8 @@ def control_warnings(context, lattice_object, thresholds) -> list[dict]:
     """[{kind, control, frames (whole frame numbers)}] of every warning of the
     lattice as it is now: "stretch", "shrink", "fold" and "outside" per control
     where its source positions meet them, then the foot-skate risks
-    ("overreach", "slide", with their ``bone``). Cached like the geometry."""
+    ("overreach", "slide", with their ``bone``). Cached like the geometry; the
+    list returned is the caller's own."""
     if SAMPLES_KEY not in lattice_object:
         return []
 
@@ -95,7 +96,7 @@ def control_warnings(context, lattice_object, thresholds) -> list[dict]:
                     out.append({"kind": kind, "control": ref.label, "frames": frames[hit].tolist()})
         return out + footskate_warnings(footskate(context, lattice_object))
 
-    return _cached(context, lattice_object, "warnings", thresholds, compute)
+    return [dict(w) for w in _cached(context, lattice_object, "warnings", thresholds, compute)]
 
 
 def warnings(context, lattice_object, thresholds) -> dict:
