@@ -174,6 +174,21 @@ def parser() -> argparse.ArgumentParser:
         help="frame range (default: the scene's range within the frames the controls' "
         "animation spans)",
     )
+    p.add_argument(
+        "--plants",
+        choices=("on", "off"),
+        default="on",
+        help="keep feet planted: each foot held still through the warp while it is on the "
+        "ground in the source (FK legs solved by two-bone IK, the root lowered the least "
+        "where a foot is out of reach; IK foot controls held)",
+    )
+    p.add_argument(
+        "--feet",
+        action="append",
+        default=[],
+        metavar="ARMATURE:BONE_GLOB",
+        help="the foot bones of an armature, repeatable (default: found from the skeleton)",
+    )
     p.add_argument("--bake", choices=("keep-keys", "all-frames"), default="keep-keys", help=" ")
     p.add_argument("--location-tolerance", type=float, default=0.001, help="scene units")
     p.add_argument("--rotation-tolerance", type=float, default=0.1, help="degrees")
@@ -499,9 +514,27 @@ def resolve(args, checked: Checked):
             )
         if end - start + 1 > MAX_FRAMES:
             raise BadInput(f"frames {start} to {end}: more than {MAX_FRAMES:,}; give --frames")
+    _check_feet(args.feet)
     if checked.outputs.get("export_bvh") and not any(r.object().type == "ARMATURE" for r in refs):
         raise BadInput("--export-bvh: no armature among the controls")
     return refs, (start, end)
+
+
+def _check_feet(specs: list[str]) -> None:
+    """BadInput unless every --feet names an armature and some of its bones."""
+    import fnmatch
+
+    import bpy
+
+    from spacewarp_addon.scene.controls import split_object_name
+
+    for spec in specs:
+        name, glob = split_object_name(spec)
+        ob = bpy.data.objects.get(name)
+        if ob is None or ob.type != "ARMATURE" or not glob:
+            raise BadInput(f"--feet {spec}: expected ARMATURE:BONE_GLOB with an armature object")
+        if not any(fnmatch.fnmatchcase(b.name, glob) for b in ob.data.bones):
+            raise BadInput(f"--feet {spec}: no bone of '{name}' matches '{glob}'")
 
 
 class Stages:
@@ -527,8 +560,9 @@ def _lattice(context, args, checked: Checked, refs, frames):
     from spacewarp_addon.scene.session import LatticeOptions, adopt_lattice, build_lattice
 
     preset = checked.preset
+    plants = {"plants": args.plants == "on", "feet": ";".join(args.feet)}
     if args.variations is not None:
-        options = LatticeOptions(interpolation=args.interpolation or "BEZIER")
+        options = LatticeOptions(interpolation=args.interpolation or "BEZIER", **plants)
         return build_lattice(context, refs, *frames, options)
     if preset is not None:
         options = LatticeOptions(
@@ -536,6 +570,7 @@ def _lattice(context, args, checked: Checked, refs, frames):
             preset.padding,
             preset.orientation,
             args.interpolation or preset.interpolation,
+            **plants,
         )
         lattice = build_lattice(context, refs, *frames, options)
         apply_preset(lattice, preset)
@@ -544,9 +579,11 @@ def _lattice(context, args, checked: Checked, refs, frames):
     if lattice is None or lattice.type != "LATTICE":
         raise BadInput(f"--lattice: no lattice object called '{args.lattice}'")
     if not (is_spacewarp_lattice(lattice) and SAMPLES_KEY in lattice):
-        adopt_lattice(context, lattice, refs, *frames, args.interpolation)
-    elif args.interpolation:
-        lattice.spacewarp.interpolation = args.interpolation
+        adopt_lattice(context, lattice, refs, *frames, args.interpolation, LatticeOptions(**plants))
+    else:
+        if args.interpolation:
+            lattice.spacewarp.interpolation = args.interpolation
+        lattice.spacewarp.plants = plants["plants"]
     return lattice
 
 
@@ -636,6 +673,7 @@ def report_document(args, checked, refs, frames, lattice, report, timings, varia
             for c in report.controls
         ],
         "warnings": warnings,
+        "plants": _plants_document(lattice, report),
         "variations": [
             {
                 "number": v.number,
@@ -650,6 +688,26 @@ def report_document(args, checked, refs, frames, lattice, report, timings, varia
             for v in variations
         ],
         "timings": timings,
+    }
+
+
+def _plants_document(lattice, report) -> dict:
+    """Feet kept planted: on or off, the feet, their contacts (scene frames) and
+    what it took (root lowered where, by how much, in scene units)."""
+    from spacewarp_addon.scene.plants import plant_setup_of, stored_contacts
+
+    setup = plant_setup_of(lattice)
+    contacts: dict[str, list[list[int]]] = {foot: [] for foot in setup.feet}
+    for contact in stored_contacts(lattice.spacewarp):
+        contacts.setdefault(contact.foot, []).append([contact.start, contact.end])
+    done = report.plants.as_dict() if report.plants is not None else {}
+    return {
+        "enabled": bool(lattice.spacewarp.plants),
+        "feet": setup.feet,
+        "contacts": contacts,
+        "lowered_frames": done.get("lowered", {}),
+        "max_lowering": done.get("max_lowering", {}),
+        "out_of_reach_frames": done.get("out_of_reach", {}),
     }
 
 

@@ -87,6 +87,19 @@ def rigify_walk(rigify_walk_file):
 
 
 @pytest.fixture(scope="session")
+def rigify_steps_file(addon, tmp_path_factory):
+    from scenes import make_rigify_steps
+
+    return _saved_scene(tmp_path_factory, make_rigify_steps, "steps")
+
+
+@pytest.fixture
+def rigify_steps(rigify_steps_file):
+    """Rigify's basic human walking with planted IK feet (see scenes.make_rigify_steps)."""
+    return _reopen(rigify_steps_file)
+
+
+@pytest.fixture(scope="session")
 def rigify_cycle_file(addon, tmp_path_factory):
     from scenes import make_rigify_cycle
 

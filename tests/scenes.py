@@ -132,12 +132,21 @@ def source_samples(lattice_ob) -> SampleSet:
     return SampleSet.from_idprop(lattice_ob[SAMPLES_KEY])
 
 
+def chosen_samples(lattice_ob) -> SampleSet:
+    """The captured samples of the controls the lattice was built for (not the
+    leg bones captured to keep feet planted)."""
+    samples = source_samples(lattice_ob)
+    chosen = {item.label for item in lattice_ob.spacewarp.controls}
+    samples.controls = [ref for ref in samples.controls if ref.label in chosen]
+    return samples
+
+
 def expected_and_actual(bpy, lattice_ob):
     """The kernel warp of every control's original world matrix with the lattice
     as Blender evaluates it at each frame (a plain frame loop, nothing hidden), and
     the controls' world matrices as Blender evaluates them now. Both (F, C, 4, 4)."""
     settings = lattice_ob.spacewarp
-    samples = source_samples(lattice_ob)
+    samples = chosen_samples(lattice_ob)
     source = samples.world_matrices()
     scene = bpy.context.scene
     expected = np.empty_like(source)
@@ -164,7 +173,7 @@ def assert_bake_matches_warp(bpy, lattice_ob, position=1e-4, rotation=0.01):
     the location channels are free, rotation within ``rotation`` degrees, scale
     unchanged, at every frame."""
     expected, actual, source, diagonal = expected_and_actual(bpy, lattice_ob)
-    free = np.array([location_is_free(ref) for ref in source_samples(lattice_ob).controls])
+    free = np.array([location_is_free(ref) for ref in chosen_samples(lattice_ob).controls])
     position_error = np.linalg.norm(actual[..., :3, 3] - expected[..., :3, 3], axis=-1)
     position_error = position_error[:, free]
     assert position_error.max() <= position * diagonal, position_error.max() / diagonal
@@ -280,3 +289,42 @@ def build_spacewarp(bpy, bones, armature: str = "rig"):
     controls = ";".join(f"{armature}:{name}" for name in bones)
     assert bpy.ops.spacewarp.build_lattice(controls=controls) == {"FINISHED"}
     return [ob for ob in bpy.data.objects if ob.type == "LATTICE" and ob.spacewarp.is_warp][-1]
+
+
+def make_rigify_steps(bpy, path: str, frames: int = 49) -> None:
+    """Rigify's basic human walking with planted IK feet, keyed by hand: the
+    torso travels 0.35 m a step; each foot stands still for half of its
+    24-frame stride (two equal keys) and swings forward 0.7 m, lifted, in the
+    other half; the right foot half a stride behind. Saved to ``path``."""
+    rig = rigify_basic_human(bpy, frames)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="POSE")
+    bones = rig.pose.bones
+    step = 0.35  # Rigify's character faces -Y; its foot controls' Y is forward, Z up
+    for f in range(1, frames + 1, 6):
+        bones["torso"].location = (0.0, 0.0, -step * (f - 1) / 12)  # bone Y is up
+        bones["torso"].keyframe_insert("location", frame=f)
+    for side, offset in (("L", 0), ("R", 12)):
+        foot = bones[f"foot_ik.{side}"]
+        for stride in range(-1, frames // 24 + 2):
+            plant = stride * 24 + offset + 1
+            forward = -2 * step * stride
+            for f, y, lift in (
+                (plant, forward, 0.0),
+                (plant + 12, forward, 0.0),
+                (plant + 18, forward - step, 0.1),
+            ):
+                if 1 <= f <= frames:
+                    foot.location = (0.0, y, lift)
+                    foot.keyframe_insert("location", frame=f)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+
+
+def scale_lattice(lattice_ob, factors) -> None:
+    """Scale a lattice's points about its box centre by ``factors`` (3,)."""
+    rest = kernel_lattice(lattice_ob)
+    grid = rest.rest_points
+    centre = grid.reshape(-1, 3).mean(axis=0)
+    moved = centre + (grid - centre) * np.asarray(factors, dtype=float)
+    write_points(lattice_ob, rest.with_displacements(moved - grid))

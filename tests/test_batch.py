@@ -160,7 +160,7 @@ def test_blender_and_the_wheel_give_the_same_result(tmp_path, addon):
 def test_one_preset_gives_the_same_relative_warp_on_clips_of_any_size(tmp_path, addon):
     import bpy
 
-    from scenes import source_samples
+    from scenes import chosen_samples
 
     from spacewarp_addon.kernel import deform
     from spacewarp_addon.kernel.lattice import Lattice
@@ -179,13 +179,16 @@ def test_one_preset_gives_the_same_relative_warp_on_clips_of_any_size(tmp_path, 
     )
     for clip, frames in ((WALK, "2:150"), (KICK, "1:201")):
         out = tmp_path / f"{clip.stem}.blend"
+        # The preset's warp itself: feet planted would lower the hips where a leg
+        # cannot reach (tests/test_plants.py).
         result = batch(
-            clip, "--preset", PRESET, "--frames", frames, "--bake", "all-frames", "-o", out
-        )
+            clip, "--preset", PRESET, "--frames", frames, "--bake", "all-frames", "--plants",
+            "off", "-o", out,
+        )  # fmt: skip
         assert result.returncode == 0, result.stderr[-3000:]
         bpy.ops.wm.open_mainfile(filepath=str(out), load_ui=False, use_scripts=False)
         lattice_ob = next(ob for ob in bpy.data.objects if ob.type == "LATTICE")
-        samples = source_samples(lattice_ob)
+        samples = chosen_samples(lattice_ob)  # not the legs captured to follow them
         box = kernel_lattice(lattice_ob)
         rest = box.with_points(box.rest_points)
 

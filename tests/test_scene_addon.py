@@ -159,6 +159,9 @@ class _RecordingLayout:
             self.calls.append(("label", text))
         return type("Properties", (), {})()
 
+    def template_list(self, list_type, _list_id, data, name, _active_data, _active, **_):
+        self.calls.append(("list", list_type, name, len(getattr(data, name))))
+
 
 class _Panel:
     def __init__(self):

@@ -280,7 +280,7 @@ def test_ik_over_reach_is_warned(empty_scene):
     assert len(risks.point_positions) == 40
 
 
-def test_fk_feet_sliding_under_a_warped_root_are_warned(empty_scene):
+def test_fk_feet_sliding_under_a_warped_root_are_warned_unless_planted(empty_scene):
     import bpy
 
     from conftest import ROOT
@@ -300,6 +300,10 @@ def test_fk_feet_sliding_under_a_warped_root_are_warned(empty_scene):
     center = rest.box_center
     stretched = (rest.rest_points - center) * [1.0, 1.3, 1.0] + center  # along the walk
     write_points(lattice, rest.with_points(stretched))
+    # Kept planted (the default), they do not slide: no warning.
+    assert lattice.spacewarp.plants
+    assert "slide" not in warnings(bpy.context, lattice, thresholds)
+    lattice.spacewarp.plants = False
     slide = warnings(bpy.context, lattice, thresholds)["slide"]
     assert len(slide) > 20  # the feet's plants
 

@@ -91,7 +91,9 @@ def test_bvh_mocap_clip(empty_scene):
     scene.frame_start, scene.frame_end = 2, 61  # frame 1 is a T-pose
     hips, foot = rig.pose.bones["Hips"], rig.pose.bones["LeftFoot"]
     assert hips.rotation_mode == "ZYX"
-    lattice = _build(bpy, [f"{rig.name}:Hips", f"{rig.name}:LeftFoot", f"{rig.name}:RightUpLeg"])
+    # The warp itself on every bone given (the feet kept planted: tests/test_plants.py).
+    controls = [f"{rig.name}:Hips", f"{rig.name}:LeftFoot", f"{rig.name}:RightUpLeg"]
+    lattice = _build(bpy, controls, plants=False)
     assert {c.bone for c in lattice.spacewarp.controls} == {"Hips", "LeftFoot", "RightUpLeg"}
     bend_lattice(lattice, np.random.default_rng(2), amount=0.3)
     assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}

@@ -26,8 +26,15 @@ def reach_ratio(chain_root: np.ndarray, target: np.ndarray, length: float) -> np
     return np.linalg.norm(target - chain_root, axis=1) / max(length, 1e-12)
 
 
-def reach_severity(ratio: np.ndarray) -> np.ndarray:
-    return np.where(ratio > 1.0, BEYOND, np.where(ratio > REACH_WARNING, WARNING, OK))
+def reach_severity(ratio: np.ndarray, source_ratio=None) -> np.ndarray:
+    """(F,) severity of reach ratios (F,): WARNING near the chain's length,
+    BEYOND past it; where ``source_ratio`` (F,) is given, only where the warp
+    asks for more than the source itself does (a straight source leg is not
+    the warp's doing)."""
+    severity = np.where(ratio > 1.0, BEYOND, np.where(ratio > REACH_WARNING, WARNING, OK))
+    if source_ratio is not None:
+        severity = np.where(ratio > source_ratio * (1.0 + 1e-6), severity, OK)
+    return severity
 
 
 def plants(

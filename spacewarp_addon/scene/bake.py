@@ -87,6 +87,7 @@ class BakeReport:
     passes: int = 1
     unit_system: str = "METRIC"
     scale_length: float = 1.0
+    plants: object = None  # PlantReport, or None where no feet were kept planted
 
     def length(self, value: float) -> str:
         """A length in scene units with its unit: millimetres below a metre in
@@ -119,10 +120,24 @@ class BakeReport:
         if limited:
             misses = ", ".join(f"{c.label} {self.length(c.max_position_error)}" for c in limited)
             text += f"; limited (distance from the target): {misses}"
+        if self.plants is not None and self.plants.enabled and self.plants.contacts:
+            text += f"; {self.plants_summary()}"
         if self.outside_frames:
             text += f"; outside the lattice: {', '.join(self.outside_frames)}"
         if self.folded_frames:
             text += f"; lattice folds at: {', '.join(self.folded_frames)}"
+        return text
+
+    def plants_summary(self) -> str:
+        """What keeping the feet planted did, in a phrase."""
+        plants = self.plants
+        held = sum(plants.contacts.values())
+        text = f"feet planted: {held} contacts of {len(plants.contacts)} feet held"
+        for root, frames in plants.lowered.items():
+            lowest = self.length(plants.max_lowering[root])
+            text += f", {root} lowered on {len(frames)} frames (at most {lowest}) to reach"
+        for foot, frames in plants.out_of_reach.items():
+            text += f", {foot} out of reach on {len(frames)} frames"
         return text
 
     def as_text(self) -> str:
@@ -492,7 +507,10 @@ def _report(context, warp: WarpSolution, solutions, written, before, passes) -> 
     samples = warp.samples
     units = context.scene.unit_settings
     report = BakeReport(
-        passes=passes, unit_system=units.system, scale_length=units.scale_length or 1.0
+        passes=passes,
+        unit_system=units.system,
+        scale_length=units.scale_length or 1.0,
+        plants=warp.plants,
     )
     for c, ref in enumerate(samples.controls):
         solution = solutions[ref]

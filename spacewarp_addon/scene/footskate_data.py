@@ -13,9 +13,11 @@ import numpy as np
 from ..kernel import deform, warp_matrices
 from ..kernel.footskate import plants, reach_ratio, reach_severity, slide_severity, slide_speed
 from ..kernel.overlay import DEFAULT_COLORS, OverlayGeometry
+from ..kernel.rotation import affine_inverse
 from .capture import SampleSet
 from .controls import bones_by_armature
 from .lattice_object import SAMPLES_KEY, kernel_lattice, warp_options
+from .plants import plant_setup_of
 
 RISKS_KEY = "_spacewarp_risks"
 
@@ -28,25 +30,37 @@ PLANT_STEP = 0.005
 PLANT_HEIGHT = 0.07
 
 
+def _control_above(bone, controls) -> str | None:
+    """The bone itself or its nearest ancestor among ``controls``."""
+    return next((b.name for b in (bone, *bone.parent_recursive) if b.name in controls), None)
+
+
 def risk_bones(armature_object, control_bones) -> dict:
-    """IK chains whose target is a control ({control, root bone, chain length})
-    and FK end effectors below a control ({control, bone}): low leaf bones."""
+    """IK chains whose target is or hangs from a control ({control, target bone,
+    root bone, chain length}: on Rigify the constraint's target is an MCH bone
+    below ``foot_ik``) and FK end effectors below a control ({control, bone}):
+    low leaf bones whose chain from the control has no constraint."""
     pose = armature_object.pose.bones
     bones = armature_object.data.bones
     controls = set(control_bones)
+    scale = float(np.abs(np.array(armature_object.matrix_world.to_scale())).max())
     ik = []
     for pb in pose:
         for con in pb.constraints:
-            if con.type != "IK" or con.target != armature_object or con.subtarget not in controls:
+            if con.type != "IK" or con.target != armature_object or con.subtarget not in bones:
+                continue
+            owner = _control_above(bones[con.subtarget], controls)
+            if owner is None:
                 continue
             chain = [pb.bone, *pb.bone.parent_recursive]
             if con.chain_count > 0:
                 chain = chain[: con.chain_count]
             ik.append(
                 {
-                    "control": con.subtarget,
+                    "control": owner,
+                    "target": con.subtarget,
                     "root": chain[-1].name,
-                    "length": float(sum(b.length for b in chain)),
+                    "length": float(sum(b.length for b in chain)) * scale,
                 }
             )
     heads = np.array([b.head_local for b in bones]) if len(bones) else np.zeros((1, 3))
@@ -57,14 +71,29 @@ def risk_bones(armature_object, control_bones) -> dict:
         if bone.children or bone.name in controls or bone.head_local[2] > low:
             continue
         owner = next((p.name for p in bone.parent_recursive if p.name in controls), None)
-        if owner is not None:
-            fk.append({"control": owner, "bone": bone.name, "height": height})
+        if owner is None:
+            continue
+        # Bones between the control and the effector that follow constraints (an
+        # IK chain, Rigify's ORG/DEF bones) do not carry it rigidly.
+        path = [bone.name, *(p.name for p in bone.parent_recursive)]
+        between = path[: path.index(owner)]
+        if any(_constrained(pose[name]) for name in between):
+            continue
+        fk.append({"control": owner, "bone": bone.name, "height": height})
     return {"ik": ik, "fk": fk}
+
+
+def _constrained(pose_bone) -> bool:
+    return any(c.enabled and c.influence > 0 for c in pose_bone.constraints)
 
 
 def extra_bones(risks_by_armature: dict) -> dict[str, list[str]]:
     return {
-        name: sorted({r["root"] for r in risks["ik"]} | {r["bone"] for r in risks["fk"]})
+        name: sorted(
+            {r["root"] for r in risks["ik"]}
+            | {r["target"] for r in risks["ik"]}
+            | {r["bone"] for r in risks["fk"]}
+        )
         for name, risks in risks_by_armature.items()
     }
 
@@ -83,31 +112,37 @@ def footskate(context, lattice_object) -> dict:
     )
     world = samples.world_matrices()
     column = {ref.label: c for c, ref in enumerate(samples.controls)}
+    planted = _planted_bones(lattice_object)
     risks = []
     for name, found in described.items():
         arm = samples.armatures.get(name)
         if arm is None:
             continue
         for chain in found["ik"]:
-            if chain["root"] not in arm.extra:
+            target_bone = chain.get("target", chain["control"])
+            if chain["root"] not in arm.extra or target_bone not in arm.extra:
                 continue
             root = (arm.world @ arm.extra[chain["root"]])[:, :3, 3]
-            target = world[:, column[f"{name}:{chain['control']}"], :3, 3]
-            warped_target = deform(lattice, target)
+            control = world[:, column[f"{name}:{chain['control']}"]]
+            # The constraint's target hangs from the control: carried by its warp.
+            target = arm.world @ arm.extra[target_bone]
+            warped_control = warp_matrices(lattice, control).matrices
+            warped_target = (warped_control @ affine_inverse(control) @ target)[:, :3, 3]
             ratio = reach_ratio(deform(lattice, root), warped_target, chain["length"])
+            source_ratio = reach_ratio(root, target[:, :3, 3], chain["length"])
             risks.append(
                 {
                     "kind": "overreach",
                     "control": f"{name}:{chain['control']}",
                     "bone": chain["root"],
-                    "severity": reach_severity(ratio),
+                    "severity": reach_severity(ratio, source_ratio),
                     "positions": warped_target,
                 }
             )
         for effector in found["fk"]:
             # A planted foot moves less than 0.5% of the character's height a frame.
             step = PLANT_STEP * effector["height"]
-            if effector["bone"] not in arm.extra:
+            if effector["bone"] not in arm.extra or effector["bone"] in planted:
                 continue
             source_world = arm.world @ arm.extra[effector["bone"]]
             position = source_world[:, :3, 3]
@@ -128,6 +163,20 @@ def footskate(context, lattice_object) -> dict:
                 }
             )
     return {"risks": risks, "frames": samples.frames}
+
+
+def _planted_bones(lattice_object) -> set[str]:
+    """Bones kept still during their contacts: the feet of the planted legs and
+    every bone below them (by name)."""
+    if not lattice_object.spacewarp.plants:
+        return set()
+    out = set()
+    for leg in plant_setup_of(lattice_object).legs:
+        ob = bpy.data.objects.get(leg.armature)
+        bone = ob.data.bones.get(leg.foot) if ob is not None else None
+        if bone is not None:
+            out |= {bone.name, *(b.name for b in bone.children_recursive)}
+    return out
 
 
 def risk_geometry(result: dict, colors=DEFAULT_COLORS) -> OverlayGeometry:

@@ -13,6 +13,7 @@ from ..kernel.overlay import DEFAULT_COLORS, OverlayGeometry, lattice_cells, mot
 from .capture import SampleSet
 from .footskate_data import footskate, footskate_warnings, risk_geometry
 from .lattice_object import SAMPLES_KEY, kernel_lattice, warp_options
+from .plants import plant_setup_of
 
 #: The kinds of warning, in the order the panel lists them.
 WARNING_KINDS = ("stretch", "shrink", "fold", "outside", "overreach", "slide")
@@ -88,15 +89,19 @@ def control_warnings(context, lattice_object, thresholds) -> list[dict]:
             "outside": lattice.outside_distance(flat) > 0,
         }
         frames = samples.frames.astype(int)
+        added = set(plant_setup_of(lattice_object).added)
         out = []
         for j, ref in enumerate(samples.controls):
+            if ref.label in added:
+                continue  # legs captured to keep the feet planted: not the user's
             for kind, mask in masks.items():
                 hit = mask.reshape(f, c)[:, j]
                 if hit.any():
                     out.append({"kind": kind, "control": ref.label, "frames": frames[hit].tolist()})
         return out + footskate_warnings(footskate(context, lattice_object))
 
-    return [dict(w) for w in _cached(context, lattice_object, "warnings", thresholds, compute)]
+    key = (thresholds, lattice_object.spacewarp.plants)
+    return [dict(w) for w in _cached(context, lattice_object, "warnings", key, compute)]
 
 
 def warnings(context, lattice_object, thresholds) -> dict:

@@ -22,6 +22,7 @@ from .capture import SampleSet
 from .controls import TRANSFORM_CHANNELS
 from .frames import suspended
 from .lattice_object import SAMPLES_KEY, is_animated, kernel_lattice, point_array, warp_options
+from .plants import plant_setup_of, planted_targets, stored_contacts
 from .warp import KEEP_AXIS, Solver, lattices_at, warp_targets
 
 
@@ -41,6 +42,7 @@ class Preview:
         self.frames = self.samples.frames
         self.world = self.samples.world_matrices()
         self.solver = Solver(self.samples)
+        self.plants = plant_setup_of(lattice_object)
         self._warp = None
         self._rest = None
         self._owners = {}
@@ -77,7 +79,10 @@ class Preview:
             return
         frame = context.scene.frame_current
         index = self.frame_index(frame)
-        if is_animated(ob) or not whole_range:
+        # Legs kept planted need the whole range (contacts, the root's lowering
+        # eased over frames); an animated lattice shows them frame by frame.
+        planted = bool(self.plants.legs or self.plants.ik_feet)
+        if is_animated(ob) or not (whole_range or planted):
             if index is None:
                 return
             if is_animated(ob):
@@ -88,10 +93,15 @@ class Preview:
                 lattices = [self._read(ob, graph)]
                 self._key = None  # the whole range is stale now
             targets, _, _ = warp_targets(lattices, self.world[index : index + 1], self.keep_axis)
+            targets = self._planted(ob, targets, lattices, [index])
             self._set(index, self.solver.solve(targets, [index]))
             return
         lattice = self._read(ob, depsgraph or context.evaluated_depsgraph_get())
-        key = _lattice_key(lattice)
+        # Edited contacts or plants switched show at once too.
+        key = (
+            _lattice_key(lattice)
+            + repr((ob.spacewarp.plants, stored_contacts(ob.spacewarp))).encode()
+        )
         if key == self._key and self.solutions is not None and self.solutions[0] is None:
             return
         if self._warp is None:
@@ -101,8 +111,26 @@ class Preview:
         except ValueError:  # the rest lattice changed (resolution, object's rest box)
             self._warp = MatrixWarp(lattice, self.world.reshape(-1, 4, 4), self.keep_axis)
             warped = self._warp.warp(lattice).matrices
-        self._set(None, self.solver.solve(warped.reshape(self.world.shape)))
+        targets = self._planted(ob, warped.reshape(self.world.shape), [lattice], None)
+        self._set(None, self.solver.solve(targets))
         self._key = key
+
+    def _planted(self, ob, targets, lattices, rows):
+        """The targets with the feet kept planted as the lattice says now."""
+        if not (self.plants.legs or self.plants.ik_feet):
+            return targets
+        settings = ob.spacewarp
+        planted, _ = planted_targets(
+            self.samples,
+            targets,
+            self.plants,
+            stored_contacts(settings),
+            settings.plants,
+            lattices,
+            self.keep_axis,
+            rows,
+        )
+        return planted
 
     def _set(self, index, solutions) -> None:
         """Keep the solutions and, per control, the components the warp changes."""

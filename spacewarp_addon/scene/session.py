@@ -16,6 +16,19 @@ from .capture import SampleSet, capture
 from .controls import ControlError, ControlRef, ordered
 from .footskate_data import RISKS_KEY, describe, extra_bones
 from .lattice_object import BLENDER_TO_KERNEL, SAMPLES_KEY, create_lattice_object, warp_options
+from .plants import (
+    PLANTS_KEY,
+    PlantSetup,
+    detect_contacts,
+    parse_feet,
+    plant_setup,
+    plant_setup_of,
+    planted_targets,
+    scene_fps,
+    store_contacts,
+    stored_contacts,
+    with_leg_controls,
+)
 from .simplify import remember_written
 from .sources import ActionSnapshot, ensure_sources, forget_sources, restore_sources
 from .warp import KEEP_AXIS, WarpSolution, lattices_at, solve, warp_targets
@@ -33,6 +46,8 @@ class LatticeOptions:
     interpolation: str = "BEZIER"
     outside: str = "CLAMP"
     orthogonalize: str = "POLAR"
+    plants: bool = True
+    feet: str = ""  # foot bones, "ARMATURE:BONE_GLOB" or "BONE_GLOB" entries by ";"
 
 
 def _checked_controls(refs: list[ControlRef], start: int, end: int) -> list[ControlRef]:
@@ -64,8 +79,9 @@ def _orientation(refs, samples: SampleSet, options: LatticeOptions):
     return rotations[0]
 
 
-def _store(ob, refs, start, end, options: LatticeOptions, samples: SampleSet, risks) -> None:
+def _store(ob, refs, start, end, options: LatticeOptions, captured) -> None:
     """A Spacewarp lattice's settings and captured motion, saved with the file."""
+    samples, risks, setup = captured.samples, captured.risks, captured.setup
     settings = ob.spacewarp
     settings.is_warp = True
     settings.controls.clear()
@@ -80,22 +96,51 @@ def _store(ob, refs, start, end, options: LatticeOptions, samples: SampleSet, ri
     settings.padding = options.padding
     settings.orientation = options.orientation
     settings.resolution = options.resolution
+    settings.plants = options.plants
+    settings.feet = options.feet
     ob[SAMPLES_KEY] = samples.to_idprop()
     ob[RISKS_KEY] = json.dumps(risks)
+    ob[PLANTS_KEY] = setup.to_json()
+    store_contacts(settings, captured.contacts)
 
 
-def _captured(context, refs, start: int, end: int, progress=None):
-    """(controls parents first, their samples, foot-skate risk bones) over start..end."""
+@dataclass
+class _Capture:
+    """The checked controls (parents first), what was captured for them, and
+    their feet."""
+
+    refs: list[ControlRef]
+    samples: SampleSet
+    risks: dict
+    setup: PlantSetup
+    contacts: list
+
+    def user_world(self) -> np.ndarray:
+        """(F, C', 4, 4) world matrices of the controls given (not the legs)."""
+        world = self.samples.world_matrices()
+        chosen = set(self.refs)
+        return world[:, [c for c, r in enumerate(self.samples.controls) if r in chosen]]
+
+
+def _captured(context, refs, start: int, end: int, options: LatticeOptions, progress=None):
+    """The controls' samples, foot-skate risk bones and feet over start..end."""
     refs = _checked_controls(refs, start, end)
     risks = describe(refs)
+    setup = plant_setup(refs, parse_feet(options.feet))
     samples = capture(
-        context, refs, range(start, end + 1), progress=progress, extra_bones=extra_bones(risks)
+        context,
+        with_leg_controls(refs, setup),
+        range(start, end + 1),
+        progress=progress,
+        extra_bones=extra_bones(risks),
     )
-    if np.ptp(samples.world_matrices(), axis=0).max() < 1e-9:
+    captured = _Capture(refs, samples, risks, setup, [])
+    if np.ptp(captured.user_world(), axis=0).max() < 1e-9:
         raise SpacewarpError(
             f"The selected controls do not move in frames {start} to {end}: nothing to warp"
         )
-    return refs, samples, risks
+    captured.contacts = detect_contacts(samples, setup, scene_fps(context.scene))
+    return captured
 
 
 def build_lattice(
@@ -103,34 +148,39 @@ def build_lattice(
 ):
     """A Spacewarp lattice object enclosing the controls' motion over frames
     start..end, its settings and captured source motion stored on it."""
-    refs, samples, risks = _captured(context, refs, start, end, progress)
-    world = samples.world_matrices()
+    captured = _captured(context, refs, start, end, options, progress)
     lattice = Lattice.enclosing(
-        world[..., :3, 3].reshape(-1, 3),
-        orientation=_orientation(refs, samples, options),
+        captured.user_world()[..., :3, 3].reshape(-1, 3),
+        orientation=_orientation(captured.refs, captured.samples, options),
         padding=options.padding,
         resolution=tuple(options.resolution),
         interpolation=options.interpolation,
     )
     ob = create_lattice_object(context.collection or context.scene.collection, lattice)
-    _store(ob, refs, start, end, options, samples, risks)
+    _store(ob, captured.refs, start, end, options, captured)
     return ob
 
 
-def adopt_lattice(context, ob, refs, start: int, end: int, interpolation: str | None = None):
+def adopt_lattice(
+    context, ob, refs, start: int, end: int, interpolation: str | None = None, plants=None
+):
     """Make a plain lattice object (its shape and box as they are) the Spacewarp
     lattice of the controls over start..end. ``interpolation`` None keeps the
-    lattice's own Blender type (of its U axis)."""
+    lattice's own Blender type (of its U axis); ``plants`` (a LatticeOptions)
+    gives its plants and feet settings."""
     if ob.type != "LATTICE":
         raise SpacewarpError(f"'{ob.name}' is not a lattice object")
-    refs, samples, risks = _captured(context, refs, start, end)
     data = ob.data
     own = BLENDER_TO_KERNEL[data.interpolation_type_u]
+    given = plants or LatticeOptions()
     options = LatticeOptions(
         resolution=(data.points_u, data.points_v, data.points_w),
         interpolation=interpolation or own,
+        plants=given.plants,
+        feet=given.feet,
     )
-    _store(ob, refs, start, end, options, samples, risks)
+    captured = _captured(context, refs, start, end, options)
+    _store(ob, captured.refs, start, end, options, captured)
     return ob
 
 
@@ -149,7 +199,18 @@ def warp_of(context, ob) -> WarpSolution:
     targets, folded, outside = warp_targets(
         lattices, samples.world_matrices(), KEEP_AXIS[settings.orthogonalize]
     )
-    return WarpSolution(samples, solve(samples, targets), folded, outside, lattices[0].diagonal)
+    setup = plant_setup_of(ob)
+    keep_axis = KEEP_AXIS[settings.orthogonalize]
+    targets, plants = planted_targets(
+        samples, targets, setup, stored_contacts(settings), settings.plants, lattices, keep_axis
+    )
+    # The legs captured for the plants are not the user's: where they leave the
+    # lattice is no warning.
+    added = [c for c, ref in enumerate(samples.controls) if ref.label in set(setup.added)]
+    outside[:, added] = 0.0
+    return WarpSolution(
+        samples, solve(samples, targets), folded, outside, lattices[0].diagonal, plants
+    )
 
 
 def start_bake(context, ob, settings: BakeSettings):

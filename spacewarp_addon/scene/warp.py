@@ -108,6 +108,7 @@ class WarpSolution:
     folded: np.ndarray  # (F, C)
     outside_distance: np.ndarray  # (F, C)
     diagonal: float
+    plants: object = None  # PlantReport of keeping the feet planted, or None
 
 
 #: Axis whose deformed direction orthogonalization keeps, per ``orthogonalize``

@@ -24,6 +24,7 @@ from ..scene.lattice_object import (
     lattice_of_selection,
     select_points_of_cells,
 )
+from ..scene.plants import add_contact, plant_setup_of, redetect_contacts, remove_contact
 from ..scene.presets import apply_preset, preset_of
 from ..scene.session import (
     LatticeOptions,
@@ -111,6 +112,17 @@ class SPACEWARP_OT_build_lattice(bpy.types.Operator):
     interpolation: EnumProperty(name="Interpolation", items=INTERPOLATION_ITEMS, default="BEZIER")
     outside: EnumProperty(name="Outside", items=OUTSIDE_ITEMS, default="CLAMP")
     orthogonalize: EnumProperty(name="Axes", items=ORTHOGONALIZE_ITEMS, default="POLAR")
+    plants: BoolProperty(
+        name="Keep Feet Planted",
+        description="Hold every foot still through the warp while it is on the ground in "
+        "the source (the legs are captured with the controls)",
+        default=True,
+    )
+    feet: StringProperty(
+        name="Feet",
+        description="Foot bones, as 'Armature:bone_glob' or 'bone_glob' separated by ';' "
+        "(default: found from the skeleton)",
+    )
 
     @classmethod
     def poll(cls, context):
@@ -144,6 +156,8 @@ class SPACEWARP_OT_build_lattice(bpy.types.Operator):
             self.interpolation,
             self.outside,
             self.orthogonalize,
+            self.plants,
+            self.feet,
         )
         try:
             with _progress(context, max(end - start + 1, 1)) as progress:
@@ -609,8 +623,97 @@ class SPACEWARP_OT_check_lattice(bpy.types.Operator):
         return {"FINISHED"}
 
 
+def _warp_lattice_poll(cls, context) -> bool:
+    if not is_spacewarp_lattice(context.active_object):
+        cls.poll_message_set("The active object is not a Spacewarp lattice")
+        return False
+    return True
+
+
+class SPACEWARP_OT_detect_contacts(bpy.types.Operator):
+    """Find every foot's contacts with the ground in the source motion again
+    (replaces the list, the edits in it too)"""
+
+    bl_idname = "spacewarp.detect_contacts"
+    bl_label = "Detect Contacts"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return _warp_lattice_poll(cls, context)
+
+    def execute(self, context):
+        ob = context.active_object
+        try:
+            contacts = redetect_contacts(context, ob)
+        except (KeyError, ValueError) as error:
+            self.report({"ERROR"}, f"Cannot detect contacts: {error}")
+            return {"CANCELLED"}
+        feet = plant_setup_of(ob).feet
+        self.report({"INFO"}, f"{len(contacts)} contacts of {len(feet)} feet")
+        return {"FINISHED"}
+
+
+def _feet_items(self, context):
+    ob = context.active_object if context else None
+    feet = plant_setup_of(ob).feet if is_spacewarp_lattice(ob) else []
+    return [(f, f, "") for f in feet] or [("", "(no feet)", "")]
+
+
+class SPACEWARP_OT_add_contact(bpy.types.Operator):
+    """Add a contact of a foot with the ground: the foot is held still from Start to End"""
+
+    bl_idname = "spacewarp.add_contact"
+    bl_label = "Add Contact"
+    bl_options = {"REGISTER", "UNDO"}
+
+    foot: EnumProperty(name="Foot", items=_feet_items)
+    start: IntProperty(name="Start", description="First frame (default: the current one)")
+    end: IntProperty(name="End", description="Last frame (default: 10 frames on)")
+
+    @classmethod
+    def poll(cls, context):
+        return _warp_lattice_poll(cls, context)
+
+    def execute(self, context):
+        ob = context.active_object
+        if not self.foot:
+            self.report({"ERROR"}, f"'{ob.name}' has no feet: build it with Keep Feet Planted")
+            return {"CANCELLED"}
+        frame = context.scene.frame_current
+        start = self.start if self.properties.is_property_set("start") else frame
+        end = self.end if self.properties.is_property_set("end") else start + 10
+        add_contact(ob.spacewarp, self.foot, start, end)
+        return {"FINISHED"}
+
+
+class SPACEWARP_OT_remove_contact(bpy.types.Operator):
+    """Remove the active contact: the foot is no longer held over its frames"""
+
+    bl_idname = "spacewarp.remove_contact"
+    bl_label = "Remove Contact"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        if not _warp_lattice_poll(cls, context):
+            return False
+        if not len(context.active_object.spacewarp.contacts):
+            cls.poll_message_set("There is no contact to remove")
+            return False
+        return True
+
+    def execute(self, context):
+        settings = context.active_object.spacewarp
+        remove_contact(settings, settings.active_contact)
+        return {"FINISHED"}
+
+
 _CLASSES = (
     SPACEWARP_OT_build_lattice,
+    SPACEWARP_OT_detect_contacts,
+    SPACEWARP_OT_add_contact,
+    SPACEWARP_OT_remove_contact,
     SPACEWARP_OT_bake,
     SPACEWARP_OT_revert,
     SPACEWARP_OT_simplify,

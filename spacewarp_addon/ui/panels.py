@@ -32,6 +32,31 @@ def _draw_warnings(layout, context, warp):
             ).select = True
 
 
+class SPACEWARP_UL_contacts(bpy.types.UIList):
+    """A foot's contacts with the ground: the foot, its first and last frame."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_property):
+        row = layout.row(align=True)
+        row.label(text=item.foot.rpartition(":")[2] or "?", icon="BONE_DATA")
+        row.prop(item, "start", text="")
+        row.prop(item, "end", text="")
+        row.operator("spacewarp.jump_to_frame", text="", icon="TIME").frame = item.start
+
+
+def _draw_feet(layout, settings):
+    column = layout.column(align=True)
+    column.prop(settings, "plants")
+    if not settings.plants:
+        return
+    column.template_list(
+        "SPACEWARP_UL_contacts", "", settings, "contacts", settings, "active_contact", rows=3
+    )
+    row = column.row(align=True)
+    row.operator("spacewarp.add_contact", icon="ADD")
+    row.operator("spacewarp.remove_contact", text="", icon="REMOVE")
+    row.operator("spacewarp.detect_contacts", text="", icon="FILE_REFRESH")
+
+
 class VIEW3D_PT_spacewarp(bpy.types.Panel):
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
@@ -59,6 +84,7 @@ class VIEW3D_PT_spacewarp(bpy.types.Panel):
             column.prop(settings, "preview")
             column.prop(settings, "show_warnings")
             _draw_warnings(column, context, warp)
+            _draw_feet(column, settings)
             column.operator("spacewarp.bake", icon="REC")
             column.operator("spacewarp.revert", icon="LOOP_BACK")
             column.operator("spacewarp.simplify", icon="IPO_BEZIER")
@@ -86,6 +112,6 @@ class VIEW3D_PT_spacewarp(bpy.types.Panel):
         layout.label(text="Select the controls to warp, or a lattice", icon="INFO")
 
 
-_CLASSES = (VIEW3D_PT_spacewarp,)
+_CLASSES = (SPACEWARP_UL_contacts, VIEW3D_PT_spacewarp)
 
 register, unregister = bpy.utils.register_classes_factory(_CLASSES)

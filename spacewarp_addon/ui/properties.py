@@ -79,6 +79,14 @@ class SpacewarpSource(bpy.types.PropertyGroup):
     action: PointerProperty(name="Baked Action", type=bpy.types.Action)
 
 
+class SpacewarpContact(bpy.types.PropertyGroup):
+    """A frame range over which a foot stays on the ground through the warp."""
+
+    foot: StringProperty(name="Foot", description="The foot, as 'Armature:bone'")
+    start: IntProperty(name="Start", description="First frame on the ground")
+    end: IntProperty(name="End", description="Last frame on the ground")
+
+
 class SpacewarpSettings(bpy.types.PropertyGroup):
     """What a Spacewarp lattice warps and how; stored on the lattice object."""
 
@@ -95,6 +103,20 @@ class SpacewarpSettings(bpy.types.PropertyGroup):
     resolution: IntVectorProperty(name="Resolution", size=3, default=(4, 4, 4), min=2, max=64)
     report: StringProperty(name="Last Report", description="What the last bake did")
     sources: CollectionProperty(type=SpacewarpSource)
+    plants: BoolProperty(
+        name="Keep Feet Planted",
+        description="Hold every foot still while it is on the ground in the source motion "
+        "(IK foot controls held, FK legs solved by two-bone IK, the root lowered where a "
+        "foot is out of reach)",
+        default=True,
+    )
+    feet: StringProperty(
+        name="Feet",
+        description="Foot bones, as 'Armature:bone_glob' or 'bone_glob' separated by ';' "
+        "(empty: found from the skeleton); used when the lattice is built",
+    )
+    contacts: CollectionProperty(type=SpacewarpContact)
+    active_contact: IntProperty(name="Active Contact", default=0)
     show_warnings: BoolProperty(
         name="Show Warnings",
         description="Draw the lattice cells coloured by stretch and the controls' paths, "
@@ -212,7 +234,13 @@ def stretch_thresholds(context) -> StretchThresholds:
     return StretchThresholds(prefs.shrink_threshold, prefs.stretch_threshold)
 
 
-_CLASSES = (SpacewarpControl, SpacewarpSource, SpacewarpSettings, SpacewarpPreferences)
+_CLASSES = (
+    SpacewarpControl,
+    SpacewarpSource,
+    SpacewarpContact,
+    SpacewarpSettings,
+    SpacewarpPreferences,
+)
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(_CLASSES)
 
 

@@ -1,0 +1,182 @@
+"""Analytic two-bone IK for legs (hip-knee-ankle), vectorized over frames, and
+the least lowering of a root that brings out-of-reach targets within reach.
+
+Shapes: points (F, 3) world space; rotations (F, 3, 3); lengths in world units.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: A leg is never solved straighter than this share of its full length: a
+#: straight knee has no bending plane, and the last fraction of a percent of
+#: reach costs a visible snap.
+MAX_STRETCH = 0.9995
+#: Out of contacts, targets this share of the leg's length short of its reach
+#: and beyond are approached softly (soft IK): the knee straightens smoothly
+#: instead of snapping straight when a target runs away.
+SOFT_SHARE = 0.02
+
+
+def soft_distance(distance: np.ndarray, reach: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """(F,) distances past ``start`` (F,) eased towards ``reach`` (F,), which they
+    approach but never pass (value and slope continuous at ``start``)."""
+    zone = np.maximum(reach - start, 1e-12)
+    excess = np.maximum(distance - start, 0.0)
+    eased = reach - zone * np.exp(-excess / zone)
+    return np.where(distance > start, eased, distance)
+
+
+def _unit(vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    norm = np.linalg.norm(vectors, axis=-1, keepdims=True)
+    return vectors / np.where(norm > 1e-12, norm, 1.0), norm[..., 0]
+
+
+def two_bone_ik(
+    root: np.ndarray,
+    target: np.ndarray,
+    pole: np.ndarray,
+    upper,
+    lower,
+    longest=None,
+    soft=None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Knee and end positions (F, 3) of a two-bone chain from ``root`` (F, 3)
+    reaching for ``target`` (F, 3), bending in the plane through root, target
+    and ``pole`` (F, 3), towards the pole; and (F,) whether the target was
+    within reach (when not, the end is as close as the chain allows, on the
+    line to the target). Bone lengths ``upper`` and ``lower`` (lengths or (F,))
+    are kept exactly.
+    ``longest`` (F,) may give the reach per frame (default ``MAX_STRETCH`` of
+    the chain's length); ``soft`` (F,) the distance per frame from which a
+    target is approached softly (``soft_distance``; default none).
+    """
+    axis, distance = _unit(target - root)
+    longest = (upper + lower) * MAX_STRETCH if longest is None else longest
+    shortest = np.abs(upper - lower) * (2.0 - MAX_STRETCH)
+    reached = (distance <= longest * (1.0 + 1e-9)) & (distance >= shortest)
+    if soft is not None:
+        distance = soft_distance(distance, longest, np.minimum(soft, longest))
+    d = np.clip(distance, shortest, longest)
+    # Law of cosines: the knee's distance along the axis and off it.
+    along = (upper * upper - lower * lower + d * d) / (2.0 * d)
+    off = np.sqrt(np.maximum(upper * upper - along * along, 0.0))
+    bend = pole - root
+    bend = bend - np.einsum("ij,ij->i", bend, axis)[:, None] * axis
+    bend, size = _unit(bend)
+    # A pole on the line gives no plane: any direction square to the axis.
+    fallback = np.cross(axis, np.where(np.abs(axis[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+    bend = np.where((size > 1e-9)[:, None], bend, _unit(fallback)[0])
+    knee = root + along[:, None] * axis + off[:, None] * bend
+    end = root + d[:, None] * axis
+    return knee, end, reached
+
+
+def minimal_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(F, 3, 3) the smallest rotations taking directions ``a`` (F, 3) to ``b``."""
+    a, _ = _unit(a)
+    b, _ = _unit(b)
+    axis = np.cross(a, b)
+    cos = np.einsum("ij,ij->i", a, b)
+    # Rodrigues with k = axis (|k| = sin): R = I + [k] + [k]^2 / (1 + cos).
+    k = np.zeros((len(a), 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
+    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = axis[:, 2], -axis[:, 1], axis[:, 0]
+    factor = 1.0 / np.maximum(1.0 + cos, 1e-12)
+    rotation = np.eye(3) + k + (k @ k) * factor[:, None, None]
+    opposite = cos < -1.0 + 1e-9
+    if opposite.any():  # half a turn about any axis square to a
+        side = np.cross(a[opposite], [1.0, 0, 0])
+        side = np.where(np.linalg.norm(side, axis=1, keepdims=True) < 1e-6, [[0, 1.0, 0]], side)
+        side, _ = _unit(side)
+        rotation[opposite] = 2.0 * side[:, :, None] * side[:, None, :] - np.eye(3)
+    return rotation
+
+
+def needed_lowering(root: np.ndarray, target: np.ndarray, reach, up: np.ndarray):
+    """(F,) how far ``root`` (F, 3) must move down (against unit ``up``) for
+    ``target`` (F, 3) to be within ``reach`` (a length or (F,)); 0 where it is. Where no lowering
+    reaches (the target too far sideways), the lowering that comes closest."""
+    d = target - root
+    along = d @ up  # negative: the target below the root
+    square = np.einsum("ij,ij->i", d, d)
+    # |d + s up|^2 = reach^2, smallest s >= 0: s = -along - sqrt(along^2 - |d|^2 + reach^2).
+    discriminant = along * along - square + reach * reach
+    lowering = -along - np.sqrt(np.maximum(discriminant, 0.0))
+    lowering = np.where(discriminant < 0, np.maximum(-along, 0.0), lowering)
+    # Round-off of a target at the edge of its reach asks for nothing.
+    within = square <= (reach * (1.0 + 1e-9)) ** 2
+    return np.where(within, 0.0, np.maximum(lowering, 0.0))
+
+
+def smooth_lowering(lowering: np.ndarray, radius: int) -> np.ndarray:
+    """(F,) a smooth curve at or above ``lowering`` (F,) everywhere, 0 wherever
+    no frame within twice ``radius`` frames needs any: the running maximum over
+    +-radius frames, then a Hann window of the same radius (a weighted mean over
+    frames where the maximum is at least the frame's own need)."""
+    count = len(lowering)
+    if radius < 1 or count == 0 or not (lowering > 0).any():
+        return lowering.copy()
+    padded = np.pad(lowering, radius, mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * radius + 1)
+    dilated = windows.max(axis=1)
+    window = np.hanning(2 * radius + 3)[1:-1]
+    window /= window.sum()
+    smooth = np.convolve(np.pad(dilated, radius, mode="edge"), window, mode="valid")
+    return np.maximum(smooth, lowering)
+
+
+def leg_reach(hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray):
+    """Bone lengths (F,) of a leg from its source joints (F, 3) (constant but
+    for round-off: taken per frame so that the source pose is solved back
+    exactly), and (F,) its reach: ``MAX_STRETCH`` of its length, or as straight
+    as the source leg is where it is straighter (a source pose is never bent)."""
+    upper = np.linalg.norm(knee - hip, axis=1)
+    lower = np.linalg.norm(ankle - knee, axis=1)
+    source = np.linalg.norm(ankle - hip, axis=1)
+    return upper, lower, np.maximum((upper + lower) * MAX_STRETCH, source)
+
+
+def solve_leg(
+    thigh: np.ndarray,
+    shin: np.ndarray,
+    ankle: np.ndarray,
+    carry: np.ndarray,
+    target: np.ndarray,
+    pole: np.ndarray,
+    softness=None,
+):
+    """A leg solved for a new ankle position.
+
+    ``thigh`` and ``shin`` (F, 4, 4) are the source world matrices of the upper
+    and lower leg bones (heads at hip and knee), ``ankle`` (F, 3) the source
+    ankle; ``carry`` (F, 4, 4) moves the source hip to its new place (the new
+    root matrix times the inverse of the source one: the leg as it would hang,
+    unchanged, from the new root); ``target`` (F, 3) is the new ankle and
+    ``pole`` (F, 3) a point the knee bends towards. Returns the new thigh and
+    shin world matrices (F, 4, 4) (each the carried one turned the least about
+    its head), the ankle they reach (F, 3) and (F,) whether the target was in
+    reach. ``softness`` (F,) in [0, 1] eases targets near the end of the reach
+    (soft IK over the last ``SOFT_SHARE`` of it, never short of where the
+    source leg itself reaches), fully at 1.
+    """
+    upper, lower, reach = leg_reach(thigh[:, :3, 3], shin[:, :3, 3], ankle)
+    soft = None
+    if softness is not None and np.any(softness > 0):
+        source = np.linalg.norm(ankle - thigh[:, :3, 3], axis=1)
+        start = np.maximum(reach - SOFT_SHARE * (upper + lower), source)
+        # Weighted: from the reach itself (hard) to the soft zone's start.
+        soft = reach + np.clip(softness, 0.0, 1.0) * (start - reach)
+    carried_thigh, carried_shin = carry @ thigh, carry @ shin
+    hip, carried_knee = carried_thigh[:, :3, 3], carried_shin[:, :3, 3]
+    carried_ankle = (carry[:, :3, :3] @ ankle[:, :, None])[..., 0] + carry[:, :3, 3]
+    knee, end, reached = two_bone_ik(hip, target, pole, upper, lower, reach, soft)
+    turn_thigh = minimal_rotation(carried_knee - hip, knee - hip)
+    new_thigh = carried_thigh.copy()
+    new_thigh[:, :3, :3] = turn_thigh @ carried_thigh[:, :3, :3]
+    shin_direction = (turn_thigh @ (carried_ankle - carried_knee)[:, :, None])[..., 0]
+    turn_shin = minimal_rotation(shin_direction, end - knee) @ turn_thigh
+    new_shin = carried_shin.copy()
+    new_shin[:, :3, :3] = turn_shin @ carried_shin[:, :3, :3]
+    new_shin[:, :3, 3] = knee
+    return new_thigh, new_shin, end, reached

@@ -1,0 +1,387 @@
+"""Feet kept planted through a warp.
+
+At capture, the legs of every warped character are found (``feet``) and their
+bones captured with the controls; the source motion gives each foot's
+contacts (heel and toe of FK feet, the control of IK feet), stored on the
+lattice where the animator can edit them. After the warp, before the channel
+solve: IK foot controls are held still during their contacts; FK legs get
+their feet's own warped targets, held the same way, and each leg is solved by
+two-bone IK from the warped root, which is lowered the least (smoothly) where
+a foot is out of reach. With plants off, the legs only follow the root.
+
+Spaces: world. Shapes: targets (F, C, 4, 4) in the sample set's control order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+
+import bpy
+
+import numpy as np
+
+from ..kernel.contacts import (
+    blended,
+    default_thresholds,
+    find_contacts,
+    frozen_warp,
+    holding,
+    merged,
+)
+from ..kernel.limb_ik import leg_reach, needed_lowering, smooth_lowering, solve_leg
+from ..kernel.rotation import affine_inverse
+from .capture import SampleSet
+from .controls import ControlRef, bones_by_armature, ordered, split_object_name
+from .feet import IKFoot, Leg, character_height, find_ik_feet, find_legs
+
+PLANTS_KEY = "_spacewarp_plants"
+UP = np.array([0.0, 0.0, 1.0])
+#: Frames over which a root lowering eases in and out (each side, twice this).
+LOWERING_RADIUS = 6
+#: The root is never lowered by more than this share of the character's
+#: height: beyond, the warp asks for a stride no leg makes, and it is reported.
+MAX_LOWERING = 0.1
+
+
+@dataclass(frozen=True)
+class Contact:
+    """A foot (its label) on the ground from ``start`` to ``end`` (scene frames,
+    inclusive): an FK foot's heel or toe, an IK foot's control."""
+
+    foot: str
+    start: int
+    end: int
+
+
+@dataclass
+class PlantSetup:
+    """The feet of the warped characters.
+
+    Attributes:
+        legs: FK legs (their bones are among the captured controls).
+        ik_feet: IK foot controls.
+        added: labels of the controls captured only for the legs.
+        heights: armature name -> character height (world units).
+    """
+
+    legs: list[Leg] = field(default_factory=list)
+    ik_feet: list[IKFoot] = field(default_factory=list)
+    added: list[str] = field(default_factory=list)
+    heights: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> str:
+        return json.dumps(
+            {
+                "legs": [leg.as_dict() for leg in self.legs],
+                "ik_feet": [foot.as_dict() for foot in self.ik_feet],
+                "added": self.added,
+                "heights": self.heights,
+            }
+        )
+
+    @classmethod
+    def from_json(cls, text: str) -> PlantSetup:
+        data = json.loads(text)
+        legs = [Leg(**{**d, "toe_offset": tuple(d["toe_offset"])}) for d in data["legs"]]
+        return cls(
+            legs,
+            [IKFoot(**d) for d in data["ik_feet"]],
+            list(data["added"]),
+            dict(data["heights"]),
+        )
+
+    @property
+    def feet(self) -> list[str]:
+        return [leg.label for leg in self.legs] + [foot.label for foot in self.ik_feet]
+
+
+def _root_control(ob, bone_name: str, controls: set[str]) -> str:
+    bone = ob.data.bones[bone_name]
+    return next((b.name for b in bone.parent_recursive if b.name in controls), "")
+
+
+def parse_feet(text: str) -> dict[str, str]:
+    """Foot patterns from ``ARMATURE:BONE_GLOB`` or ``BONE_GLOB`` (every
+    armature) entries separated by ``;``: armature name ("" for all) -> globs."""
+    out: dict[str, list[str]] = {}
+    for entry in (e.strip() for e in text.split(";")):
+        if not entry:
+            continue
+        name, glob = split_object_name(entry)
+        ob = bpy.data.objects.get(name)
+        if ob is None or ob.type != "ARMATURE" or not glob:
+            name, glob = "", entry
+        out.setdefault(name, []).append(glob)
+    return {name: ";".join(globs) for name, globs in out.items()}
+
+
+def plant_setup(refs: list[ControlRef], feet: dict[str, str] | None = None) -> PlantSetup:
+    """The feet of the armatures among ``refs``; ``feet`` maps an armature name
+    (or "" for all) to ``;``-separated globs of its foot bones (else found)."""
+    feet = feet or {}
+    setup = PlantSetup()
+    for name, bones in bones_by_armature(refs).items():
+        ob = bpy.data.objects[name]
+        controls = set(bones)
+        setup.ik_feet.extend(find_ik_feet(ob, controls))
+        patterns = feet.get(name, feet.get("", ""))
+        for leg in find_legs(ob, patterns):
+            root = _root_control(ob, leg.thigh, controls)
+            if not root and leg.foot not in controls:
+                continue  # nothing warped moves it
+            setup.legs.append(dataclasses.replace(leg, root=root))
+            for bone in (leg.thigh, leg.shin, leg.foot):
+                if bone not in controls:
+                    setup.added.append(ControlRef(name, bone).label)
+        if setup.legs or setup.ik_feet:
+            setup.heights[name] = character_height(ob)
+    return setup
+
+
+def with_leg_controls(refs: list[ControlRef], setup: PlantSetup) -> list[ControlRef]:
+    """The controls and the bones of the setup's legs, parents first."""
+    return ordered([*refs, *(ControlRef.parse(label) for label in setup.added)])
+
+
+def _frame_contacts(runs: np.ndarray, frames: np.ndarray, foot: str) -> list[Contact]:
+    return [Contact(foot, int(frames[a]), int(frames[b])) for a, b in runs]
+
+
+def detect_contacts(samples: SampleSet, setup: PlantSetup, fps: float) -> list[Contact]:
+    """Every foot's contacts in the captured source motion (see
+    ``kernel.contacts``), with thresholds scaled by the character's height."""
+    world = samples.world_matrices()
+    column = {ref.label: c for c, ref in enumerate(samples.controls)}
+    frames = samples.frames
+    out = []
+    for leg in setup.legs:
+        thresholds = default_thresholds(setup.heights[leg.armature], fps)
+        foot = world[:, column[leg.label]]
+        heel = foot[:, :3, 3]
+        toe = foot[:, :3, :3] @ np.array(leg.toe_offset) + heel
+        runs = merged(find_contacts(heel, thresholds), find_contacts(toe, thresholds))
+        out += _frame_contacts(runs, frames, leg.label)
+    for ik in setup.ik_feet:
+        thresholds = default_thresholds(setup.heights[ik.armature], fps)
+        position = world[:, column[ik.label], :3, 3]
+        out += _frame_contacts(find_contacts(position, thresholds), frames, ik.label)
+    return out
+
+
+def _runs(contacts: list[Contact], foot: str, frames: np.ndarray) -> np.ndarray:
+    """(K, 2) frame indices of a foot's contacts, clipped to the range, joined
+    where they overlap."""
+    first, last = frames[0], frames[-1]
+    runs = [
+        (max(c.start, first), min(c.end, last))
+        for c in contacts
+        if c.foot == foot and c.end >= first and c.start <= last
+    ]
+    indices = np.searchsorted(frames, np.array(runs, dtype=float).reshape(-1, 2))
+    return merged(indices.astype(int).reshape(-1, 2))
+
+
+@dataclass
+class PlantReport:
+    """What keeping the feet planted did.
+
+    Attributes:
+        contacts: foot label -> number of contacts held.
+        lowered: root label -> frames (scene) where the root was lowered.
+        max_lowering: root label -> the largest lowering (world units).
+        out_of_reach: foot label -> frames where the leg could not reach its
+            foot even with the root lowered.
+    """
+
+    enabled: bool = True
+    contacts: dict[str, int] = field(default_factory=dict)
+    lowered: dict[str, list[int]] = field(default_factory=dict)
+    max_lowering: dict[str, float] = field(default_factory=dict)
+    out_of_reach: dict[str, list[int]] = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _held(target, source, runs, lattices, keep_axis):
+    """A foot's target (F, 4, 4) with the lattice's animation frozen during its
+    contacts (``kernel.contacts.frozen_warp``), and the holding weight (F,)."""
+    weight, anchor = holding(len(target), runs)
+    held = frozen_warp(lattices, source, anchor, weight, keep_axis)
+    return (target if held is None else blended(target, held, weight)), weight
+
+
+@dataclass
+class _Pose:
+    """What planting works on: the targets being planted (``out``, F, C, 4, 4),
+    the warp's own targets, the source world matrices (both F, C, 4, 4), the
+    control columns by label and the frames (F,)."""
+
+    out: np.ndarray
+    targets: np.ndarray
+    world: np.ndarray
+    column: dict[str, int]
+    frames: np.ndarray
+
+    def carry(self, root_column) -> np.ndarray:
+        """(F, 4, 4) what moves a bone hanging unchanged from the root (so far)."""
+        if root_column is None:
+            return np.broadcast_to(np.eye(4), self.targets[:, 0].shape)
+        return self.out[:, root_column] @ affine_inverse(self.world[:, root_column])
+
+
+def planted_targets(
+    samples: SampleSet,
+    targets: np.ndarray,
+    setup: PlantSetup,
+    contacts: list[Contact],
+    enabled: bool = True,
+    lattices=(),
+    keep_axis=None,
+    rows=None,
+) -> tuple[np.ndarray, PlantReport]:
+    """The warp's targets (F, C, 4, 4) with the feet kept planted (``enabled``)
+    or, off, with the legs captured for it following their roots unchanged.
+    ``lattices``: the warp's lattice per frame (one for a still lattice);
+    ``rows``: the indices of the sample frames the targets are at (default all:
+    a part of the range gets no lowering eased in from outside it)."""
+    report = PlantReport(enabled)
+    if not (setup.legs or setup.ik_feet):
+        return targets.copy(), report
+    rows = slice(None) if rows is None else rows
+    pose = _Pose(
+        targets.copy(),
+        targets,
+        samples.world_matrices()[rows],
+        {ref.label: c for c, ref in enumerate(samples.controls)},
+        np.atleast_1d(samples.frames[rows]),
+    )
+
+    def held(label):
+        runs = _runs(contacts, label, pose.frames)
+        c = pose.column[label]
+        return _held(targets[:, c], pose.world[:, c], runs, lattices, keep_axis)
+
+    if enabled:
+        for foot in setup.feet:
+            report.contacts[foot] = len(_runs(contacts, foot, pose.frames))
+        for ik in setup.ik_feet:
+            pose.out[:, pose.column[ik.label]] = held(ik.label)[0]
+    groups: dict[tuple[str, str], list[Leg]] = {}
+    for leg in setup.legs:
+        groups.setdefault((leg.armature, leg.root), []).append(leg)
+    for (armature, root), legs in groups.items():
+        root_column = pose.column.get(f"{armature}:{root}") if root else None
+        if enabled:
+            feet = {leg.label: held(leg.label) for leg in legs}
+            limit = MAX_LOWERING * setup.heights.get(armature, 0.0)
+            _plant_legs(pose, legs, feet, root_column, limit, report)
+            continue
+        # Off: the legs captured only for planting hang from the root unchanged.
+        carry = pose.carry(root_column)
+        bones = {f"{armature}:{b}" for leg in legs for b in (leg.thigh, leg.shin, leg.foot)}
+        for label in bones & set(setup.added):
+            pose.out[:, pose.column[label]] = carry @ pose.world[:, pose.column[label]]
+    return pose.out, report
+
+
+def _leg_columns(pose: _Pose, leg: Leg) -> tuple[int, int, int]:
+    return tuple(pose.column[f"{leg.armature}:{b}"] for b in (leg.thigh, leg.shin, leg.foot))
+
+
+def _plant_legs(pose: _Pose, legs, feet, root_column, limit: float, report) -> None:
+    """Solve the legs of one root (in ``pose.out``) for their feet's held
+    targets (label -> ((F, 4, 4), holding weight (F,))), the root lowered
+    where a foot on the ground is out of reach, at most ``limit``."""
+    world, carry = pose.world, pose.carry(root_column)
+    lowering = np.zeros(len(world))
+    for leg in legs:
+        thigh, shin, foot = _leg_columns(pose, leg)
+        target, weight = feet[leg.label]
+        hip = (carry @ world[:, thigh])[:, :3, 3]
+        _, _, reach = leg_reach(
+            world[:, thigh, :3, 3], world[:, shin, :3, 3], world[:, foot, :3, 3]
+        )
+        # Lowered for the feet on the ground; in the air a leg eases towards a
+        # target it cannot reach (soft IK) and the root keeps its warp.
+        need = needed_lowering(hip, target[:, :3, 3], reach, UP) * weight
+        lowering = np.maximum(lowering, need)
+    if root_column is not None and lowering.any():
+        lowering = smooth_lowering(np.minimum(lowering, limit), LOWERING_RADIUS)
+        pose.out[:, root_column, :3, 3] -= lowering[:, None] * UP
+        carry = pose.carry(root_column)
+        root_label = next(label for label, c in pose.column.items() if c == root_column)
+        report.lowered[root_label] = pose.frames[lowering > 1e-9].astype(int).tolist()
+        report.max_lowering[root_label] = float(lowering.max())
+    for leg in legs:
+        thigh, shin, foot = _leg_columns(pose, leg)
+        target, weight = feet[leg.label]
+        new_thigh, new_shin, end, reached = solve_leg(
+            world[:, thigh],
+            world[:, shin],
+            world[:, foot, :3, 3],
+            carry,
+            target[:, :3, 3],
+            pose.targets[:, shin, :3, 3],
+            1.0 - weight,
+        )
+        pose.out[:, thigh], pose.out[:, shin], pose.out[:, foot] = new_thigh, new_shin, target
+        pose.out[:, foot, :3, 3] = end
+        # Out of reach where it counts: on the ground (in the air, soft IK).
+        missed = ~reached & (weight >= 1.0)
+        if missed.any():
+            report.out_of_reach[leg.label] = pose.frames[missed].astype(int).tolist()
+
+
+def scene_fps(scene) -> float:
+    """Frames per second of a scene."""
+    return scene.render.fps / (scene.render.fps_base or 1.0)
+
+
+def plant_setup_of(lattice_object) -> PlantSetup:
+    """The feet stored on a Spacewarp lattice (none on one built before plants)."""
+    text = lattice_object.get(PLANTS_KEY)
+    return PlantSetup.from_json(text) if text else PlantSetup()
+
+
+def store_contacts(settings, contacts: list[Contact]) -> None:
+    """Keep contacts on a lattice's settings (saved with the file, editable)."""
+    settings.contacts.clear()
+    for contact in sorted(contacts, key=lambda c: (c.foot, c.start)):
+        item = settings.contacts.add()
+        item.foot, item.start, item.end = contact.foot, contact.start, contact.end
+
+
+def stored_contacts(settings) -> list[Contact]:
+    """The contacts on a lattice's settings, as the animator left them (a range
+    given backwards counts from its smaller end)."""
+    return [Contact(c.foot, min(c.start, c.end), max(c.start, c.end)) for c in settings.contacts]
+
+
+def redetect_contacts(context, lattice_object) -> list[Contact]:
+    """Detect the contacts again from the captured source motion and store them
+    (the animator's edits are replaced)."""
+    from .lattice_object import SAMPLES_KEY
+
+    samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
+    contacts = detect_contacts(samples, plant_setup_of(lattice_object), scene_fps(context.scene))
+    store_contacts(lattice_object.spacewarp, contacts)
+    return contacts
+
+
+def add_contact(settings, foot: str, start: int, end: int) -> None:
+    """A new contact of ``foot`` (a label) from ``start`` to ``end`` (scene frames)."""
+    item = settings.contacts.add()
+    item.foot, item.start, item.end = foot, min(start, end), max(start, end)
+    settings.active_contact = len(settings.contacts) - 1
+
+
+def remove_contact(settings, index: int) -> bool:
+    """Remove contact ``index``; False when there is none there."""
+    if not 0 <= index < len(settings.contacts):
+        return False
+    settings.contacts.remove(index)
+    settings.active_contact = min(index, len(settings.contacts) - 1)
+    return True
