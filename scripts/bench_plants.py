@@ -10,8 +10,9 @@ exact warp and its largest lowering (share of the character's height); the
 feet's distance from their warped targets out of contacts where the leg
 reaches; the bake's time against the bake without plants.
 
-Warps: a 1.15x stretch along the travel (the stretch warning's default), and the
-demo preset ``demo/curve_walk.json`` (bends the path, stretches the ground).
+Warps: a 1.15x stretch along the travel (the stretch warning's default), a bend
+of the path in the ground plane (its ends 15% of its length aside), and on the
+Quick start's clip the demo preset ``demo/curve_walk.json``.
 
 Usage: .venv/bin/python scripts/bench_plants.py [--frames 300] [CLIP.bvh ...]
 """
@@ -55,15 +56,31 @@ CLIPS = (
     "ad_fair1_zombie.bvh",
 )
 PRESET = ROOT / "demo" / "curve_walk.json"
+DEMO_CLIP = "cmu_12_03_walk.bvh"  # what the README's Quick start warps with the preset
 
 
 def _stretch(lattice, factor=1.15):
+    """The lattice 1.15x longer along the travel (its longest ground axis)."""
     rest = kernel_lattice(lattice)
     grid = rest.rest_points
     axis = int(np.argmax(rest.box_size[:2]))
     centre = grid.reshape(-1, 3).mean(axis=0)
     moved = grid.copy()
     moved[..., axis] = centre[axis] + (grid[..., axis] - centre[axis]) * factor
+    write_points(lattice, rest.with_displacements(moved - grid))
+
+
+def _bend(lattice, share=0.15):
+    """The path bent in the ground plane: points moved sideways by a parabola
+    along the travel, its ends ``share`` of the travel's length aside."""
+    rest = kernel_lattice(lattice)
+    grid = rest.rest_points
+    along = int(np.argmax(rest.box_size[:2]))
+    side = 1 - along
+    low, length = grid[..., along].min(), np.ptp(grid[..., along])
+    t = (grid[..., along] - low) / length
+    moved = grid.copy()
+    moved[..., side] += share * length * (2.0 * t - 1.0) ** 2
     write_points(lattice, rest.with_displacements(moved - grid))
 
 
@@ -101,6 +118,8 @@ def _run(path: Path, frames: int, warp: str, plants: bool):
     lattice = build_lattice(bpy.context, default_controls(scene), start, end, options)
     if preset:
         apply_preset(lattice, preset)
+    elif warp == "bend":
+        _bend(lattice)
     else:
         _stretch(lattice)
     setup = plant_setup_of(lattice)
@@ -223,7 +242,8 @@ def main(argv=None):
     print("Goals: slide at most 1.1x the source's; root exact on 90% of frames, else within")
     print("2% of the height; bone lengths to 1e-6; no knee jump the source has not; cost 1.5x.")
     for clip in clips:
-        for warp in ("stretch", "curve"):
+        warps = ("stretch", "bend", "curve") if clip.name == DEMO_CLIP else ("stretch", "bend")
+        for warp in warps:
             print(clip_figures(clip, args.frames, warp), flush=True)
     print(rigify_figures())
     os._exit(0)  # Blender 4.5's module can hang at exit

@@ -92,6 +92,14 @@ def test_a_bvh_clip_with_a_preset(tmp_path, addon):
     assert control["name"] == "cmu_12_03_walk:Hips"
     assert {"keys_before", "keys_after", "fell_back", "max_location_error"} <= control.keys()
     assert set(report["timings"]) == {"load", "controls", "lattice", "bake", "write"}
+    # Feet kept planted by default: the feet found, their contacts within the range.
+    plants = report["plants"]
+    assert plants["enabled"]
+    feet = ["cmu_12_03_walk:LeftFoot", "cmu_12_03_walk:RightFoot"]
+    assert sorted(plants["feet"]) == feet
+    for foot in feet:
+        assert plants["contacts"][foot]
+        assert all(2 <= a <= b <= 120 for a, b in plants["contacts"][foot])
     assert (tmp_path / "walk.bvh").read_text().startswith("HIERARCHY")
     assert not list(tmp_path.glob(".spacewarp-*"))
     warped = _hips_keys(bpy, out)
@@ -211,6 +219,8 @@ def test_one_preset_gives_the_same_relative_warp_on_clips_of_any_size(tmp_path, 
         ("frames", "outside the clip"),
         ("folder", "does not exist"),
         ("overwrite", "never overwritten"),
+        ("feet", "no bone of 'cmu_12_03_walk' matches 'Paw*'"),
+        ("feet-armature", "expected ARMATURE:BONE_GLOB"),
     ],
 )
 def test_bad_input_exits_2_and_writes_nothing(tmp_path, case, message):
@@ -231,6 +241,10 @@ def test_bad_input_exits_2_and_writes_nothing(tmp_path, case, message):
         args[-1] = tmp_path / "missing" / "out.blend"
     elif case == "overwrite":
         args[-1] = WALK
+    elif case == "feet":
+        args += ["--feet", "cmu_12_03_walk:Paw*"]
+    elif case == "feet-armature":
+        args += ["--feet", "Nobody:LeftFoot"]
     result = batch(*args)
     assert result.returncode == 2, result.stderr[-2000:]
     assert message in result.stderr
@@ -389,3 +403,31 @@ def test_a_plain_lattice_bone_collections_and_exports(tmp_path, addon):
         clip, "--controls", "Rig:@Nope", "--lattice", "Cage", "-o", tmp_path / "x.blend"
     )
     assert unknown.returncode == 2 and "no bone collection 'Nope'" in unknown.stderr
+
+
+def test_feet_planted_by_default_and_left_alone_with_plants_off(tmp_path, addon):
+    import bpy
+
+    runs = {}
+    for plants in ("on", "off"):
+        out = tmp_path / f"{plants}.blend"
+        report = tmp_path / f"{plants}.json"
+        result = batch(
+            WALK, "--preset", PRESET, "--frames", "2:120", "--bake", "all-frames",
+            "--plants", plants, "--feet", "cmu_12_03_walk:*Foot", "-o", out, "--report", report,
+        )  # fmt: skip
+        assert result.returncode == 0, result.stderr[-3000:]
+        runs[plants] = (_hips_keys(bpy, out), json.loads(report.read_text())["plants"])
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.import_anim.bvh(filepath=str(WALK))
+    from spacewarp_addon.scene.actions import channelbag, key_values
+
+    source = {
+        (fc.data_path, fc.array_index): key_values(fc)
+        for fc in channelbag(bpy.context.active_object, create=False).fcurves
+    }
+    thigh = ('pose.bones["LeftUpLeg"].rotation_euler', 0)
+    off, on = runs["off"][0][thigh], runs["on"][0][thigh]
+    np.testing.assert_array_equal(off, source[thigh])  # off: the legs as they were
+    assert np.abs(on[1:120, 1] - source[thigh][1:120, 1]).max() > 1e-3  # on: solved
+    assert not runs["off"][1]["enabled"] and runs["on"][1]["enabled"]

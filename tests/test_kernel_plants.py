@@ -246,3 +246,15 @@ def test_minimal_rotation_turns_one_direction_onto_another(seed):
     # The least turn leaves the axis square to both directions where it is.
     axis = unit(np.cross(a[1:], b[1:]))
     np.testing.assert_allclose((r[1:] @ axis[..., None])[..., 0], axis, atol=1e-12)
+
+
+def test_soft_distance_eases_into_the_reach_without_a_kink():
+    from spacewarp_addon.kernel.limb_ik import soft_distance
+
+    d = np.linspace(0.5, 1.5, 2001)
+    reach, start = np.full_like(d, 1.0), np.full_like(d, 0.98)
+    eased = soft_distance(d, reach, start)
+    np.testing.assert_array_equal(eased[d <= 0.98], d[d <= 0.98])  # untouched below
+    assert (eased < 1.0).all() and (np.diff(eased) > 0).all()  # never past, still rising
+    slope = np.diff(eased) / np.diff(d)
+    assert np.abs(np.diff(slope)).max() < 0.05  # value and slope continuous (a clip jumps by 1)

@@ -281,3 +281,32 @@ def test_rigify_legs_stretched_beyond_reach_are_warned_and_still_feet_are_not(ri
     scale_lattice(lattice, [1.0, 1.0, 1.6])  # 1.6x taller: the torso far above the feet
     after = beyond()
     assert all(after[f] > 10 for f in feet)
+
+
+def test_feet_are_found_whatever_the_bones_are_called(empty_scene):
+    import bpy
+
+    import addon_utils
+
+    from spacewarp_addon.scene.feet import find_legs
+
+    # Rigify's metarig (ORG-style names, a heel bone beside the toe).
+    addon_utils.enable("rigify", default_set=True)
+    bpy.ops.object.armature_basic_human_metarig_add()
+    metarig = bpy.context.active_object
+    legs = sorted((leg.thigh, leg.shin, leg.foot) for leg in find_legs(metarig))
+    assert legs == [("thigh.L", "shin.L", "foot.L"), ("thigh.R", "shin.R", "foot.R")]
+    # A mocap skeleton whose bones are renamed to mean nothing.
+    rig = _import(bpy, WALK, (2, 30))
+    for i, bone in enumerate(rig.data.bones):
+        bone.name = f"joint{i:02d}"
+    found = find_legs(rig)
+    assert len(found) == 2
+    for leg in found:
+        bones = rig.data.bones
+        assert bones[leg.foot].parent.name == leg.shin and bones[leg.shin].parent.name == leg.thigh
+        assert bones[leg.foot].children  # the toe below the foot
+    # A skeleton imported lying down (a Z-up BVH read as Y-up) has no ground.
+    rig.rotation_euler = (np.pi / 2, 0.0, 0.0)
+    bpy.context.view_layer.update()
+    assert find_legs(rig) == []

@@ -121,9 +121,21 @@ def find_legs(ob, patterns: str = "") -> list[Leg]:
                 if foot.head_local[2] <= lowest + FOOT_HEIGHT * height:
                     found[foot.name] = foot
                 break
-    # The two lowest, by the height of their lowest point.
+    # The two lowest, by the height of their lowest point, on legs that stand.
     feet = sorted(found.values(), key=lambda b: min(b.head_local[2], b.tail_local[2]))[:2]
-    return [leg for leg in (_leg_of_foot(ob, b) for b in feet) if leg is not None]
+    legs = [leg for leg in (_leg_of_foot(ob, b) for b in feet) if leg is not None]
+    return [leg for leg in legs if _stands(ob, leg)]
+
+
+def _stands(ob, leg: Leg) -> bool:
+    """Whether the leg points down in world space as posed now: a clip imported
+    lying down (a Z-up BVH read as Y-up) has no ground to plant on."""
+    pose = ob.pose.bones
+    matrix = np.array(ob.matrix_world)
+    hip = matrix[:3, :3] @ np.array(pose[leg.thigh].head) + matrix[:3, 3]
+    ankle = matrix[:3, :3] @ np.array(pose[leg.foot].head) + matrix[:3, 3]
+    down = hip - ankle
+    return bool(down[2] > 0.5 * np.linalg.norm(down))
 
 
 def find_ik_feet(ob, controls) -> list[IKFoot]:
