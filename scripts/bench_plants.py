@@ -8,7 +8,7 @@ source's own slide) over the frames of its contacts; bone lengths and knee
 continuity of the solved legs; the share of frames where the root keeps its
 exact warp and its largest lowering (share of the character's height); the
 feet's distance from their warped targets out of contacts where the leg
-reaches; the bake's time against the bake without plants.
+reaches; the bake's time (median of 5) against the bake without plants.
 
 Warps: a 1.15x stretch along the travel (the stretch warning's default), a bend
 of the path in the ground plane (its ends 15% of its length aside), and on the
@@ -102,6 +102,16 @@ def _knee(hip, knee, ankle):
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
+def _median_bake(lattice, repeat=5) -> float:
+    """Median seconds of an all-frames bake (each bake starts from the source)."""
+    times = []
+    for _ in range(repeat):
+        clock = time.perf_counter()
+        bake(bpy.context, lattice, BakeSettings("ALL_FRAMES", "REFINE"))
+        times.append(time.perf_counter() - clock)
+    return float(np.median(times))
+
+
 def _run(path: Path, frames: int, warp: str, plants: bool):
     """One bake: (lattice, frame range, leg refs, source and baked (F, C, 4, 4), seconds)."""
     bpy.ops.wm.read_homefile(use_empty=True)
@@ -130,9 +140,7 @@ def _run(path: Path, frames: int, warp: str, plants: bool):
     ]
     frame_range = range(start, end + 1)
     source = capture(bpy.context, refs, frame_range).world_matrices() if refs else None
-    clock = time.perf_counter()
-    bake(bpy.context, lattice, BakeSettings("ALL_FRAMES", "REFINE"))
-    seconds = time.perf_counter() - clock
+    seconds = _median_bake(lattice)
     baked = capture(bpy.context, refs, frame_range).world_matrices() if refs else None
     return lattice, frame_range, setup, source, baked, seconds
 
@@ -217,9 +225,7 @@ def rigify_figures() -> str:
         feet = refs[1:3]
         frame_range = range(scene.frame_start, scene.frame_end + 1)
         source = capture(bpy.context, feet, frame_range).world_matrices()[..., :3, 3]
-        clock = time.perf_counter()
-        bake(bpy.context, lattice, BakeSettings("ALL_FRAMES", "REFINE"))
-        times[plants] = time.perf_counter() - clock
+        times[plants] = _median_bake(lattice)
         baked = capture(bpy.context, feet, frame_range).world_matrices()[..., :3, 3]
         still = [_speed(source[:, i]) < 1e-6 for i in range(2)]
         slides[plants] = [float(_speed(baked[:, i])[m].mean()) * 1000 for i, m in enumerate(still)]

@@ -73,43 +73,33 @@ def _reopen(path):
     return bpy.data.objects["rig"]
 
 
-@pytest.fixture(scope="session")
-def rigify_walk_file(addon, tmp_path_factory):
-    from scenes import make_rigify_walk
+def _rigify_scene(name: str, maker: str, doc: str):
+    """A session-scoped fixture that builds a Rigify scene once (``scenes.<maker>``)
+    and a per-test one that reopens it and returns the rig."""
 
-    return _saved_scene(tmp_path_factory, make_rigify_walk, "walk")
+    @pytest.fixture(scope="session")
+    def saved(addon, tmp_path_factory):
+        import scenes
 
+        return _saved_scene(tmp_path_factory, getattr(scenes, maker), name)
 
-@pytest.fixture
-def rigify_walk(rigify_walk_file):
-    """Rigify's basic human with a keyed walk (see scenes.make_rigify_walk)."""
-    return _reopen(rigify_walk_file)
+    @pytest.fixture
+    def reopened(request):
+        return _reopen(request.getfixturevalue(f"rigify_{name}_file"))
 
-
-@pytest.fixture(scope="session")
-def rigify_steps_file(addon, tmp_path_factory):
-    from scenes import make_rigify_steps
-
-    return _saved_scene(tmp_path_factory, make_rigify_steps, "steps")
+    reopened.__doc__ = doc
+    return saved, reopened
 
 
-@pytest.fixture
-def rigify_steps(rigify_steps_file):
-    """Rigify's basic human walking with planted IK feet (see scenes.make_rigify_steps)."""
-    return _reopen(rigify_steps_file)
-
-
-@pytest.fixture(scope="session")
-def rigify_cycle_file(addon, tmp_path_factory):
-    from scenes import make_rigify_cycle
-
-    return _saved_scene(tmp_path_factory, make_rigify_cycle, "cycle")
-
-
-@pytest.fixture
-def rigify_cycle(rigify_cycle_file):
-    """Rigify's basic human with a hand-keyed walk cycle (see scenes.make_rigify_cycle)."""
-    return _reopen(rigify_cycle_file)
+rigify_walk_file, rigify_walk = _rigify_scene(
+    "walk", "make_rigify_walk", "Rigify's basic human with a keyed walk (scenes.make_rigify_walk)."
+)
+rigify_steps_file, rigify_steps = _rigify_scene(
+    "steps", "make_rigify_steps", "Rigify's basic human with planted IK feet (make_rigify_steps)."
+)
+rigify_cycle_file, rigify_cycle = _rigify_scene(
+    "cycle", "make_rigify_cycle", "Rigify's basic human, hand-keyed cycle (make_rigify_cycle)."
+)
 
 
 @pytest.hookimpl(trylast=True)

@@ -328,3 +328,16 @@ def scale_lattice(lattice_ob, factors) -> None:
     centre = grid.reshape(-1, 3).mean(axis=0)
     moved = centre + (grid - centre) * np.asarray(factors, dtype=float)
     write_points(lattice_ob, rest.with_displacements(moved - grid))
+
+
+def same_document(a, b) -> bool:
+    """Equal report documents, but for the last bits of floats: another process
+    (Blender's own Python, a farm task in the session's environment) may have
+    BLAS pick another kernel. Errors near zero compare to 1e-12 scene units."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(same_document(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(same_document(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float) and isinstance(b, float):
+        return abs(a - b) <= max(1e-9 * max(abs(a), abs(b)), 1e-12)
+    return a == b

@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 from conftest import ROOT
+from scenes import same_document
 
 BATCH = ROOT / "scripts" / "spacewarp_batch.py"
 WALK = ROOT / "tests" / "data" / "cmu_12_03_walk.bvh"
@@ -158,7 +159,7 @@ def test_blender_and_the_wheel_give_the_same_result(tmp_path, addon):
     assert as_blender.returncode == 0, as_blender.stderr[-3000:]
     a = json.loads((tmp_path / "a.json").read_text())
     b = json.loads((tmp_path / "b.json").read_text())
-    assert _comparable(a) == _comparable(b)
+    assert same_document(_comparable(a), _comparable(b))
     keys_a, keys_b = _hips_keys(bpy, tmp_path / "a.blend"), _hips_keys(bpy, tmp_path / "b.blend")
     assert keys_a.keys() == keys_b.keys()
     for key in keys_a:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 from conftest import ROOT
+from scenes import same_document
 
 TEMPLATE = ROOT / "scripts" / "openjd" / "spacewarp-batch.yaml"
 BATCH = ROOT / "scripts" / "spacewarp_batch.py"
@@ -23,18 +24,6 @@ needs_openjd = pytest.mark.skipif(
 
 def _comparable(report: dict) -> dict:
     return {k: v for k, v in report.items() if k not in ("timings", "output", "input")}
-
-
-def _same(a, b) -> bool:
-    """Equal documents, but for the last bits of floats: a farm task runs in the
-    session's own environment, where BLAS may pick another kernel."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
-    if isinstance(a, list) and isinstance(b, list):
-        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
-    if isinstance(a, float) and isinstance(b, float):
-        return a == pytest.approx(b, rel=1e-9, abs=1e-15)
-    return a == b
 
 
 @needs_openjd
@@ -84,7 +73,7 @@ def test_the_template_runs_each_job_as_the_batch_command_does(tmp_path, addon):
         assert by_hand.returncode == 0, by_hand.stderr[-2000:]
         farm = json.loads((tmp_path / job["report"]).read_text())
         hand = json.loads((tmp_path / f"{name}-hand.json").read_text())
-        assert _same(_comparable(farm), _comparable(hand)), (farm, hand)
+        assert same_document(_comparable(farm), _comparable(hand)), (farm, hand)
         keys = []
         for path in (tmp_path / job["output"], tmp_path / f"{name}-hand.blend"):
             bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False, use_scripts=False)

@@ -54,3 +54,23 @@ def test_rotation_angle_matches_scipy_and_ignores_scale():
     scaled = other.as_matrix() * RNG.uniform(0.5, 2.0, (500, 1, 3))
     got = rotation_angle(REFERENCE.as_matrix(), scaled)
     np.testing.assert_allclose(got, expected, atol=1e-6)
+
+
+@pytest.mark.parametrize("order", EULER_ORDERS)
+def test_continuous_euler_is_each_frame_nearest_the_one_before(order):
+    """The vectorized sequence equals its definition run frame after frame:
+    each frame the solution nearest the previous one, through gimbal lock and
+    steps of over a quarter turn."""
+    from spacewarp_addon.kernel.rotation import euler_sequence, euler_to_matrix, matrix_to_euler
+
+    rng = np.random.default_rng(11)
+    frames, controls = 200, 6
+    scales = np.array([0.05, 0.3, 1.5])[rng.integers(0, 3, controls)]
+    angles = np.cumsum(rng.normal(size=(frames, controls, 3)) * scales[:, None], axis=0)
+    rotations = euler_to_matrix(angles.reshape(-1, 3), order).reshape(frames, controls, 3, 3)
+    start = angles[0] + rng.normal(scale=0.5, size=(controls, 3))
+    expected = np.empty_like(angles)
+    reference = start
+    for frame in range(frames):
+        reference = expected[frame] = matrix_to_euler(rotations[frame], order, reference)
+    np.testing.assert_allclose(euler_sequence(rotations, order, start), expected, atol=1e-12)

@@ -155,6 +155,10 @@ def test_fk_feet_stay_planted_under_a_stretch(empty_scene, clip, frames):
     assert report.max_lowering.get(hips, 0.0) <= 0.02 * character
     text = lattice.spacewarp.report
     assert "feet planted" in text
+    # Revert gives the legs back with everything else.
+    assert bpy.ops.spacewarp.revert(lattice=lattice.name) == {"FINISHED"}
+    _, refs = _leg_refs(lattice)
+    np.testing.assert_allclose(_world(bpy, refs, frame_range), source, atol=1e-5)
 
 
 def _knee_angles(hip, knee, ankle):

@@ -300,9 +300,43 @@ def euler_sequence(rotations, order: str, start_reference) -> np.ndarray:
         if len(slow):
             fast[:, slow] = euler_sequence(rot[:, slow], order, reference[0, slow])
         return fast
+    return _continuous_euler(rot, order, reference)
+
+
+def _wrapped(delta: np.ndarray) -> np.ndarray:
+    """Angle differences brought within half a turn (whole turns removed)."""
+    return delta - _TWO_PI * np.round(delta / _TWO_PI)
+
+
+def _continuous_euler(rot: np.ndarray, order: str, start: np.ndarray) -> np.ndarray:
+    """Euler angles (F, C, 3) of rotations (F, C, 3, 3), each frame the solution
+    (of the two, plus whole turns) nearest the frame before, frame 0 nearest
+    ``start`` (C, 3). Which of the two solutions a frame takes depends only on
+    which the frame before took (the whole turns cancel), so the choices are
+    made over the frames with two states per control and the turns added by a
+    cumulative sum."""
+    f, c = rot.shape[:2]
+    first, second = matrix_to_euler_pair(rot.reshape(-1, 3, 3), order)
+    candidates = np.stack([first.reshape(f, c, 3), second.reshape(f, c, 3)], axis=2)
+    controls = np.arange(c)
+    # Frame 0: the solution nearest the start (as matrix_to_euler picks it).
+    near = candidates[0] + _TWO_PI * np.round((start[:, None] - candidates[0]) / _TWO_PI)
+    distance = np.abs(near - start[:, None]).sum(axis=2)
+    state = np.empty((f, c), dtype=int)
+    state[0] = (distance[:, 1] < distance[:, 0]).astype(int)
+    if f > 1:
+        # (F-1, C, previous state, next state) distance between the solutions.
+        step = np.abs(_wrapped(candidates[1:, :, None] - candidates[:-1, :, :, None])).sum(axis=4)
+        following = (step[..., 1] < step[..., 0]).astype(int)  # (F-1, C, previous state)
+        if (following == [0, 1]).all():  # no control ever changes solution
+            state[1:] = state[0]
+        else:
+            for frame in range(1, f):
+                state[frame] = following[frame - 1, controls, state[frame - 1]]
+    chosen = candidates[np.arange(f)[:, None], controls[None, :], state]  # (F, C, 3)
     out = np.empty((f, c, 3))
-    for frame in range(f):
-        reference = out[frame] = matrix_to_euler(rot[frame], order, reference)
+    out[0] = near[controls, state[0]]
+    out[1:] = out[0] + np.cumsum(_wrapped(np.diff(chosen, axis=0)), axis=0)
     return out
 
 
