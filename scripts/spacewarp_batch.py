@@ -16,6 +16,7 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import math
 import os
 import shlex
 import signal
@@ -34,7 +35,7 @@ INPUT_KINDS = (".blend", ".bvh", ".fbx")
 #: The options that name files this command writes, by argparse name.
 OUTPUT_OPTIONS = ("output", "report", "plot", "export_bvh", "export_fbx")
 #: Options holding paths: resolved against a jobs file's folder.
-PATH_OPTIONS = ("input", "preset", *OUTPUT_OPTIONS)
+PATH_OPTIONS = ("input", "preset", "follow_points", *OUTPUT_OPTIONS)
 #: Options that belong to the whole run, never to one job of a jobs file.
 RUN_OPTIONS = ("jobs", "workers", "print_jobs", "job_index", "verbose")
 #: The most frames one run captures.
@@ -189,6 +190,31 @@ def parser() -> argparse.ArgumentParser:
         metavar="ARMATURE:BONE_GLOB",
         help="the foot bones of an armature, repeatable (default: found from the skeleton)",
     )
+    p.add_argument(
+        "--pin",
+        action="append",
+        default=[],
+        metavar="CONTROL@FRAME=X,Y,Z",
+        help="pin a control at a frame to a world point (ARMATURE:BONE@FRAME=X,Y,Z or "
+        "OBJECT@FRAME=X,Y,Z, scene units), repeatable: the lattice (built, or --lattice as "
+        "its starting shape) is solved to meet every pin before the bake",
+    )
+    p.add_argument(
+        "--still-lattice",
+        action="store_true",
+        help="meet the pins with one still lattice as well as it can (each miss reported) "
+        "instead of keying the lattice where they conflict",
+    )
+    follow = p.add_mutually_exclusive_group()
+    follow.add_argument(
+        "--follow",
+        metavar="CURVE_OBJECT",
+        help="carry the first control (the root) along a curve object of the file by the "
+        "distance it travels, pinned every 10 frames",
+    )
+    follow.add_argument(
+        "--follow-points", metavar="PATH.json", help="as --follow, along a JSON list of [x, y, z]"
+    )
     p.add_argument("--bake", choices=("keep-keys", "all-frames"), default="keep-keys", help=" ")
     p.add_argument("--location-tolerance", type=float, default=0.001, help="scene units")
     p.add_argument("--rotation-tolerance", type=float, default=0.1, help="degrees")
@@ -316,12 +342,31 @@ def _check_variations(args) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class Checked:
-    """What ``validate`` found: the input, the outputs, the preset and frames."""
+    """What ``validate`` found: the input, the outputs, the preset, frames,
+    pins ((control label, frame, (x, y, z))) and a path's points."""
 
     source: Path | None
     outputs: dict[str, Path]
     preset: object
     frames: tuple[int, int] | None
+    pins: tuple = ()
+    path_points: object = None
+
+
+def parse_pin(spec: str) -> tuple[str, int, tuple[float, float, float]]:
+    """(control label, frame, target) of ``CONTROL@FRAME=X,Y,Z``; BadInput when not."""
+    left, equals, numbers = spec.rpartition("=")
+    control, at, frame = left.rpartition("@")
+    if not (equals and at and control):
+        raise BadInput(f"--pin {spec}: expected CONTROL@FRAME=X,Y,Z")
+    try:
+        frame_number = int(frame)
+        target = tuple(float(v) for v in numbers.split(","))
+    except ValueError:
+        raise BadInput(f"--pin {spec}: expected CONTROL@FRAME=X,Y,Z with numbers") from None
+    if len(target) != 3 or not all(math.isfinite(v) for v in target):
+        raise BadInput(f"--pin {spec}: the target must be three finite numbers")
+    return control, frame_number, target
 
 
 def validate(args, blender: bool) -> Checked:
@@ -359,7 +404,18 @@ def validate(args, blender: bool) -> Checked:
         value = getattr(args, name)
         if not (value > 0 and value < float("inf")):
             raise BadInput(f"--{name.replace('_', '-')}: expected a number > 0, got {value}")
-    return Checked(source, outputs, preset, parse_frames(args.frames))
+    pins = tuple(parse_pin(spec) for spec in args.pin)
+    path_points = None
+    if args.follow_points:
+        from spacewarp_addon.scene.pins import PinError, points_file
+
+        try:
+            path_points = points_file(args.follow_points)
+        except PinError as error:
+            raise BadInput(f"--follow-points: {error}") from None
+    if (pins or args.follow or path_points is not None) and args.variations is not None:
+        raise BadInput("--pin and --follow shape one lattice: not with --variations")
+    return Checked(source, outputs, preset, parse_frames(args.frames), pins, path_points)
 
 
 # -- in Blender ------------------------------------------------------------------------
@@ -588,8 +644,8 @@ def _lattice(context, args, checked: Checked, refs, frames):
 
 
 def warp(args, checked: Checked, refs, frames, stages: Stages):
-    """Build or adopt the lattice, apply the preset (or draw the variations), bake:
-    (lattice, report, variations)."""
+    """Build or adopt the lattice, apply the preset (or draw the variations),
+    solve the pins, bake: (lattice, report, variations, pin report or None)."""
     import bpy
 
     from spacewarp_addon.kernel import StretchThresholds
@@ -603,6 +659,7 @@ def warp(args, checked: Checked, refs, frames, stages: Stages):
     try:
         lattice = _lattice(context, args, checked, refs, frames)
         stages.done("lattice")
+        pins = _solve_pins(context, args, checked, refs, frames, lattice)
         scale = context.scene.unit_settings.scale_length or 1.0
         settings = BakeSettings(
             "KEEP_KEYS" if args.bake == "keep-keys" else "ALL_FRAMES",
@@ -628,10 +685,65 @@ def warp(args, checked: Checked, refs, frames, stages: Stages):
         stages.done("bake")
     except (SpacewarpError, PresetError) as error:
         raise BadInput(str(error)) from None
-    return lattice, report, variations
+    return lattice, report, variations, pins
 
 
-def report_document(args, checked, refs, frames, lattice, report, timings, variations=()) -> dict:
+def _solve_pins(context, args, checked: Checked, refs, frames, lattice):
+    """Pin the controls and follow the path, then solve the lattice: the
+    PinReport (None without pins); BadInput for pins that make no sense."""
+    import bpy
+
+    from spacewarp_addon.scene.controls import ControlRef
+    from spacewarp_addon.scene.lattice_object import kernel_lattice
+    from spacewarp_addon.scene.pins import (
+        Pin,
+        PinError,
+        curve_points,
+        follow_path,
+        solve_lattice,
+        store_pins,
+    )
+
+    if not (checked.pins or args.follow or checked.path_points is not None):
+        return None
+    labels = {ref.label for ref in refs}
+    made = []
+    for control, frame, target in checked.pins:
+        label = ControlRef.parse(control).label
+        if label not in labels:
+            raise BadInput(f"--pin {control}@{frame}: not one of the controls warped")
+        if not frames[0] <= frame <= frames[1]:
+            raise BadInput(
+                f"--pin {control}@{frame}: outside the frames {frames[0]} to {frames[1]}"
+            )
+        made.append(Pin(label, frame, target))
+    settings = lattice.spacewarp
+    settings.still_lattice = args.still_lattice
+    points = kernel_lattice(lattice).points.shape[:3]
+    freedom = points[0] * points[1] * points[2]
+    per_frame = max((sum(p.frame == f for p in made) for f in {p.frame for p in made}), default=0)
+    if per_frame > freedom and not args.still_lattice:
+        raise BadInput(
+            f"--pin: {per_frame} pins at one frame, more than the lattice's {freedom} points "
+            "can meet; give --still-lattice to meet them as well as it can"
+        )
+    store_pins(settings, made)
+    try:
+        if args.follow or checked.path_points is not None:
+            if args.follow:
+                path = curve_points(bpy.data.objects.get(args.follow))
+            else:
+                path = checked.path_points
+            return follow_path(context, lattice, path)
+        return solve_lattice(context, lattice)
+    except PinError as error:
+        flag = "--follow" if (args.follow or checked.path_points is not None) else "--pin"
+        raise BadInput(f"{flag}: {error}") from None
+
+
+def report_document(
+    args, checked, refs, frames, lattice, report, timings, variations=(), pins=None
+) -> dict:
     """The --report JSON: settings, per control keys and errors, warnings, timings."""
     import bpy
 
@@ -674,6 +786,7 @@ def report_document(args, checked, refs, frames, lattice, report, timings, varia
         ],
         "warnings": warnings,
         "plants": _plants_document(lattice, report),
+        **({"pins": pins.as_dict()} if pins is not None else {}),
         "variations": [
             {
                 "number": v.number,
@@ -840,7 +953,7 @@ class OutputSet:
 
 
 def write(
-    args, checked: Checked, refs, frames, lattice, report, stages: Stages, variations=()
+    args, checked: Checked, refs, frames, lattice, report, stages: Stages, variations=(), pins=None
 ) -> list[Path]:
     """Every output, all together; returns the files written."""
     import bpy
@@ -861,7 +974,7 @@ def write(
         stages.done("write")
         if "report" in checked.outputs:
             document = report_document(
-                args, checked, refs, frames, lattice, report, stages.timings, variations
+                args, checked, refs, frames, lattice, report, stages.timings, variations, pins
             )
             Path(files.temporary("report")).write_text(
                 json.dumps(document, indent=1), encoding="utf-8"
@@ -915,7 +1028,7 @@ def run(args, checked: Checked, blender: bool) -> list[Path]:
     refs, frames = resolve(args, checked)
     stages.done("controls")
     with quiet(args.verbose):
-        lattice, report, variations = warp(args, checked, refs, frames, stages)
+        lattice, report, variations, pins = warp(args, checked, refs, frames, stages)
     # A progress line a farm's task log shows.
     written = sum(1 for c in report.controls if c.channels_written)
     print(
@@ -925,7 +1038,7 @@ def run(args, checked: Checked, blender: bool) -> list[Path]:
         flush=True,
     )
     stop_if_interrupted()
-    return write(args, checked, refs, frames, lattice, report, stages, variations)
+    return write(args, checked, refs, frames, lattice, report, stages, variations, pins)
 
 
 # -- many jobs -------------------------------------------------------------------------

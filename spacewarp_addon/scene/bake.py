@@ -512,10 +512,15 @@ def _report(context, warp: WarpSolution, solutions, written, before, passes) -> 
         scale_length=units.scale_length or 1.0,
         plants=warp.plants,
     )
+    # Legs captured only to keep the feet planted are the tool's, not the
+    # animator's: reported where they were written, never as limited.
+    added = set(warp.plants.added) if warp.plants is not None else set()
     for c, ref in enumerate(samples.controls):
         solution = solutions[ref]
         label = ref.label
         fits = written[label]
+        if label in added and not fits:
+            continue
         unmeasured = [fit for fit in fits if fit.played is None]
         curves = _written_curves(ref, unmeasured)
         position, rotation = curve_errors(solution, fits, curves, samples.frames)
@@ -527,7 +532,7 @@ def _report(context, warp: WarpSolution, solutions, written, before, passes) -> 
                 float(solution.position_error.max()),
                 float(solution.rotation_error.max()),
                 written[label],
-                solution.notes,
+                [] if label in added else solution.notes,
                 position,
                 rotation,
             )

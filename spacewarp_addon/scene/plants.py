@@ -188,6 +188,7 @@ class PlantReport:
     """What keeping the feet planted did.
 
     Attributes:
+        added: labels of the leg bones captured only to keep the feet planted.
         contacts: foot label -> number of contacts held.
         lowered: root label -> frames (scene) where the root was lowered.
         max_lowering: root label -> the largest lowering (world units).
@@ -196,6 +197,7 @@ class PlantReport:
     """
 
     enabled: bool = True
+    added: list[str] = field(default_factory=list)  # the legs captured for planting
     contacts: dict[str, int] = field(default_factory=dict)
     lowered: dict[str, list[int]] = field(default_factory=dict)
     max_lowering: dict[str, float] = field(default_factory=dict)
@@ -241,13 +243,16 @@ def planted_targets(
     lattices=(),
     keep_axis=None,
     rows=None,
+    pinned=(),
 ) -> tuple[np.ndarray, PlantReport]:
     """The warp's targets (F, C, 4, 4) with the feet kept planted (``enabled``)
     or, off, with the legs captured for it following their roots unchanged.
     ``lattices``: the warp's lattice per frame (one for a still lattice);
     ``rows``: the indices of the sample frames the targets are at (default all:
-    a part of the range gets no lowering eased in from outside it)."""
-    report = PlantReport(enabled)
+    a part of the range gets no lowering eased in from outside it); ``pinned``:
+    labels of controls the animator pinned, whose place a root lowering would
+    break (their legs then report what they cannot reach)."""
+    report = PlantReport(enabled, list(setup.added))
     if not (setup.legs or setup.ik_feet):
         return targets.copy(), report
     rows = slice(None) if rows is None else rows
@@ -276,7 +281,8 @@ def planted_targets(
         root_column = pose.column.get(f"{armature}:{root}") if root else None
         if enabled:
             feet = {leg.label: held(leg.label) for leg in legs}
-            limit = MAX_LOWERING * setup.heights.get(armature, 0.0)
+            fixed = f"{armature}:{root}" in set(pinned)
+            limit = 0.0 if fixed else MAX_LOWERING * setup.heights.get(armature, 0.0)
             _plant_legs(pose, legs, feet, root_column, limit, report)
             continue
         # Off: the legs captured only for planting hang from the root unchanged.
@@ -308,8 +314,9 @@ def _plant_legs(pose: _Pose, legs, feet, root_column, limit: float, report) -> N
         # target it cannot reach (soft IK) and the root keeps its warp.
         need = needed_lowering(hip, target[:, :3, 3], reach, UP) * weight
         lowering = np.maximum(lowering, need)
+    lowering = np.minimum(lowering, limit)
     if root_column is not None and lowering.any():
-        lowering = smooth_lowering(np.minimum(lowering, limit), LOWERING_RADIUS)
+        lowering = smooth_lowering(lowering, LOWERING_RADIUS)
         pose.out[:, root_column, :3, 3] -= lowering[:, None] * UP
         carry = pose.carry(root_column)
         root_label = next(label for label, c in pose.column.items() if c == root_column)

@@ -202,7 +202,14 @@ def warp_of(context, ob) -> WarpSolution:
     setup = plant_setup_of(ob)
     keep_axis = KEEP_AXIS[settings.orthogonalize]
     targets, plants = planted_targets(
-        samples, targets, setup, stored_contacts(settings), settings.plants, lattices, keep_axis
+        samples,
+        targets,
+        setup,
+        stored_contacts(settings),
+        settings.plants,
+        lattices,
+        keep_axis,
+        pinned={pin.control for pin in settings.pins},
     )
     # The legs captured for the plants are not the user's: where they leave the
     # lattice is no warning.

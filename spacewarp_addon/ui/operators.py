@@ -24,6 +24,14 @@ from ..scene.lattice_object import (
     lattice_of_selection,
     select_points_of_cells,
 )
+from ..scene.pins import (
+    PinError,
+    add_pin,
+    curve_points,
+    follow_path,
+    remove_pin,
+    solve_lattice,
+)
 from ..scene.plants import add_contact, plant_setup_of, redetect_contacts, remove_contact
 from ..scene.presets import apply_preset, preset_of
 from ..scene.session import (
@@ -709,8 +717,126 @@ class SPACEWARP_OT_remove_contact(bpy.types.Operator):
         return {"FINISHED"}
 
 
+def _active_control_label(context) -> str:
+    """The active pose bone or object as a control label ("" for none)."""
+    bone = context.active_pose_bone
+    if bone is not None:
+        return f"{bone.id_data.name}:{bone.name}"
+    ob = context.active_object
+    return ob.name if ob is not None and ob.type != "LATTICE" else ""
+
+
+class SPACEWARP_OT_add_pin(bpy.types.Operator):
+    """Pin the active control at the current frame where it is now (move it there
+    first) or at the 3D cursor; Solve Pins then shapes the lattice to meet it"""
+
+    bl_idname = "spacewarp.add_pin"
+    bl_label = "Add Pin"
+    bl_options = {"REGISTER", "UNDO"}
+
+    lattice: StringProperty(name="Lattice", description="Default: the controls' lattice")
+    control: StringProperty(name="Control", description="Default: the active bone or object")
+    to_cursor: BoolProperty(name="To 3D Cursor", description="Pin it at the 3D cursor")
+    with_rotation: BoolProperty(name="Orientation", description="Pin its orientation too")
+
+    def execute(self, context):
+        ob = spacewarp_lattice(context, self.lattice)
+        if ob is None:
+            return _lattice_missing(self, self.lattice)
+        control = self.control or _active_control_label(context)
+        try:
+            pin = add_pin(context, ob, control, self.to_cursor, self.with_rotation)
+        except (PinError, ControlError) as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Pinned {pin.control} at frame {pin.frame}")
+        return {"FINISHED"}
+
+
+class SPACEWARP_OT_remove_pin(bpy.types.Operator):
+    """Remove the active pin (the lattice keeps its shape until Solve Pins)"""
+
+    bl_idname = "spacewarp.remove_pin"
+    bl_label = "Remove Pin"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        if not _warp_lattice_poll(cls, context):
+            return False
+        if not len(context.active_object.spacewarp.pins):
+            cls.poll_message_set("There is no pin to remove")
+            return False
+        return True
+
+    def execute(self, context):
+        settings = context.active_object.spacewarp
+        remove_pin(settings, settings.active_pin)
+        return {"FINISHED"}
+
+
+class SPACEWARP_OT_solve_pins(bpy.types.Operator):
+    """Shape the lattice so that every pinned control goes where it is pinned:
+    the smallest, smoothest change of its points (keyed over time where one
+    still lattice cannot meet them all)"""
+
+    bl_idname = "spacewarp.solve_pins"
+    bl_label = "Solve Pins"
+    bl_options = {"REGISTER", "UNDO"}
+
+    lattice: StringProperty(name="Lattice", description="Default: the controls' lattice")
+
+    def execute(self, context):
+        ob = spacewarp_lattice(context, self.lattice)
+        if ob is None:
+            return _lattice_missing(self, self.lattice)
+        try:
+            report = solve_lattice(context, ob)
+        except (PinError, ControlError, ValueError) as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        self.report({"INFO"} if report.met else {"WARNING"}, report.summary())
+        return {"FINISHED"}
+
+
+class SPACEWARP_OT_follow_path(bpy.types.Operator):
+    """Carry the first control (the root or hips) along a curve object by the
+    distance it travels, pinned every few frames, and solve the lattice"""
+
+    bl_idname = "spacewarp.follow_path"
+    bl_label = "Follow Path"
+    bl_options = {"REGISTER", "UNDO"}
+
+    lattice: StringProperty(name="Lattice", description="Default: the controls' lattice")
+    curve: StringProperty(name="Curve", description="The curve object to follow")
+    control: StringProperty(name="Control", description="Default: the lattice's first control")
+    step: IntProperty(
+        name="Every",
+        description="A pin every this many frames (0: two per lattice cell along the motion)",
+        default=0,
+        min=0,
+    )
+
+    def execute(self, context):
+        ob = spacewarp_lattice(context, self.lattice)
+        if ob is None:
+            return _lattice_missing(self, self.lattice)
+        try:
+            path = curve_points(bpy.data.objects.get(self.curve))
+            report = follow_path(context, ob, path, self.control, self.step)
+        except (PinError, ControlError, ValueError) as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        self.report({"INFO"} if report.met else {"WARNING"}, report.summary())
+        return {"FINISHED"}
+
+
 _CLASSES = (
     SPACEWARP_OT_build_lattice,
+    SPACEWARP_OT_add_pin,
+    SPACEWARP_OT_remove_pin,
+    SPACEWARP_OT_solve_pins,
+    SPACEWARP_OT_follow_path,
     SPACEWARP_OT_detect_contacts,
     SPACEWARP_OT_add_contact,
     SPACEWARP_OT_remove_contact,

@@ -43,6 +43,28 @@ class SPACEWARP_UL_contacts(bpy.types.UIList):
         row.operator("spacewarp.jump_to_frame", text="", icon="TIME").frame = item.start
 
 
+class SPACEWARP_UL_pins(bpy.types.UIList):
+    """Pins: the control, its frame (a jump button) and its target."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_property):
+        row = layout.row(align=True)
+        row.label(text=item.control.rpartition(":")[2] or item.control, icon="PINNED")
+        row.operator("spacewarp.jump_to_frame", text=str(item.frame)).frame = item.frame
+        row.prop(item, "target", text="")
+
+
+def _draw_pins(layout, settings):
+    column = layout.column(align=True)
+    column.label(text="Pins", icon="PINNED")
+    column.template_list("SPACEWARP_UL_pins", "", settings, "pins", settings, "active_pin", rows=3)
+    row = column.row(align=True)
+    row.operator("spacewarp.add_pin", icon="ADD")
+    row.operator("spacewarp.remove_pin", text="", icon="REMOVE")
+    row = column.row(align=True)
+    row.operator("spacewarp.solve_pins", icon="CON_PIVOT")
+    row.prop(settings, "still_lattice")
+
+
 def _draw_feet(layout, settings):
     column = layout.column(align=True)
     column.prop(settings, "plants")
@@ -85,6 +107,7 @@ class VIEW3D_PT_spacewarp(bpy.types.Panel):
             column.prop(settings, "show_warnings")
             _draw_warnings(column, context, warp)
             _draw_feet(column, settings)
+            _draw_pins(column, settings)
             column.operator("spacewarp.bake", icon="REC")
             column.operator("spacewarp.revert", icon="LOOP_BACK")
             column.operator("spacewarp.simplify", icon="IPO_BEZIER")
@@ -112,6 +135,6 @@ class VIEW3D_PT_spacewarp(bpy.types.Panel):
         layout.label(text="Select the controls to warp, or a lattice", icon="INFO")
 
 
-_CLASSES = (SPACEWARP_UL_contacts, VIEW3D_PT_spacewarp)
+_CLASSES = (SPACEWARP_UL_contacts, SPACEWARP_UL_pins, VIEW3D_PT_spacewarp)
 
 register, unregister = bpy.utils.register_classes_factory(_CLASSES)

@@ -87,6 +87,22 @@ class SpacewarpContact(bpy.types.PropertyGroup):
     end: IntProperty(name="End", description="Last frame on the ground")
 
 
+class SpacewarpPin(bpy.types.PropertyGroup):
+    """A control at a frame pinned to a world position (and orientation)."""
+
+    control: StringProperty(
+        name="Control", description="The control, as 'Armature:bone' or 'Object'"
+    )
+    frame: IntProperty(name="Frame")
+    target: FloatVectorProperty(name="Target", size=3, subtype="TRANSLATION")
+    use_rotation: BoolProperty(name="Orientation", description="Pin its orientation too")
+    rotation: FloatVectorProperty(
+        name="Rotation", size=4, subtype="QUATERNION", default=(1.0, 0.0, 0.0, 0.0)
+    )
+    weight: FloatProperty(name="Weight", default=1.0, min=1e-6, soft_max=10.0)
+    from_path: BoolProperty(name="From Path", description="Made by Follow Path")
+
+
 class SpacewarpSettings(bpy.types.PropertyGroup):
     """What a Spacewarp lattice warps and how; stored on the lattice object."""
 
@@ -116,6 +132,14 @@ class SpacewarpSettings(bpy.types.PropertyGroup):
         "(empty: found from the skeleton); used when the lattice is built",
     )
     contacts: CollectionProperty(type=SpacewarpContact)
+    pins: CollectionProperty(type=SpacewarpPin)
+    active_pin: IntProperty(name="Active Pin", default=0)
+    still_lattice: BoolProperty(
+        name="Still Lattice",
+        description="Meet the pins with one lattice for all frames, as well as it can (each "
+        "pin's miss is reported), instead of keying the lattice where they conflict",
+        default=False,
+    )
     active_contact: IntProperty(name="Active Contact", default=0)
     show_warnings: BoolProperty(
         name="Show Warnings",
@@ -238,6 +262,7 @@ _CLASSES = (
     SpacewarpControl,
     SpacewarpSource,
     SpacewarpContact,
+    SpacewarpPin,
     SpacewarpSettings,
     SpacewarpPreferences,
 )

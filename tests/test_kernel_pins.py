@@ -1,0 +1,101 @@
+"""Kernel of pins: the lattice solved for the smallest, smoothest change that
+meets them (pure NumPy)."""
+
+import numpy as np
+
+from spacewarp_addon.kernel import Lattice, deform, jacobian
+from spacewarp_addon.kernel.pins import (
+    Pins,
+    grid_laplacian,
+    solve_pins,
+    weight_rows,
+)
+from spacewarp_addon.kernel.rotation import FOLD_TOLERANCE, fold_measure, to_soa
+from spacewarp_addon.kernel.stretch import cell_sample_points
+
+
+def _lattice(resolution=(4, 4, 4), interpolation="BEZIER"):
+    return Lattice.from_box([0.0, 0.0, 1.0], [2.0, 3.0, 2.0], resolution=resolution,
+                            interpolation=interpolation)  # fmt: skip
+
+
+def test_weight_rows_are_the_ffd_linear_in_its_offsets():
+    rng = np.random.default_rng(0)
+    for interpolation in ("BEZIER", "LINEAR", "BSPLINE"):
+        lattice = _lattice((4, 5, 3), interpolation)
+        lattice = lattice.with_displacements(rng.normal(scale=0.1, size=lattice.points.shape))
+        points = rng.uniform(-1.5, 1.5, size=(40, 3)) + [0.0, 0.0, 1.0]  # some outside
+        rows, slopes = weight_rows(lattice, points, slopes=True)
+        offsets = lattice.displacements.reshape(-1, 3)
+        np.testing.assert_allclose(rows @ offsets, deform(lattice, points) - points, atol=1e-14)
+        linear = np.eye(3) + np.einsum("nkp,pc->nck", slopes, offsets)
+        np.testing.assert_allclose(linear, jacobian(lattice, points), atol=1e-13)
+
+
+def test_one_pin_gets_the_smallest_smoothest_change():
+    lattice = _lattice()
+    point, target = np.array([[0.3, -0.4, 1.2]]), np.array([[0.5, -0.3, 1.1]])
+    solution = solve_pins(lattice, Pins(point, target, np.ones(1)))
+    assert solution.residuals.max() < 1e-10 and solution.damping == 1.0
+    change = solution.lattice.displacements.reshape(-1, 3)
+    rows = weight_rows(lattice, point)
+    metric = np.eye(64) + grid_laplacian((4, 4, 4))
+    # Optimal: the metric times the change lies in the span of the pin's row
+    # (Lagrange), and any other change that meets the pin costs more.
+    for axis in range(3):
+        gradient = metric @ change[:, axis]
+        multiplier = gradient @ rows[0] / (rows[0] @ rows[0])
+        np.testing.assert_allclose(gradient, multiplier * rows[0], atol=1e-9)
+    rng = np.random.default_rng(1)
+    null = np.linalg.svd(rows)[2][1:].T  # directions that leave the pin where it is
+    cost = np.einsum("pc,pq,qc->", change, metric, change)
+    for _ in range(20):
+        other = change + null @ rng.normal(scale=0.01, size=(63, 3))
+        assert np.einsum("pc,pq,qc->", other, metric, other) > cost
+    # Smooth: the farthest points barely move, the nearest the most.
+    moved = np.linalg.norm(change, axis=1)
+    nearest = np.argmin(np.linalg.norm(lattice.rest_points.reshape(-1, 3) - point, axis=1))
+    assert moved.argmax() == nearest and moved.min() < 0.2 * moved.max()
+
+
+def test_agreeing_pins_are_met_exactly_and_conflicting_ones_in_between():
+    rng = np.random.default_rng(2)
+    lattice = _lattice()
+    points = rng.uniform(-0.7, 0.7, size=(10, 3)) * [1.0, 1.5, 1.0] + [0.0, 0.0, 1.0]
+    targets = points + rng.normal(scale=0.02, size=points.shape)
+    solution = solve_pins(lattice, Pins(points, targets, np.ones(10)))
+    assert solution.residuals.max() < 1e-8 and not solution.folded
+    # One point asked to go two places: met halfway (weights equal) or nearer the
+    # heavier pin; each miss reported.
+    point = np.array([[0.1, 0.2, 1.1]] * 2)
+    apart = np.array([[0.2, 0.2, 1.1], [0.0, 0.2, 1.1]])
+    even = solve_pins(lattice, Pins(point, apart, np.ones(2)))
+    np.testing.assert_allclose(even.residuals, [0.1, 0.1], atol=1e-6)
+    heavy = solve_pins(lattice, Pins(point, apart, np.array([4.0, 1.0])))
+    assert heavy.residuals[0] < heavy.residuals[1]
+
+
+def test_an_orientation_pin_turns_the_axes():
+    lattice = _lattice()
+    point = np.array([[0.0, 0.2, 1.0]])
+    angle = np.radians(20.0)
+    turn = np.array([[[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0],
+                      [0, 0, 1]]])  # fmt: skip
+    pins = Pins(point, point.copy(), np.ones(1), np.eye(3)[None], turn, np.array([True]))
+    solution = solve_pins(lattice, pins)
+    assert solution.residuals.max() < 1e-9
+    assert solution.turn_residuals.max() < 0.5  # degrees, from 20
+    unpinned = solve_pins(lattice, Pins(point, point.copy(), np.ones(1)))
+    assert unpinned.turn_residuals.max() == 0.0  # no orientation asked, none reported
+
+
+def test_a_change_that_would_fold_a_cell_is_scaled_back():
+    lattice = _lattice((4, 4, 4))
+    # Two points asked to swap sides: space would have to turn inside out.
+    points = np.array([[0.0, -0.5, 1.0], [0.0, 0.5, 1.0]])
+    swapped = np.array([[0.0, 0.6, 1.0], [0.0, -0.6, 1.0]])
+    solution = solve_pins(lattice, Pins(points, swapped, np.ones(2)))
+    assert 0.0 < solution.damping < 1.0 and not solution.folded
+    samples = cell_sample_points(solution.lattice, 3).reshape(-1, 3)
+    assert (fold_measure(to_soa(jacobian(solution.lattice, samples))) > FOLD_TOLERANCE).all()
+    assert solution.residuals[0] > 0.1  # and says it misses
