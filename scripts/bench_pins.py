@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from timing import median_time
 
 from spacewarp_addon.kernel import Lattice
 from spacewarp_addon.kernel.pins import (
@@ -34,15 +36,6 @@ from spacewarp_addon.kernel.pins import (
 )
 
 TOLERANCE = 1e-4
-
-
-def median_time(run, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        run()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times))
 
 
 def kkt(lattice: Lattice, pins: Pins) -> np.ndarray:

@@ -23,18 +23,19 @@ import argparse
 import os
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "scripts"))
 os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="spacewarp-bench-"))
 
 import bpy
 
 import addon_utils
 import numpy as np
+from timing import median_time
 
 from spacewarp_addon.kernel.preset import Preset
 from spacewarp_addon.scene.bake import BakeSettings
@@ -104,12 +105,9 @@ def _knee(hip, knee, ankle):
 
 def _median_bake(lattice, repeat=5) -> float:
     """Median seconds of an all-frames bake (each bake starts from the source)."""
-    times = []
-    for _ in range(repeat):
-        clock = time.perf_counter()
-        bake(bpy.context, lattice, BakeSettings("ALL_FRAMES", "REFINE"))
-        times.append(time.perf_counter() - clock)
-    return float(np.median(times))
+    return median_time(
+        lambda: bake(bpy.context, lattice, BakeSettings("ALL_FRAMES", "REFINE")), repeat
+    )
 
 
 def _run(path: Path, frames: int, warp: str, plants: bool):

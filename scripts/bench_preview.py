@@ -17,7 +17,6 @@ import argparse
 import os
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -30,6 +29,7 @@ import bpy
 import addon_utils
 import numpy as np
 from scenes import rigify_basic_human
+from timing import median_time
 
 from spacewarp_addon.scene import preview as preview_state
 from spacewarp_addon.scene.lattice_object import kernel_lattice, warp_options, write_points
@@ -53,15 +53,6 @@ def build(frames: int):
     bpy.ops.spacewarp.build_lattice(controls=";".join(f"rig:{n}" for n in controls))
     lattice = next(ob for ob in bpy.data.objects if ob.type == "LATTICE")
     return rig, lattice, controls
-
-
-def median_time(run, repeat):
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        run()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times))
 
 
 def main(argv=None):

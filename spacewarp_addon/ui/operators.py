@@ -695,26 +695,54 @@ class SPACEWARP_OT_add_contact(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class SPACEWARP_OT_remove_contact(bpy.types.Operator):
-    """Remove the active contact: the foot is no longer held over its frames"""
+class _RemoveActive:
+    """Remove the active item of one of the active lattice's lists."""
 
-    bl_idname = "spacewarp.remove_contact"
-    bl_label = "Remove Contact"
-    bl_options = {"REGISTER", "UNDO"}
+    items = ""  # the settings' collection
+    active = ""  # its active index
+    nothing = ""  # the poll message when it is empty
 
     @classmethod
     def poll(cls, context):
         if not _warp_lattice_poll(cls, context):
             return False
-        if not len(context.active_object.spacewarp.contacts):
-            cls.poll_message_set("There is no contact to remove")
+        if not len(getattr(context.active_object.spacewarp, cls.items)):
+            cls.poll_message_set(cls.nothing)
             return False
         return True
 
     def execute(self, context):
         settings = context.active_object.spacewarp
-        remove_contact(settings, settings.active_contact)
+        self.remove(settings, getattr(settings, self.active))
         return {"FINISHED"}
+
+
+def _remover(name: str, doc: str, items: str, active: str, remove):
+    """An operator class that removes the active item of the lattice's ``items``."""
+    noun = name.replace("_", " ")
+    return type(
+        f"SPACEWARP_OT_remove_{name}",
+        (_RemoveActive, bpy.types.Operator),
+        {
+            "__doc__": doc,
+            "bl_idname": f"spacewarp.remove_{name}",
+            "bl_label": f"Remove {noun.title()}",
+            "bl_options": {"REGISTER", "UNDO"},
+            "items": items,
+            "active": active,
+            "nothing": f"There is no {noun} to remove",
+            "remove": staticmethod(remove),
+        },
+    )
+
+
+SPACEWARP_OT_remove_contact = _remover(
+    "contact",
+    "Remove the active contact: the foot is no longer held over its frames",
+    "contacts",
+    "active_contact",
+    remove_contact,
+)
 
 
 def _active_control_label(context) -> str:
@@ -753,26 +781,27 @@ class SPACEWARP_OT_add_pin(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class SPACEWARP_OT_remove_pin(bpy.types.Operator):
-    """Remove the active pin (the lattice keeps its shape until Solve Pins)"""
+SPACEWARP_OT_remove_pin = _remover(
+    "pin",
+    "Remove the active pin (the lattice keeps its shape until Solve Pins)",
+    "pins",
+    "active_pin",
+    remove_pin,
+)
 
-    bl_idname = "spacewarp.remove_pin"
-    bl_label = "Remove Pin"
-    bl_options = {"REGISTER", "UNDO"}
 
-    @classmethod
-    def poll(cls, context):
-        if not _warp_lattice_poll(cls, context):
-            return False
-        if not len(context.active_object.spacewarp.pins):
-            cls.poll_message_set("There is no pin to remove")
-            return False
-        return True
-
-    def execute(self, context):
-        settings = context.active_object.spacewarp
-        remove_pin(settings, settings.active_pin)
-        return {"FINISHED"}
+def _solve_and_report(operator, context, solve) -> set:
+    """Run ``solve(lattice)`` on the operator's lattice and report its PinReport."""
+    ob = spacewarp_lattice(context, operator.lattice)
+    if ob is None:
+        return _lattice_missing(operator, operator.lattice)
+    try:
+        report = solve(ob)
+    except (PinError, ControlError, ValueError) as error:
+        operator.report({"ERROR"}, str(error))
+        return {"CANCELLED"}
+    operator.report({"INFO"} if report.met else {"WARNING"}, report.summary())
+    return {"FINISHED"}
 
 
 class SPACEWARP_OT_solve_pins(bpy.types.Operator):
@@ -787,16 +816,7 @@ class SPACEWARP_OT_solve_pins(bpy.types.Operator):
     lattice: StringProperty(name="Lattice", description="Default: the controls' lattice")
 
     def execute(self, context):
-        ob = spacewarp_lattice(context, self.lattice)
-        if ob is None:
-            return _lattice_missing(self, self.lattice)
-        try:
-            report = solve_lattice(context, ob)
-        except (PinError, ControlError, ValueError) as error:
-            self.report({"ERROR"}, str(error))
-            return {"CANCELLED"}
-        self.report({"INFO"} if report.met else {"WARNING"}, report.summary())
-        return {"FINISHED"}
+        return _solve_and_report(self, context, lambda ob: solve_lattice(context, ob))
 
 
 class SPACEWARP_OT_follow_path(bpy.types.Operator):
@@ -818,17 +838,11 @@ class SPACEWARP_OT_follow_path(bpy.types.Operator):
     )
 
     def execute(self, context):
-        ob = spacewarp_lattice(context, self.lattice)
-        if ob is None:
-            return _lattice_missing(self, self.lattice)
-        try:
+        def run(ob):
             path = curve_points(bpy.data.objects.get(self.curve))
-            report = follow_path(context, ob, path, self.control, self.step)
-        except (PinError, ControlError, ValueError) as error:
-            self.report({"ERROR"}, str(error))
-            return {"CANCELLED"}
-        self.report({"INFO"} if report.met else {"WARNING"}, report.summary())
-        return {"FINISHED"}
+            return follow_path(context, ob, path, self.control, self.step)
+
+        return _solve_and_report(self, context, run)
 
 
 _CLASSES = (
