@@ -702,12 +702,14 @@ def _solve_pins(context, args, checked: Checked, refs, frames, lattice):
         follow_path,
         solve_lattice,
         store_pins,
+        stored_pins,
     )
 
+    preset_pins = stored_pins(lattice.spacewarp)  # a preset's, solved with it
     if not (checked.pins or args.follow or checked.path_points is not None):
-        return None
+        return solve_lattice(context, lattice) if preset_pins else None
     labels = {ref.label for ref in refs}
-    made = []
+    made = list(preset_pins)
     for control, frame, target in checked.pins:
         label = ControlRef.parse(control).label
         if label not in labels:

@@ -239,3 +239,88 @@ def test_the_batch_pins_and_follows_points(tmp_path, addon):
         result = batch(WALK, *common, "--pin", bad, "-o", tmp_path / "bad.blend")
         assert result.returncode == 2 and message in result.stderr, (bad, result.stderr[-500:])
         assert not (tmp_path / "bad.blend").exists()
+
+
+def test_a_preset_keeps_its_pins_in_box_fractions_across_clips(empty_scene, tmp_path):
+    import bpy
+
+    from spacewarp_addon.kernel.preset import Preset, PresetError
+    from spacewarp_addon.scene.lattice_object import kernel_lattice
+    from spacewarp_addon.scene.pins import stored_pins
+
+    keyed_empty(bpy, "Small", [(1, (0, 0, 0), (0, 0, 0)), (40, (2, 1, 0.5), (0, 0, 0))])
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 40
+    assert bpy.ops.spacewarp.build_lattice(controls="Small") == {"FINISHED"}
+    small = [ob for ob in bpy.data.objects if ob.type == "LATTICE"][-1]
+    bpy.context.view_layer.objects.active = small
+    bpy.context.scene.frame_set(40)
+    bpy.context.scene.cursor.location = (2.0, 1.5, 0.5)  # the end, further aside
+    assert bpy.ops.spacewarp.add_pin(control="Small", to_cursor=True) == {"FINISHED"}
+    assert bpy.ops.spacewarp.solve_pins() == {"FINISHED"}
+    path = str(tmp_path / "aside.json")
+    assert bpy.ops.spacewarp.save_preset(filepath=path, lattice=small.name) == {"FINISHED"}
+    preset = Preset.from_json(open(path).read())
+    (pin,) = preset.pins
+    assert pin.control == 0 and pin.time == 1.0
+    # A clip ten times bigger and twice as long: its end goes as far aside, relatively.
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 80
+    keyed_empty(bpy, "Big", [(1, (0, 0, 0), (0, 0, 0)), (80, (20, 10, 5), (0, 0, 0))])
+    assert bpy.ops.spacewarp.build_lattice(controls="Big") == {"FINISHED"}
+    big = [ob for ob in bpy.data.objects if ob.type == "LATTICE"][-1]
+    assert bpy.ops.spacewarp.load_preset(filepath=path, lattice=big.name) == {"FINISHED"}
+    (placed,) = stored_pins(big.spacewarp)
+    assert placed.control == "Big" and placed.frame == 80
+    box = kernel_lattice(big)
+    expected = (
+        box.matrix_world[:3, :3]
+        @ (box.box_corner_local + np.array(pin.target) * box.box_extent_local)
+        + box.matrix_world[:3, 3]
+    )
+    np.testing.assert_allclose(placed.target, expected, atol=1e-6)
+    assert bpy.ops.spacewarp.bake(lattice=big.name, mode="ALL_FRAMES") == {"FINISHED"}
+    assert np.linalg.norm(_positions(bpy, "Big", [80])[0] - expected) < 1e-4
+    # A pin of a control the lattice does not have, or a broken pin: refused.
+    document = json.loads(open(path).read())
+    document["pins"][0]["control"] = 3
+    with pytest.raises(PresetError, match="index 3, but the lattice has 1 controls"):
+        from spacewarp_addon.scene.presets import apply_preset
+
+        apply_preset(big, Preset.from_dict(document))
+    for field, value, message in (
+        ("time", 1.5, "expected 0 to 1"),
+        ("target", [0, "x", 0], "expected numbers"),
+        ("control", -1, "an index from 0"),
+        ("weight", 0, "above 0"),
+    ):
+        broken = json.loads(open(path).read())
+        broken["pins"][0][field] = value
+        with pytest.raises(PresetError, match=message):
+            Preset.from_dict(broken)
+
+
+def test_with_the_preview_on_pins_solve_as_they_are_made_and_edited(empty_scene):
+    import bpy
+
+    from spacewarp_addon.scene.lattice_object import kernel_lattice
+
+    keyed_empty(bpy, "Prop", [(1, (0, 0, 0), (0, 0, 0)), (40, (2, 1, 0.5), (0, 0, 0))])
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 40
+    assert bpy.ops.spacewarp.build_lattice(controls="Prop") == {"FINISHED"}
+    lattice = [ob for ob in bpy.data.objects if ob.type == "LATTICE"][-1]
+    bpy.context.view_layer.objects.active = lattice
+    lattice.spacewarp.preview = True
+    scene = bpy.context.scene
+    scene.frame_set(20)
+    shown = np.array(bpy.data.objects["Prop"].matrix_world)[:3, 3]
+    scene.cursor.location = shown + [0.0, 0.4, 0.0]
+    assert bpy.ops.spacewarp.add_pin(control="Prop", to_cursor=True) == {"FINISHED"}
+    moved = kernel_lattice(lattice).displacements
+    assert np.abs(moved).max() > 0.1  # solved at once
+    scene.frame_set(20)
+    bpy.context.view_layer.update()
+    now = np.array(bpy.data.objects["Prop"].matrix_world)[:3, 3]
+    np.testing.assert_allclose(now, shown + [0.0, 0.4, 0.0], atol=1e-4)  # and shown
+    lattice.spacewarp.pins[0].target = tuple(shown + [0.0, -0.4, 0.0])  # edited in the panel
+    assert kernel_lattice(lattice).displacements[..., 1].mean() < 0
+    lattice.spacewarp.preview = False

@@ -26,10 +26,33 @@ ORIENTATIONS = ("WORLD", "ARMATURE")
 MAX_RESOLUTION = 64
 MAX_PADDING = 10.0
 MAX_KEYS = 1000
+MAX_PINS = 1000
+#: Pin targets may lie this many box sizes beyond the box on either side.
+MAX_PIN_REACH = 10.0
 
 
 class PresetError(ValueError):
     """A preset field that is missing or wrong, named in the message."""
+
+
+@dataclass(frozen=True)
+class PresetPin:
+    """A pin independent of any clip: the ``control``-th control of the lattice
+    (0: the first, a skeleton's root) at normalised ``time`` goes to ``target``
+    (3,) in fractions of the lattice's rest box (0 to 1 inside it)."""
+
+    control: int
+    time: float
+    target: tuple[float, float, float]
+    weight: float = 1.0
+
+    def to_dict(self) -> dict:
+        return {
+            "control": self.control,
+            "time": self.time,
+            "target": list(self.target),
+            "weight": self.weight,
+        }
 
 
 @dataclass(frozen=True)
@@ -40,6 +63,7 @@ class Preset:
     orientation: str
     times: np.ndarray  # (K,) normalised times, increasing, in [0, 1]
     offsets: np.ndarray  # (K, l, m, n, 3) box fractions
+    pins: tuple[PresetPin, ...] = ()
 
     @property
     def animated(self) -> bool:
@@ -84,6 +108,8 @@ class Preset:
             ]
         else:
             data["offsets"] = self.offsets[0].tolist()
+        if self.pins:
+            data["pins"] = [pin.to_dict() for pin in self.pins]
         return data
 
     def to_json(self) -> str:
@@ -127,11 +153,20 @@ class Preset:
             )
         orientation = _choice(data, "orientation", ORIENTATIONS)
         times, offsets = _keys(data, (*resolution, 3))
-        return cls(resolution, interpolation, float(padding), orientation, np.array(times), offsets)
+        pins = _pins(data.get("pins", []))
+        return cls(
+            resolution, interpolation, float(padding), orientation, np.array(times), offsets, pins
+        )
 
     @classmethod
     def from_lattices(
-        cls, lattices: list[Lattice], times, interpolation: str, padding: float, orientation: str
+        cls,
+        lattices: list[Lattice],
+        times,
+        interpolation: str,
+        padding: float,
+        orientation: str,
+        pins: tuple[PresetPin, ...] = (),
     ) -> Preset:
         """A preset from deformed lattices (one per normalised time)."""
         offsets = []
@@ -146,7 +181,39 @@ class Preset:
             orientation,
             np.asarray(times, float),
             np.array(offsets),
+            tuple(pins),
         )
+
+
+def _pins(value) -> tuple[PresetPin, ...]:
+    """A preset's pins, each field checked."""
+    if not isinstance(value, list) or len(value) > MAX_PINS:
+        raise PresetError(f"preset field 'pins': expected a list of at most {MAX_PINS} pins")
+    out = []
+    for i, pin in enumerate(value):
+        label = f"pins[{i}]"
+        if not isinstance(pin, dict):
+            raise PresetError(f"preset field '{label}': expected an object")
+        control = _field(pin, "control", int, f"{label}.control")
+        if control < 0:
+            raise PresetError(f"preset field '{label}.control': expected an index from 0")
+        time = _field(pin, "time", (int, float), f"{label}.time")
+        if not 0.0 <= time <= 1.0:
+            raise PresetError(f"preset field '{label}.time': expected 0 to 1, got {time!r}")
+        target = _offsets(pin.get("target"), (3,), f"{label}.target")
+        if np.abs(target - 0.5).max() > MAX_PIN_REACH + 0.5:
+            raise PresetError(
+                f"preset field '{label}.target': more than {MAX_PIN_REACH:g} box sizes away"
+            )
+        weight = pin.get("weight", 1.0)
+        if (
+            isinstance(weight, bool)
+            or not isinstance(weight, (int, float))
+            or not (np.isfinite(weight) and weight > 0)
+        ):
+            raise PresetError(f"preset field '{label}.weight': expected a number above 0")
+        out.append(PresetPin(control, float(time), tuple(float(v) for v in target), float(weight)))
+    return tuple(out)
 
 
 def _resolution(resolution: list) -> tuple[int, int, int]:

@@ -63,8 +63,22 @@ def stored_pins(settings) -> list[Pin]:
     ]
 
 
+#: True while pins are being written: their fields' update callbacks must not
+#: solve half-written pins.
+_storing = False
+
+
 def store_pins(settings, pins: list[Pin]) -> None:
     """Replace the pins on a lattice's settings (saved with the file)."""
+    global _storing
+    _storing = True
+    try:
+        _write_pins(settings, pins)
+    finally:
+        _storing = False
+
+
+def _write_pins(settings, pins: list[Pin]) -> None:
     settings.pins.clear()
     for pin in pins:
         item = settings.pins.add()
@@ -232,6 +246,19 @@ def solve_lattice(context, lattice_object, still: bool | None = None) -> PinRepo
     _key_points(lattice_object, [s.lattice for s in solutions], frames)
     context.scene.frame_set(context.scene.frame_current)
     return _report(pins, solutions, frames)
+
+
+def solve_live(context, lattice_object) -> PinReport | None:
+    """Solve the pins of a lattice whose live preview is on (the preview then
+    shows the result); None when it is off or the pins cannot be solved now
+    (the panel's Solve Pins says why)."""
+    settings = getattr(lattice_object, "spacewarp", None)
+    if _storing or settings is None or not settings.preview or not len(settings.pins):
+        return None
+    try:
+        return solve_lattice(context, lattice_object)
+    except (PinError, ValueError):
+        return None
 
 
 def _subset(pins: Pins, chosen) -> Pins:

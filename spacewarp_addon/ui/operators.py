@@ -31,6 +31,7 @@ from ..scene.pins import (
     follow_path,
     remove_pin,
     solve_lattice,
+    solve_live,
 )
 from ..scene.plants import add_contact, plant_setup_of, redetect_contacts, remove_contact
 from ..scene.presets import apply_preset, preset_of
@@ -405,11 +406,11 @@ class SPACEWARP_OT_load_preset(_PresetFile, bpy.types.Operator, ImportHelper):
         try:
             with open(self.filepath, "rb") as handle:
                 preset = Preset.from_json(handle.read())
-            apply_preset(ob, preset)
+            apply_preset(ob, preset, context)
         except OSError as error:
             self.report({"ERROR"}, f"Could not read the preset: {error}")
             return {"CANCELLED"}
-        except PresetError as error:
+        except (PresetError, PinError) as error:
             self.report({"ERROR"}, f"Preset not loaded: {error}")
             return {"CANCELLED"}
         self.report({"INFO"}, f"Loaded {self.filepath} onto '{ob.name}'")
@@ -712,8 +713,10 @@ class _RemoveActive:
         return True
 
     def execute(self, context):
-        settings = context.active_object.spacewarp
-        self.remove(settings, getattr(settings, self.active))
+        ob = context.active_object
+        self.remove(ob.spacewarp, getattr(ob.spacewarp, self.active))
+        if self.items == "pins":
+            solve_live(context, ob)
         return {"FINISHED"}
 
 
@@ -777,7 +780,9 @@ class SPACEWARP_OT_add_pin(bpy.types.Operator):
         except (PinError, ControlError) as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
-        self.report({"INFO"}, f"Pinned {pin.control} at frame {pin.frame}")
+        solved = solve_live(context, ob)
+        note = f"; {solved.summary()}" if solved is not None else ""
+        self.report({"INFO"}, f"Pinned {pin.control} at frame {pin.frame}{note}")
         return {"FINISHED"}
 
 

@@ -15,6 +15,7 @@ from bpy.props import (
 
 from ..kernel import StretchThresholds
 from ..kernel.overlay import DEFAULT_COLORS
+from ..scene.pins import solve_live
 
 #: The add-on's root package ("spacewarp_addon", or "bl_ext.<repo>.spacewarp" installed).
 ADDON_PACKAGE = __package__.rpartition(".")[0]
@@ -87,19 +88,30 @@ class SpacewarpContact(bpy.types.PropertyGroup):
     end: IntProperty(name="End", description="Last frame on the ground")
 
 
+def _pin_edited(pin, context):
+    """While the live preview is on, an edited pin solves the lattice at once."""
+    solve_live(context, pin.id_data)
+
+
 class SpacewarpPin(bpy.types.PropertyGroup):
     """A control at a frame pinned to a world position (and orientation)."""
 
     control: StringProperty(
         name="Control", description="The control, as 'Armature:bone' or 'Object'"
     )
-    frame: IntProperty(name="Frame")
-    target: FloatVectorProperty(name="Target", size=3, subtype="TRANSLATION")
-    use_rotation: BoolProperty(name="Orientation", description="Pin its orientation too")
-    rotation: FloatVectorProperty(
-        name="Rotation", size=4, subtype="QUATERNION", default=(1.0, 0.0, 0.0, 0.0)
+    frame: IntProperty(name="Frame", update=_pin_edited)
+    target: FloatVectorProperty(name="Target", size=3, subtype="TRANSLATION", update=_pin_edited)
+    use_rotation: BoolProperty(
+        name="Orientation", description="Pin its orientation too", update=_pin_edited
     )
-    weight: FloatProperty(name="Weight", default=1.0, min=1e-6, soft_max=10.0)
+    rotation: FloatVectorProperty(
+        name="Rotation",
+        size=4,
+        subtype="QUATERNION",
+        default=(1.0, 0.0, 0.0, 0.0),
+        update=_pin_edited,
+    )
+    weight: FloatProperty(name="Weight", default=1.0, min=1e-6, soft_max=10.0, update=_pin_edited)
     from_path: BoolProperty(name="From Path", description="Made by Follow Path")
 
 
