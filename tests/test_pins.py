@@ -324,3 +324,36 @@ def test_with_the_preview_on_pins_solve_as_they_are_made_and_edited(empty_scene)
     lattice.spacewarp.pins[0].target = tuple(shown + [0.0, -0.4, 0.0])  # edited in the panel
     assert kernel_lattice(lattice).displacements[..., 1].mean() < 0
     lattice.spacewarp.preview = False
+
+
+def test_with_the_preview_on_a_moved_control_is_pinned_not_keyed(empty_scene):
+    import bpy
+
+    from spacewarp_addon.scene.controls import ControlRef
+    from spacewarp_addon.scene.pins import stored_pins
+
+    prop = keyed_empty(bpy, "Prop", [(1, (0, 0, 0), (0, 0, 0)), (40, (2, 1, 0.5), (0, 0, 0))])
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 40
+    assert bpy.ops.spacewarp.build_lattice(controls="Prop") == {"FINISHED"}
+    lattice = [ob for ob in bpy.data.objects if ob.type == "LATTICE"][-1]
+    keys = [len(fc.keyframe_points) for fc in ControlRef("Prop").transform_fcurves()]
+    lattice.spacewarp.preview = True
+    scene = bpy.context.scene
+    scene.frame_set(20)
+    bpy.context.view_layer.update()
+    dragged = np.array(prop.location) + [0.0, 0.5, 0.2]
+    prop.location = dragged  # as a drag in the viewport sets it
+    bpy.context.view_layer.update()
+    (pin,) = stored_pins(lattice.spacewarp)
+    assert pin.control == "Prop" and pin.frame == 20
+    np.testing.assert_allclose(pin.target, dragged, atol=1e-5)
+    scene.frame_set(21)
+    scene.frame_set(20)  # the preview shows the pinned place, from the lattice
+    bpy.context.view_layer.update()
+    np.testing.assert_allclose(np.array(prop.matrix_world)[:3, 3], dragged, atol=1e-4)
+    assert [len(fc.keyframe_points) for fc in ControlRef("Prop").transform_fcurves()] == keys
+    # A second drag at the same frame moves that pin, not a new one.
+    prop.location = dragged + [0.1, 0.0, 0.0]
+    bpy.context.view_layer.update()
+    assert len(stored_pins(lattice.spacewarp)) == 1
+    lattice.spacewarp.preview = False

@@ -305,6 +305,19 @@ def current_world(context, ref: ControlRef) -> np.ndarray:
     return world
 
 
+def pin_where_it_is(context, lattice_object, ref: ControlRef) -> Pin:
+    """Pin a control at the current frame where it is now, replacing a pin of
+    it at that frame (a control dragged in the viewport while the preview is on)."""
+    world = current_world(context, ref)
+    pin = Pin(ref.label, int(context.scene.frame_current), tuple(float(v) for v in world[:3, 3]))
+    samples = _samples(lattice_object)
+    _source(samples, pin, samples.world_matrices())  # checks it
+    settings = lattice_object.spacewarp
+    kept = [p for p in stored_pins(settings) if (p.control, p.frame) != (pin.control, pin.frame)]
+    store_pins(settings, [*kept, pin])
+    return pin
+
+
 def add_pin(
     context, lattice_object, control: str, to_cursor=False, with_rotation=False, weight=1.0
 ) -> Pin:

@@ -17,6 +17,7 @@ import bpy
 import numpy as np
 
 from ..kernel import MatrixWarp
+from ..kernel.channels import rotation_path
 from .actions import channelbag
 from .capture import SampleSet
 from .controls import TRANSFORM_CHANNELS
@@ -46,6 +47,7 @@ class Preview:
         self._warp = None
         self._rest = None
         self._owners = {}
+        self._written: dict = {}  # (ref, channel) -> the values last set
         self._key = None
         self.solutions = None
         self._static = self._static_values()
@@ -182,12 +184,11 @@ class Preview:
     def forget_data(self) -> None:
         """Drop every reference to Blender data (after undo, redo or a reload)."""
         self._owners.clear()
+        self._written.clear()
 
     def _set_values(self, changes, row) -> None:
         owners = self._owners
         for ref, components in changes:
-            if not components:
-                continue
             owner = owners.get(ref)
             if owner is None:
                 owner = owners[ref] = ref.transform_owner()
@@ -198,6 +199,24 @@ class Preview:
                     vector = getattr(owner, name)
                     for i, v in zip(indices, values, strict=True):
                         vector[i] = v[row]
+            # What it shows now, set or played: an edit differs from it.
+            for name in ("location", rotation_path(owner.rotation_mode), "scale"):
+                self._written[(ref, name)] = tuple(getattr(owner, name))
+
+    def moved_controls(self) -> list:
+        """Controls whose channels differ from what the preview last set: the
+        animator moved them (in the viewport) since."""
+        moved = []
+        for (ref, name), values in self._written.items():
+            try:
+                now = getattr(self._owners.get(ref) or ref.transform_owner(), name)
+            except (ReferenceError, ValueError):
+                continue
+            if ref not in moved and any(
+                abs(a - b) > 1e-5 for a, b in zip(now, values, strict=True)
+            ):
+                moved.append(ref)
+        return moved
 
     def restore(self, context) -> None:
         """Give every control its source state: static channels their values,

@@ -63,6 +63,7 @@ def _draw_pins(layout, settings):
     row = column.row(align=True)
     row.operator("spacewarp.solve_pins", icon="CON_PIVOT")
     row.prop(settings, "still_lattice")
+    column.prop(settings, "pin_moves")
 
 
 def _draw_feet(layout, settings):

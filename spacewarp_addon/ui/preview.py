@@ -6,6 +6,7 @@ from bpy.app.handlers import persistent
 
 from ..scene import frames, preview
 from ..scene.lattice_object import is_spacewarp_lattice
+from ..scene.pins import PinError, pin_where_it_is, solve_live
 
 
 def _lattice_ids(name):
@@ -23,6 +24,21 @@ def _on_frame_change(scene, depsgraph=None):
         p.apply(context)
 
 
+def _pin_moved(context, p) -> bool:
+    """Pins for the controls the animator moved while the preview shows them
+    (instead of keying them), solved at once; whether any was."""
+    ob = bpy.data.objects.get(p.name)
+    if ob is None or not ob.spacewarp.pin_moves:
+        return False
+    moved = p.moved_controls()
+    for ref in moved:
+        try:
+            pin_where_it_is(context, ob, ref)
+        except (PinError, ValueError):
+            continue
+    return bool(moved) and solve_live(context, ob) is not None
+
+
 @persistent
 def _on_depsgraph_update(scene, depsgraph):
     if frames.is_suspended() or not preview.running:
@@ -30,7 +46,9 @@ def _on_depsgraph_update(scene, depsgraph):
     updated = {u.id.original.name for u in depsgraph.updates if u.id is not None}
     context = bpy.context
     for name, p in list(preview.running.items()):
-        if updated & _lattice_ids(name):
+        with frames.suspended():
+            pinned = _pin_moved(context, p)
+        if pinned or updated & _lattice_ids(name):
             with frames.suspended():
                 # The current frame at once; the whole range at the next frame change.
                 p.refresh(context, whole_range=False, depsgraph=depsgraph)

@@ -146,6 +146,12 @@ class SpacewarpSettings(bpy.types.PropertyGroup):
     contacts: CollectionProperty(type=SpacewarpContact)
     pins: CollectionProperty(type=SpacewarpPin)
     active_pin: IntProperty(name="Active Pin", default=0)
+    pin_moves: BoolProperty(
+        name="Pin Moved Controls",
+        description="While the live preview is on, a control moved in the viewport is "
+        "pinned where it was moved (and the lattice solved) instead of being keyed",
+        default=True,
+    )
     still_lattice: BoolProperty(
         name="Still Lattice",
         description="Meet the pins with one lattice for all frames, as well as it can (each "
