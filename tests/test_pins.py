@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scenes import keyed_empty
+from scenes import assert_bake_matches_warp, keyed_empty
 
 ROOT = Path(__file__).resolve().parent.parent
 WALK = ROOT / "tests" / "data" / "cmu_12_03_walk.bvh"
@@ -122,6 +122,8 @@ def test_pins_one_still_lattice_cannot_meet_key_the_lattice(empty_scene):
     for pin in stored_pins(settings):
         got = _positions(bpy, "Prop", [pin.frame])[0]
         assert np.linalg.norm(got - np.array(pin.target)) < 1e-4
+    # A true warp of the keyed lattice: an independent FFD of it at every frame.
+    assert_bake_matches_warp(bpy, lattice)
 
 
 def _quarter_circle(source, points=40):
@@ -162,6 +164,7 @@ def test_a_straight_walk_follows_a_curve(empty_scene):
     assert len(pins) >= 8 and all(p.path for p in pins)
     for pin in pins:
         assert np.linalg.norm(baked[pin.frame - 2] - np.array(pin.target)) < 1e-4
+    assert_bake_matches_warp(bpy, lattice)
     # It turned a quarter: the walk now ends heading sideways, near the curve's end.
     start_dir = source[-1, :2] - source[0, :2]
     end_dir = baked[-1, :2] - baked[-40, :2]
@@ -357,3 +360,32 @@ def test_with_the_preview_on_a_moved_control_is_pinned_not_keyed(empty_scene):
     bpy.context.view_layer.update()
     assert len(stored_pins(lattice.spacewarp)) == 1
     lattice.spacewarp.preview = False
+
+
+def test_feet_stay_planted_along_a_followed_path(empty_scene):
+    import bpy
+
+    from spacewarp_addon.scene.plants import plant_setup_of, stored_contacts
+
+    rig, lattice = _walk(bpy, (2, 301), resolution=(4, 8, 4))
+    hips = f"{rig.name}:Hips"
+    frames = range(2, 302)
+    source = _positions(bpy, hips, frames)
+    path = _quarter_circle(source) * [1.0, 1.0, 0.0] + [0.0, 0.0, source[0, 2]]
+    feet = [leg.label for leg in plant_setup_of(lattice).legs]
+    before = {foot: _positions(bpy, foot, frames) for foot in feet}
+    from spacewarp_addon.scene.pins import follow_path
+
+    report = follow_path(bpy.context, lattice, path)
+    assert report.met
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
+    contacts = stored_contacts(lattice.spacewarp)
+    for foot in feet:
+        after = _positions(bpy, foot, frames)
+        mask = np.zeros(len(frames), dtype=bool)
+        for c in contacts:
+            if c.foot == foot:
+                mask[c.start - 2 : c.end - 1] = True
+        speed = np.linalg.norm(np.gradient(after, axis=0), axis=1)[mask].mean()
+        own = np.linalg.norm(np.gradient(before[foot], axis=0), axis=1)[mask].mean()
+        assert speed <= 1.1 * own, (foot, speed / own)  # the plants goal
