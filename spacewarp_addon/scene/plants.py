@@ -244,6 +244,7 @@ def planted_targets(
     keep_axis=None,
     rows=None,
     pinned=(),
+    world=None,
 ) -> tuple[np.ndarray, PlantReport]:
     """The warp's targets (F, C, 4, 4) with the feet kept planted (``enabled``)
     or, off, with the legs captured for it following their roots unchanged.
@@ -251,15 +252,22 @@ def planted_targets(
     ``rows``: the indices of the sample frames the targets are at (default all:
     a part of the range gets no lowering eased in from outside it); ``pinned``:
     labels of controls the animator pinned, whose place a root lowering would
-    break (their legs then report what they cannot reach)."""
+    break (their legs then report what they cannot reach). ``world`` may give
+    the samples' world matrices (F, C, 4, 4), computed before."""
     report = PlantReport(enabled, list(setup.added))
-    if not (setup.legs or setup.ik_feet):
+    frames = np.atleast_1d(samples.frames[slice(None) if rows is None else rows])
+    if enabled:
+        for foot in setup.feet:
+            report.contacts[foot] = len(_runs(contacts, foot, frames))
+    # IK feet through a still lattice are still already: nothing to hold.
+    if not setup.legs and (not enabled or len(lattices) <= 1):
         return targets.copy(), report
     rows = slice(None) if rows is None else rows
+    world = samples.world_matrices() if world is None else world
     pose = _Pose(
         targets.copy(),
         targets,
-        samples.world_matrices()[rows],
+        world[rows],
         {ref.label: c for c, ref in enumerate(samples.controls)},
         np.atleast_1d(samples.frames[rows]),
     )
@@ -270,8 +278,6 @@ def planted_targets(
         return _held(targets[:, c], pose.world[:, c], runs, lattices, keep_axis)
 
     if enabled:
-        for foot in setup.feet:
-            report.contacts[foot] = len(_runs(contacts, foot, pose.frames))
         for ik in setup.ik_feet:
             pose.out[:, pose.column[ik.label]] = held(ik.label)[0]
     groups: dict[tuple[str, str], list[Leg]] = {}

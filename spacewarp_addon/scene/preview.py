@@ -48,6 +48,8 @@ class Preview:
         self._rest = None
         self._owners = {}
         self._written: dict = {}  # (ref, channel) -> the values last set
+        #: The objects whose channels the preview sets.
+        self.owners = {ref.object_name for ref in self.samples.controls}
         self._key = None
         self.solutions = None
         self._static = self._static_values()
@@ -81,9 +83,10 @@ class Preview:
             return
         frame = context.scene.frame_current
         index = self.frame_index(frame)
-        # Legs kept planted need the whole range (contacts, the root's lowering
-        # eased over frames); an animated lattice shows them frame by frame.
-        planted = bool(self.plants.legs or self.plants.ik_feet)
+        # FK legs kept planted need the whole range (contacts, the root's
+        # lowering eased over frames); IK feet need nothing through a still
+        # lattice, and an animated one shows everything frame by frame.
+        planted = bool(self.plants.legs)
         if is_animated(ob) or not (whole_range or planted):
             if index is None:
                 return
@@ -131,16 +134,21 @@ class Preview:
             lattices,
             self.keep_axis,
             rows,
+            world=self.world,
         )
         return planted
 
     def _set(self, index, solutions) -> None:
-        """Keep the solutions and, per control, the components the warp changes."""
+        """Keep the solutions and, per control, the components to set: over the
+        range the ones the warp changes (the others keep playing from their
+        F-curves between frames); at one frame every writable one (the same
+        values, without a comparison per control on each edit)."""
         changes = []
         for s in solutions:
             components = []
-            # changed_components lists them channel by channel.
-            for name, items in groupby(s.changed_components(), key=itemgetter(0)):
+            listed = s.changed_components() if index is None else _writable_components(s)
+            # Listed channel by channel.
+            for name, items in groupby(listed, key=itemgetter(0)):
                 items = list(items)
                 width = 3 if name in ("location", "scale") else s.channels.rotation.shape[1]
                 # A whole vector is set in one go, a part component by component.
@@ -227,6 +235,21 @@ class Preview:
         scene = context.scene
         with suspended():
             scene.frame_set(scene.frame_current, subframe=scene.frame_subframe)
+
+
+def _writable_components(solution) -> list:
+    """(channel path, index, values (F,)) of every writable component of a
+    control's solution, channel by channel."""
+    channels = solution.channels
+    out = []
+    for path, values in (
+        ("location", channels.location),
+        (channels.rotation_path, channels.rotation),
+        ("scale", channels.scale),
+    ):
+        mask = solution.writable[path]
+        out += [(path, i, values[:, i]) for i in range(values.shape[1]) if mask[i]]
+    return out
 
 
 #: Running previews, by lattice object name.

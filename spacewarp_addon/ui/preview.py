@@ -24,9 +24,11 @@ def _on_frame_change(scene, depsgraph=None):
         p.apply(context)
 
 
-def _pin_moved(context, p) -> bool:
+def _pin_moved(context, p, updated: set) -> bool:
     """Pins for the controls the animator moved while the preview shows them
     (instead of keying them), solved at once; whether any was."""
+    if not (updated & p.owners):
+        return False  # no control touched (a lattice edit)
     ob = bpy.data.objects.get(p.name)
     if ob is None or not ob.spacewarp.pin_moves:
         return False
@@ -47,7 +49,7 @@ def _on_depsgraph_update(scene, depsgraph):
     context = bpy.context
     for name, p in list(preview.running.items()):
         with frames.suspended():
-            pinned = _pin_moved(context, p)
+            pinned = _pin_moved(context, p, updated)
         if pinned or updated & _lattice_ids(name):
             with frames.suspended():
                 # The current frame at once; the whole range at the next frame change.
