@@ -242,6 +242,11 @@ def test_the_batch_pins_and_follows_points(tmp_path, addon):
         result = batch(WALK, *common, "--pin", bad, "-o", tmp_path / "bad.blend")
         assert result.returncode == 2 and message in result.stderr, (bad, result.stderr[-500:])
         assert not (tmp_path / "bad.blend").exists()
+    # More pins at one frame than the preset's 3 x 5 x 3 lattice has points.
+    many = [a for i in range(46) for a in ("--pin", f"cmu_12_03_walk:Hips@60={i},0,0")]
+    result = batch(WALK, *common, *many, "-o", tmp_path / "bad.blend")
+    assert result.returncode == 2 and "give --still-lattice" in result.stderr
+    assert not (tmp_path / "bad.blend").exists()
 
 
 def test_a_preset_keeps_its_pins_in_box_fractions_across_clips(empty_scene, tmp_path):
