@@ -329,3 +329,28 @@ def test_cancelling_a_bake_midway_restores_every_action(rigify_cycle, addon):
     for key, keys in before.items():
         np.testing.assert_array_equal(after[key], keys)
     assert not any(a.name.endswith(".spacewarp_source") for a in bpy.data.actions)
+
+
+def test_keep_keys_on_mocap_sets_the_values_of_its_keys_on_every_frame(empty_scene):
+    """A channel keyed on every frame (mocap) keeps its keys and gets the warped
+    values at them: no handle fit, no key added (the half-frame reference is
+    only a cubic through the same samples)."""
+    import bpy
+
+    from spacewarp_addon.scene.bake import BakeSettings
+    from spacewarp_addon.scene.session import bake
+
+    bpy.ops.import_anim.bvh(filepath=str(ROOT / "tests" / "data" / "cmu_12_03_walk.bvh"))
+    rig = bpy.context.active_object
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 2, 121
+    lattice = _build(bpy, [f"{rig.name}:Hips"], plants=False)
+    bend_lattice(lattice, np.random.default_rng(8), amount=0.3)
+    bag = channelbag(rig, create=False)
+    before = {(fc.data_path, fc.array_index): key_values(fc)[:, 0] for fc in bag.fcurves}
+    report = bake(bpy.context, lattice, BakeSettings("KEEP_KEYS", "REFINE"))
+    (hips,) = report.controls
+    assert hips.channels and all(fit.method == "values" for fit in hips.channels)
+    assert hips.keys_after == hips.keys_before
+    for fc in bag.fcurves:
+        np.testing.assert_array_equal(key_values(fc)[:, 0], before[(fc.data_path, fc.array_index)])
+    assert report.curve_position_error <= 1e-3

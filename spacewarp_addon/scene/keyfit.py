@@ -91,6 +91,10 @@ def _inside(keys, first, last):
     return (frames >= first - 1e-4) & (frames <= last + 1e-4)
 
 
+def _keyed_on_every_frame(key_frames: np.ndarray, frames: np.ndarray) -> bool:
+    return len(key_frames) == len(frames) and bool(np.all(np.abs(key_frames - frames) < 1e-3))
+
+
 def _set_inside(keys, inside, values, handles=None):
     """Key dict with the inside keys' values (and handles) replaced."""
     out = {k: v.copy() for k, v in keys.items()}
@@ -162,6 +166,13 @@ def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> Chan
     error, played = measured(fcurve, samples, wanted)
     if error <= tolerance:
         return ChannelFit(path, index, before, before, error, "values", played[::2])
+    if _keyed_on_every_frame(key_frames, frames):
+        # Mocap: a key on every frame holds all the motion there is; between
+        # frames it plays as the source's own keys did (the half-frame
+        # reference is only a cubic through the same samples).
+        at_frames = float(np.abs(played[::2] - targets).max())
+        if at_frames <= tolerance:
+            return ChannelFit(path, index, before, before, at_frames, "values", played[::2])
 
     # 2. Least-squares handles (Bezier keys only), values kept.
     bezier = enum_value("interpolation", "BEZIER")
