@@ -59,6 +59,13 @@ def test_a_pinned_root_ends_where_it_is_pinned(empty_scene, tmp_path):
     lattice = bpy.data.objects[name]
     (pin,) = stored_pins(lattice.spacewarp)
     assert pin.control == hips and pin.frame == 100
+    from test_scene_addon import _Panel
+
+    bpy.context.view_layer.objects.active = lattice
+    panel = _Panel()
+    bpy.types.VIEW3D_PT_spacewarp.draw(panel, bpy.context)
+    assert ("list", "SPACEWARP_UL_pins", "pins", 1) in panel.calls
+    assert ("operator", "spacewarp.solve_pins") in panel.calls
     np.testing.assert_allclose(pin.target, source[98] + [3.0, 5.0, 1.0], atol=1e-5)
     assert bpy.ops.spacewarp.revert(lattice=lattice.name) == {"FINISHED"}
     np.testing.assert_allclose(_positions(bpy, hips, frames), source, atol=1e-5)

@@ -663,10 +663,13 @@ class SPACEWARP_OT_detect_contacts(bpy.types.Operator):
         return {"FINISHED"}
 
 
+NO_FEET = "NONE"
+
+
 def _feet_items(self, context):
     ob = context.active_object if context else None
     feet = plant_setup_of(ob).feet if is_spacewarp_lattice(ob) else []
-    return [(f, f, "") for f in feet] or [("", "(no feet)", "")]
+    return [(f, f, "") for f in feet] or [(NO_FEET, "(no feet)", "")]
 
 
 class SPACEWARP_OT_add_contact(bpy.types.Operator):
@@ -686,7 +689,7 @@ class SPACEWARP_OT_add_contact(bpy.types.Operator):
 
     def execute(self, context):
         ob = context.active_object
-        if not self.foot:
+        if self.foot in ("", NO_FEET):
             self.report({"ERROR"}, f"'{ob.name}' has no feet: build it with Keep Feet Planted")
             return {"CANCELLED"}
         frame = context.scene.frame_current
