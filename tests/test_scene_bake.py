@@ -5,6 +5,7 @@ import pytest
 from conftest import ROOT
 from scenes import (
     RIGIFY_CONTROLS,
+    assert_bake_matches_warp,
     assert_same_snapshot,
     bend_lattice,
     control_fcurves,
@@ -354,3 +355,57 @@ def test_keep_keys_on_mocap_sets_the_values_of_its_keys_on_every_frame(empty_sce
     for fc in bag.fcurves:
         np.testing.assert_array_equal(key_values(fc)[:, 0], before[(fc.data_path, fc.array_index)])
     assert report.curve_position_error <= 1e-3
+
+
+def _follower_rig(bpy, constraint: str, rotate_leader: bool):
+    """An armature: ``leader`` (a control), ``mch`` that follows it through a
+    ``constraint`` (COPY_TRANSFORMS or COPY_LOCATION), ``follower`` (a control)
+    parented to ``mch``; keyed over 40 frames."""
+    data = bpy.data.armatures.new("Follow")
+    ob = bpy.data.objects.new("Follow", data)
+    bpy.context.scene.collection.objects.link(ob)
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.object.mode_set(mode="EDIT")
+    for name, head in (("leader", (0, 0, 1)), ("mch", (0, 0, 1)), ("follower", (0, 0.3, 1.2))):
+        bone = data.edit_bones.new(name)
+        bone.head, bone.tail = head, (head[0], head[1] + 0.3, head[2])
+    data.edit_bones["follower"].parent = data.edit_bones["mch"]
+    bpy.ops.object.mode_set(mode="OBJECT")
+    con = ob.pose.bones["mch"].constraints.new(constraint)
+    con.target, con.subtarget = ob, "leader"
+    rng = np.random.default_rng(12)
+    for frame in (1, 20, 40):
+        for name in ("leader", "follower"):
+            pb = ob.pose.bones[name]
+            pb.location = rng.normal(scale=0.3, size=3)
+            pb.keyframe_insert("location", frame=frame)
+            if name == "follower" or rotate_leader:
+                q = np.array([1.0, *rng.normal(scale=0.3, size=3)])
+                pb.rotation_quaternion = q / np.linalg.norm(q)
+                pb.keyframe_insert("rotation_quaternion", frame=frame)
+    return ob
+
+
+@pytest.mark.parametrize(
+    ("constraint", "rotate_leader", "passes"),
+    [
+        ("COPY_TRANSFORMS", True, 1),  # rigid in the source: predicted, no second pass
+        ("COPY_LOCATION", True, 2),  # not rigid: the correction pass
+        ("COPY_LOCATION", False, 2),  # rigid only because the leader never turns: caught
+    ],
+)
+def test_followers_of_a_control_are_predicted_where_the_source_shows_how(
+    empty_scene, constraint, rotate_leader, passes
+):
+    import bpy
+
+    from spacewarp_addon.scene.bake import BakeSettings
+    from spacewarp_addon.scene.session import bake
+
+    _follower_rig(bpy, constraint, rotate_leader)
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 40
+    lattice = _build(bpy, ["Follow:leader", "Follow:follower"])
+    bend_lattice(lattice, np.random.default_rng(13), amount=0.3)
+    report = bake(bpy.context, lattice, BakeSettings("ALL_FRAMES"))
+    assert report.passes == passes
+    assert_bake_matches_warp(bpy, lattice)

@@ -24,6 +24,7 @@ from .affine_keys import affine_fits
 from .capture import SampleSet, capture, dependency_bones
 from .controls import ControlRef, bones_by_armature, editable_problem, object_controls
 from .curve_errors import curve_errors
+from .followers import check_frames, missed, predicted_followers
 from .keyfit import ChannelFit, keep_keys, new_channel, write_every_frame
 from .warp import ControlSolution, WarpSolution, solve
 
@@ -453,14 +454,41 @@ def bake_steps(context, warp: WarpSolution, settings: BakeSettings = BakeSetting
     solutions = {s.ref: s for s in warp.controls}
     written = {}
     risky = controls_at_risk(samples)
+    # Followers whose parents the source shows moving rigidly with one control:
+    # solved now against its warped pose, checked on a few frames after writing.
+    check, predicted = predicted_followers(samples, solutions, risky, settings.location_tolerance)
+    if check is not None:
+        targets = np.stack([solutions[ref].target for ref in predicted], axis=1)
+        solutions.update({s.ref: s for s in solve(check, targets)})
     total = len(refs) + len(risky)
-    for done, solution in enumerate(warp.controls, 1):
-        written.update(write_solutions([solution], samples.frames, settings))
+    for done, ref in enumerate(refs, 1):
+        written.update(write_solutions([solutions[ref]], samples.frames, settings))
         yield done, total
     passes = 1
-    if risky:
-        passes = yield from _correct(context, risky, solutions, written, samples.frames, settings)
+    unpredicted = [ref for ref in risky if ref not in predicted]
+    unpredicted += _mispredicted(context, predicted, solutions, samples.frames, settings)
+    if unpredicted:
+        risky_order = [ref for ref in risky if ref in unpredicted]
+        passes = yield from _correct(
+            context, risky_order, solutions, written, samples.frames, settings
+        )
     return _report(context, warp, solutions, written, before, passes)
+
+
+def _mispredicted(context, predicted, solutions, frames, settings) -> list[ControlRef]:
+    """The predicted followers that miss their targets on a few frames as
+    Blender evaluates what was written."""
+    if not predicted:
+        return []
+    sample = check_frames(frames)
+    rows = np.searchsorted(frames, sample)
+    actual = capture(context, predicted, sample).world_matrices()
+    tolerances = (settings.location_tolerance, settings.rotation_tolerance)
+    return [
+        ref
+        for c, ref in enumerate(predicted)
+        if missed(solutions[ref], rows, actual[:, c], tolerances)
+    ]
 
 
 def _correct(context, risky, solutions, written, frames, settings):

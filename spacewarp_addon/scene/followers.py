@@ -1,0 +1,119 @@
+"""Controls whose parents follow another control through constraints, solved
+without a second evaluation of the rig where the source shows how they follow.
+
+A Rigify head or FK arm hangs from an MCH bone that Copy Transforms (through
+a chain of them) carry with the chest. Where, over the whole captured source,
+the parent moves rigidly with exactly one warped control (its pose in that
+control's space is constant), the parent's warped pose is predicted as that
+control's warped pose times the same constant, and the follower is solved
+against it at once. The bake then checks the prediction on a few frames as
+Blender evaluates them, and runs the full correction pass where it misses.
+
+Spaces: armature (pose matrices). Shapes: (F, 4, 4) per bone.
+"""
+
+from __future__ import annotations
+
+import bpy
+
+import numpy as np
+
+from ..kernel.rotation import affine_inverse, rotation_angle
+from .capture import ArmatureSamples, SampleSet, bones_with_ancestors
+from .controls import ControlRef
+from .warp import ControlSolution
+
+#: A parent counts as moving rigidly with a control when its pose in that
+#: control's space stays within this (matrix entries, scene units) over the source.
+RIGID = 1e-5
+#: Frames the prediction is checked on, as Blender evaluates them.
+CHECK_FRAMES = 8
+
+
+def _rigid_leader(arm: ArmatureSamples, parent: str, leaders: list[str]):
+    """(leader bone, constant (4, 4)) of the one leader the parent moves rigidly
+    with over the source, or None (none, or several that disagree after the warp
+    cannot be told apart: the caller falls back)."""
+    pose = arm.pose[:, arm.bones.index(parent)]
+    found = []
+    for leader in leaders:
+        lead = arm.pose[:, arm.bones.index(leader)]
+        offset = affine_inverse(lead) @ pose
+        if np.abs(offset - offset[0]).max() <= RIGID:
+            found.append((leader, offset[0]))
+    return found
+
+
+def predicted_followers(
+    samples: SampleSet, solutions: dict, risky: list[ControlRef], tolerance: float
+):
+    """A sample set (as a correction capture would give) of the risky bone
+    controls whose parents are predicted, and those controls; (None, []) when
+    none is. ``solutions`` are the first solve's, by control."""
+    predicted: list[ControlRef] = []
+    armatures: dict[str, ArmatureSamples] = {}
+    for name, arm in samples.armatures.items():
+        ob = bpy.data.objects[name]
+        mine = [r for r in risky if r.is_bone and r.object_name == name]
+        leaders = [
+            r.bone_name
+            for r in samples.controls
+            if r.is_bone and r.object_name == name and r not in risky
+        ]
+        if not mine or not leaders:
+            continue
+        inverse_world = affine_inverse(arm.world)
+        chosen, parents = [], {}
+        for ref in mine:
+            bone = ob.data.bones[ref.bone_name]
+            if bone.parent is None or bone.parent.name not in arm.bones:
+                continue
+            # A risky control below another risky one: only the full pass knows.
+            if any(p.name in {r.bone_name for r in mine} for p in bone.parent_recursive):
+                continue
+            candidates = _rigid_leader(arm, bone.parent.name, leaders)
+            if not candidates:
+                continue
+            moved = [
+                inverse_world @ solutions[ControlRef(name, leader)].achieved @ offset
+                for leader, offset in candidates
+            ]
+            # Several leaders the source cannot tell apart must agree after the warp.
+            if any(np.abs(m[:, :3, 3] - moved[0][:, :3, 3]).max() > tolerance for m in moved):
+                continue
+            chosen.append(ref)
+            parents[bone.parent.name] = moved[0]
+        if not chosen:
+            continue
+        bones = bones_with_ancestors(ob, [r.bone_name for r in chosen])
+        columns = [arm.bones.index(b) for b in bones]
+        pose = arm.pose[:, columns].copy()
+        for ref in chosen:
+            parent = ob.data.bones[ref.bone_name].parent.name
+            moved = parents[parent]
+            # The follower on its source channels below the moved parent: the
+            # pose a capture would show before its correction.
+            here, above = bones.index(ref.bone_name), bones.index(parent)
+            pose[:, here] = moved @ affine_inverse(pose[:, above]) @ pose[:, here]
+        for parent, moved in parents.items():
+            pose[:, bones.index(parent)] = moved
+        channels = {k: v[:, columns].copy() for k, v in arm.channels.items()}
+        armatures[name] = ArmatureSamples(name, bones, arm.world, pose, channels)
+        predicted += chosen
+    if not predicted:
+        return None, []
+    return SampleSet(samples.frames, predicted, armatures), predicted
+
+
+def check_frames(frames: np.ndarray) -> np.ndarray:
+    """A few frames spread over the range, its ends included."""
+    picks = np.unique(np.linspace(0, len(frames) - 1, min(CHECK_FRAMES, len(frames))).round())
+    return frames[picks.astype(int)]
+
+
+def missed(solution: ControlSolution, rows, actual: np.ndarray, tolerances) -> bool:
+    """Whether the evaluated world matrices (K, 4, 4) at sample ``rows`` miss the
+    solution's targets beyond the location or rotation tolerance."""
+    target = solution.target[rows]
+    position = np.linalg.norm(actual[:, :3, 3] - target[:, :3, 3], axis=1).max()
+    return position > tolerances[0] or rotation_angle(actual, target).max() > tolerances[1]
