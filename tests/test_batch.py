@@ -327,7 +327,7 @@ def test_jobs_in_parallel_give_the_files_of_the_jobs_one_by_one(tmp_path, addon)
         assert single.returncode == 0, single.stderr[-3000:]
         a = json.loads((tmp_path / f"parallel{i}.json").read_text())
         b = json.loads((tmp_path / f"single{i}.json").read_text())
-        assert _comparable(a) == _comparable(b)
+        assert same_document(_comparable(a), _comparable(b))
         keys_a = _hips_keys(bpy, tmp_path / f"parallel{i}.blend")
         keys_b = _hips_keys(bpy, tmp_path / f"single{i}.blend")
         for key in keys_a:
