@@ -6,6 +6,14 @@ sharp bump under the feet, so that channels fall back. Printed per lattice: the
 controls' F-curve key counts after a REFINE bake and after a CHANNEL bake
 (every frame, then simplified), and the channels that fell back.
 
+Then the same walk under three smooth warps an animator makes (a bend of the
+path, a local lift, a 1.3x stretch), per bake mode beside ALL_FRAMES+simplify:
+keys written, the animator's key frames kept, turning points added (the curve
+at a tenth of a frame against the per-frame target, dead band 2% of the
+tolerance), handle types changed at the animator's keys, the largest error
+of the written curves at every frame (the report's), and the loop's value and
+slope jump at the cycle's seam.
+
 Usage: .venv/bin/python scripts/bench_fallbacks.py
 """
 
@@ -64,6 +72,110 @@ def main():
         fell = lattice.spacewarp.report.count("fell back:")
         where = ",".join(f"{s.start}:{s.stop}" for s in bump)
         print(f"{resolution:>6}^3 {where:>28} | {counts[0]:>6} {counts[1]:>7} | {fell} channels")
+    smooth_warps(path)
+
+
+def _turning_points(values: np.ndarray, band: float) -> int:
+    """Sign changes of the slope of ``values`` (F,), ignoring moves under ``band``."""
+    steps = np.diff(values)
+    steps = steps[np.abs(steps) > band * 1e-2]
+    signs = np.sign(steps)
+    return int((signs[1:] != signs[:-1]).sum())
+
+
+def _curve_figures(curves, sources, targets, first, last, band):
+    """(keys, key frames kept, turning points added, handle types changed,
+    value jump and slope jump (per frame) at the loop's seam)."""
+    from spacewarp_addon.scene.actions import evaluate
+
+    keys = kept = turns = handles = 0
+    value_jump = slope_jump = 0.0
+    fine = np.arange(first, last + 1e-9, 0.1)
+    step = 1e-3
+    for key, fc in curves.items():
+        frames = [k.co[0] for k in fc.keyframe_points]
+        keys += len(frames)
+        source_frames, source_types = sources.get(key, ([], []))  # new channels: none
+        kept += sum(any(abs(f - s) < 1e-3 for f in frames) for s in source_frames)
+        types = {round(k.co[0], 3): (k.handle_left_type, k.handle_right_type)
+                 for k in fc.keyframe_points}  # fmt: skip
+        handles += sum(
+            types.get(round(f, 3), t) != t for f, t in zip(source_frames, source_types, strict=True)
+        )
+        if key in targets:
+            played = evaluate(fc, fine)
+            turns += max(_turning_points(played, band) - _turning_points(targets[key], band), 0)
+        if any(m.type == "CYCLES" for m in fc.modifiers):
+            # Past the last frame a cycle plays its first again: the seam.
+            before, at, after = evaluate(fc, np.array([last - step, last, last + step]))
+            value_jump = max(value_jump, abs(after - at) - abs(at - before))
+            slope_jump = max(slope_jump, abs((after - at) - (at - before)) / step)
+    return keys, kept, turns, handles, max(value_jump, 0.0), slope_jump
+
+
+def _smooth_warp(lattice, kind: str) -> None:
+    rest = kernel_lattice(lattice)
+    grid = rest.rest_points
+    size = rest.box_size
+    centre = grid.reshape(-1, 3).mean(axis=0)
+    moved = grid.copy()
+    t = (grid[..., 1] - grid[..., 1].min()) / size[1]  # along the walk (Y)
+    if kind == "bend":
+        moved[..., 0] += 0.3 * size[1] * (2 * t - 1) ** 2
+    elif kind == "lift":
+        bump = np.exp(-(((t - 0.5) / 0.2) ** 2))
+        moved[..., 2] += 0.15 * size[2] * bump
+    else:  # stretch
+        moved[..., 1] = centre[1] + (grid[..., 1] - centre[1]) * 1.3
+    write_points(lattice, rest.with_displacements(moved - grid))
+
+
+def smooth_warps(path: str) -> None:
+    from spacewarp_addon.scene.actions import evaluate
+
+    controls = ";".join(f"rig:{name}" for name in RIGIFY_CONTROLS)
+    print()
+    print("hand-keyed walk under smooth warps (tolerance 1 mm, 0.1 deg)")
+    print(
+        f"{'warp':>8} {'bake':>22} | keys | kept | turns+ | handles | curve error "
+        "| seam value, slope"
+    )
+    modes = (("KEEP_KEYS", "REFINE"), ("KEEP_KEYS", "CHANNEL"), ("ALL_FRAMES", None))
+    for kind in ("bend", "lift", "stretch"):
+        reference = {}
+        for mode, fallback in (("ALL_FRAMES", "dense"), *modes):
+            bpy.ops.wm.open_mainfile(filepath=path)
+            scene = bpy.context.scene
+            first, last = scene.frame_start, scene.frame_end
+            rig = bpy.data.objects["rig"]
+            sources = {
+                key: ([k.co[0] for k in fc.keyframe_points],
+                      [(k.handle_left_type, k.handle_right_type) for k in fc.keyframe_points])
+                for key, fc in control_fcurves(rig, RIGIFY_CONTROLS).items()
+            }  # fmt: skip
+            bpy.ops.spacewarp.build_lattice(controls=controls)
+            lattice = next(ob for ob in bpy.data.objects if ob.type == "LATTICE")
+            _smooth_warp(lattice, kind)
+            options = {"mode": mode}
+            if fallback in ("REFINE", "CHANNEL"):
+                options["fallback"] = fallback
+            if mode == "ALL_FRAMES" and fallback is None:
+                options["simplify"] = True
+            bpy.ops.spacewarp.bake(lattice=lattice.name, **options)
+            curves = control_fcurves(rig, RIGIFY_CONTROLS)
+            frames = np.arange(first, last + 1, dtype=float)
+            if fallback == "dense":  # the per-frame target of every channel
+                reference = {key: evaluate(fc, frames) for key, fc in curves.items()}
+                continue
+            figures = _curve_figures(curves, sources, reference, first, last, 1e-3)
+            error = lattice.spacewarp.report.splitlines()[0].split("largest curve error ")[-1]
+            label = f"{mode}+{fallback or 'simplify'}"
+            total = sum(len(s[0]) for s in sources.values())
+            print(
+                f"{kind:>8} {label:>22} | {figures[0]:4d} | {figures[1]:2d}/{total:<2d}| "
+                f"{figures[2]:6d} | {figures[3]:7d} | {error.split(')')[0]:>11} "
+                f"| {figures[4]:.2g}, {figures[5]:.2g}"
+            )
 
 
 if __name__ == "__main__":
