@@ -100,3 +100,39 @@ def test_a_travelling_cycle_does_not_jump_past_the_range(rigify_cycle):
     assert bpy.ops.spacewarp.revert(lattice=lattice.name) == {"FINISHED"}
     for key, fcurve in control_fcurves(rig, RIGIFY_CONTROLS).items():
         assert [m.type for m in fcurve.modifiers] == ["CYCLES"], key
+
+
+def test_refitted_keys_keep_their_automatic_handles_where_the_curve_allows(rigify_cycle):
+    """A local lift makes the feet's location channels fit handles or refine;
+    the animator's keys keep Auto Clamped handles wherever the curve stays
+    within tolerance with them (before, every refitted key became Aligned)."""
+    import bpy
+
+    from spacewarp_addon.scene.bake import BakeSettings
+    from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
+    from spacewarp_addon.scene.session import bake
+
+    rig = rigify_cycle
+    lattice = build_spacewarp(bpy, RIGIFY_CONTROLS)
+    rest = kernel_lattice(lattice)
+    grid = rest.rest_points
+    t = (grid[..., 1] - grid[..., 1].min()) / rest.box_size[1]
+    lifted = grid.copy()
+    lifted[..., 2] += 0.15 * rest.box_size[2] * np.exp(-(((t - 0.5) / 0.2) ** 2))
+    write_points(lattice, rest.with_displacements(lifted - grid))
+    report = bake(bpy.context, lattice, BakeSettings("KEEP_KEYS", "REFINE"))
+    refitted = [
+        (c.label, f.path, f.index)
+        for c in report.controls
+        for f in c.channels
+        if f.path == "location" and f.method in ("handles", "refine")
+    ]
+    assert refitted
+    curves = control_fcurves(rig, RIGIFY_CONTROLS)
+    kept_automatic = 0
+    for label, path, index in refitted:
+        bone = label.split(":")[1]
+        fcurve = curves[(f'pose.bones["{bone}"].{path}', index)]
+        kept_automatic += sum(k.handle_left_type == "AUTO_CLAMPED" for k in fcurve.keyframe_points)
+    assert kept_automatic > 0
+    assert report.curve_position_error <= 1e-3

@@ -28,6 +28,12 @@ def enum_value(attribute: str, identifier: str) -> int:
     return items[identifier].value
 
 
+def enum_name(attribute: str, value: int) -> str:
+    """The identifier of a Keyframe enum item from the integer ``foreach_get`` gives."""
+    items = bpy.types.Keyframe.bl_rna.properties[attribute].enum_items
+    return next(item.identifier for item in items if item.value == int(value))
+
+
 def channelbag(ob, create: bool):
     """The channelbag of ``ob``'s active action and slot; with ``create``, an
     action, slot and channelbag are made when missing. None if there is none."""

@@ -19,6 +19,7 @@ import numpy as np
 from ..kernel.curves import evaluate as evaluate_spline
 from ..kernel.curves import finite_difference_slopes, fit, refine_spans, simplify
 from .actions import (
+    enum_name,
     enum_value,
     evaluate,
     is_cyclic,
@@ -89,6 +90,54 @@ def measured(fcurve, samples: np.ndarray, targets: np.ndarray) -> tuple[float, n
 def _inside(keys, first, last):
     frames = keys["co"][0::2]
     return (frames >= first - 1e-4) & (frames <= last + 1e-4)
+
+
+_AUTOMATIC = ("AUTO", "AUTO_CLAMPED")
+
+
+def _restore_handle_types(fcurve, original, samples, wanted, tolerance):
+    """Give the animator's keys back their automatic handles (Auto, Auto
+    Clamped) wherever the curve stays within ``tolerance`` of ``wanted`` at
+    ``samples`` with them, a key at a time; returns (error, played) of the curve
+    as left. An automatic handle depends only on where its own key and its
+    neighbours are, so each key can be tried alone."""
+    frames = original["co"][0::2]
+    lefts, rights = original["handle_left_type"], original["handle_right_type"]
+    automatic = {
+        round(float(f), 3): (enum_name("handle_left_type", lt), enum_name("handle_right_type", rt))
+        for f, lt, rt in zip(frames, lefts, rights, strict=True)
+    }
+    error, played = measured(fcurve, samples, wanted)
+    points = fcurve.keyframe_points
+    # By index, each key looked up again: ``update`` reallocates the keys, and a
+    # Python reference to one kept across it points at freed memory.
+    for i in range(len(points)):
+        key = points[i]
+        types = automatic.get(round(key.co[0], 3))
+        if types is None or not all(t in _AUTOMATIC for t in types):
+            continue
+        if (key.handle_left_type, key.handle_right_type) == types:
+            continue
+        saved = (key.handle_left_type, key.handle_right_type, tuple(key.handle_left),
+                 tuple(key.handle_right))  # fmt: skip
+        key.handle_left_type, key.handle_right_type = types
+        fcurve.update()
+        trial, trial_played = measured(fcurve, samples, wanted)
+        if trial <= tolerance:
+            error, played = trial, trial_played
+            continue
+        key = points[i]
+        key.handle_left_type, key.handle_right_type = saved[0], saved[1]
+        key.handle_left, key.handle_right = saved[2], saved[3]
+        fcurve.update()
+    return error, played
+
+
+def _restores(path: str) -> bool:
+    """Whether a channel gets its automatic handles back where it can: not the
+    rotation components, whose tolerance the whole rotation shares (a component
+    spending its own tolerance on handles pushes the rotation out of it)."""
+    return not path.startswith("rotation")
 
 
 def _keyed_on_every_frame(key_frames: np.ndarray, frames: np.ndarray) -> bool:
@@ -182,6 +231,8 @@ def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> Chan
         write_keys(fcurve, _set_inside(original, inside, values, curve.handles()))
         error, played = measured(fcurve, samples, wanted)
         if error <= tolerance:
+            if _restores(path):
+                error, played = _restore_handle_types(fcurve, original, samples, wanted, tolerance)
             return ChannelFit(path, index, before, before, error, "handles", played[::2])
 
     # 3. The fallback the user chose.
@@ -197,6 +248,7 @@ def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> Chan
             write_curve(fcurve, curve, first, last)
             error, played = measured(fcurve, samples, wanted)
             if error <= tolerance:
+                error, played = _restore_handle_types(fcurve, original, samples, wanted, tolerance)
                 keys = len(fcurve.keyframe_points)
                 return ChannelFit(path, index, before, keys, error, "refine", played[::2])
             write_keys(fcurve, original)
