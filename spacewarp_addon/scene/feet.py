@@ -75,7 +75,8 @@ def _rest_height(ob) -> tuple[float, float]:
     return float(points[:, 2].min()), float(np.ptp(points[:, 2]))
 
 
-def _constrained(pose_bone) -> bool:
+def constrained(pose_bone) -> bool:
+    """Whether constraints (enabled, with influence) move the pose bone."""
     return any(c.enabled and c.influence > 0 for c in pose_bone.constraints)
 
 
@@ -87,7 +88,7 @@ def _leg_of_foot(ob, foot) -> Leg | None:
     if thigh is None:
         return None
     pose = ob.pose.bones
-    if any(_constrained(pose[b.name]) for b in (thigh, shin, foot)):
+    if any(constrained(pose[b.name]) for b in (thigh, shin, foot)):
         return None
     return Leg(ob.name, thigh.name, shin.name, foot.name, (0.0, float(foot.length), 0.0))
 

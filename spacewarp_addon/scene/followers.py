@@ -31,9 +31,9 @@ CHECK_FRAMES = 8
 
 
 def _rigid_leader(arm: ArmatureSamples, parent: str, leaders: list[str]):
-    """(leader bone, constant (4, 4)) of the one leader the parent moves rigidly
-    with over the source, or None (none, or several that disagree after the warp
-    cannot be told apart: the caller falls back)."""
+    """[(leader bone, constant (4, 4))] of the leaders the parent moves rigidly
+    with over the source (several the source cannot tell apart: the caller
+    checks that they agree after the warp)."""
     pose = arm.pose[:, arm.bones.index(parent)]
     found = []
     for leader in leaders:

@@ -16,6 +16,7 @@ from ..kernel.overlay import DEFAULT_COLORS, OverlayGeometry
 from ..kernel.rotation import affine_inverse
 from .capture import SampleSet
 from .controls import bones_by_armature
+from .feet import constrained
 from .lattice_object import SAMPLES_KEY, kernel_lattice, warp_options
 from .plants import plant_setup_of
 
@@ -77,14 +78,10 @@ def risk_bones(armature_object, control_bones) -> dict:
         # IK chain, Rigify's ORG/DEF bones) do not carry it rigidly.
         path = [bone.name, *(p.name for p in bone.parent_recursive)]
         between = path[: path.index(owner)]
-        if any(_constrained(pose[name]) for name in between):
+        if any(constrained(pose[name]) for name in between):
             continue
         fk.append({"control": owner, "bone": bone.name, "height": height})
     return {"ik": ik, "fk": fk}
-
-
-def _constrained(pose_bone) -> bool:
-    return any(c.enabled and c.influence > 0 for c in pose_bone.constraints)
 
 
 def extra_bones(risks_by_armature: dict) -> dict[str, list[str]]:
