@@ -108,6 +108,8 @@ def _restore_handle_types(fcurve, original, samples, wanted, tolerance):
         for f, lt, rt in zip(frames, lefts, rights, strict=True)
     }
     error, played = measured(fcurve, samples, wanted)
+    # The same margin the fits keep: a restored handle never spends it.
+    limit = max(error, 0.9 * tolerance)
     points = fcurve.keyframe_points
     # By index, each key looked up again: ``update`` reallocates the keys, and a
     # Python reference to one kept across it points at freed memory.
@@ -123,7 +125,7 @@ def _restore_handle_types(fcurve, original, samples, wanted, tolerance):
         key.handle_left_type, key.handle_right_type = types
         fcurve.update()
         trial, trial_played = measured(fcurve, samples, wanted)
-        if trial <= tolerance:
+        if trial <= limit:
             error, played = trial, trial_played
             continue
         key = points[i]
@@ -247,8 +249,9 @@ def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> Chan
             )
             write_curve(fcurve, curve, first, last)
             error, played = measured(fcurve, samples, wanted)
-            if error <= tolerance:
+            if error <= tolerance and _restores(path):
                 error, played = _restore_handle_types(fcurve, original, samples, wanted, tolerance)
+            if error <= tolerance:
                 keys = len(fcurve.keyframe_points)
                 return ChannelFit(path, index, before, keys, error, "refine", played[::2])
             write_keys(fcurve, original)
