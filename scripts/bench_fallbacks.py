@@ -78,7 +78,7 @@ def main():
 def _turning_points(values: np.ndarray, band: float) -> int:
     """Sign changes of the slope of ``values`` (F,), ignoring moves under ``band``."""
     steps = np.diff(values)
-    steps = steps[np.abs(steps) > band * 1e-2]
+    steps = steps[np.abs(steps) > band]
     signs = np.sign(steps)
     return int((signs[1:] != signs[:-1]).sum())
 
@@ -104,7 +104,9 @@ def _curve_figures(curves, sources, targets, first, last, band):
         )
         if key in targets:
             played = evaluate(fc, fine)
-            turns += max(_turning_points(played, band) - _turning_points(targets[key], band), 0)
+            # Steps a tenth of a frame long: a tenth of the band each.
+            added = _turning_points(played, band / 10) - _turning_points(targets[key], band)
+            turns += max(added, 0)
         if any(m.type == "CYCLES" for m in fc.modifiers):
             # Past the last frame a cycle plays its first again: the seam.
             before, at, after = evaluate(fc, np.array([last - step, last, last + step]))
@@ -167,7 +169,8 @@ def smooth_warps(path: str) -> None:
             if fallback == "dense":  # the per-frame target of every channel
                 reference = {key: evaluate(fc, frames) for key, fc in curves.items()}
                 continue
-            figures = _curve_figures(curves, sources, reference, first, last, 1e-3)
+            # The dead band: 2% of the 1 mm location tolerance.
+            figures = _curve_figures(curves, sources, reference, first, last, 0.02 * 1e-3)
             error = lattice.spacewarp.report.splitlines()[0].split("largest curve error ")[-1]
             label = f"{mode}+{fallback or 'simplify'}"
             total = sum(len(s[0]) for s in sources.values())

@@ -148,11 +148,11 @@ def clip_figures(path: Path, frames: int, warp: str) -> str:
     if not setup.legs:
         return f"{path.name:34s} {warp:7s} no legs found"
     contacts = stored_contacts(lattice.spacewarp)
-    plants = warp_of(bpy.context, lattice).plants
+    warped = warp_of(bpy.context, lattice)  # the feet's own warped targets, the plants
+    plants = warped.plants
     rig = bpy.data.objects[setup.legs[0].armature]
     height = character_height(rig)
-    targets = warp_of(bpy.context, lattice)  # the feet's own warped targets
-    _, _, _, plain_source, plain, plain_seconds = _run(path, frames, warp, False)
+    _, _, _, _, plain, plain_seconds = _run(path, frames, warp, False)
     lines = []
     worst_length = worst_jump = worst_target = 0.0
     for i, leg in enumerate(setup.legs):
@@ -177,8 +177,8 @@ def clip_figures(path: Path, frames: int, warp: str) -> str:
         jumps = np.abs(np.diff(_knee(*joints)))
         source_jumps = np.abs(np.diff(_knee(*sources)))
         worst_jump = max(worst_jump, float((jumps - source_jumps).max()))
-        column = [r.label for r in targets.samples.controls].index(leg.label)
-        target = targets.controls[column].target[:, :3, 3]
+        column = [r.label for r in warped.samples.controls].index(leg.label)
+        target = warped.controls[column].target[:, :3, 3]
         reached = ~np.isin(np.asarray(frame_range), plants.out_of_reach.get(leg.label, []))
         free = ~mask & reached
         # The heel's own warped target out of contacts (lowering moves the root only).
@@ -194,7 +194,6 @@ def clip_figures(path: Path, frames: int, warp: str) -> str:
         f"contacts {worst_target:.2g} units; bake {seconds:.2f} s vs {plain_seconds:.2f} s "
         f"without plants ({seconds / plain_seconds:.2f}x)"
     )
-    del plain_source
     return "\n".join([head, *lines])
 
 

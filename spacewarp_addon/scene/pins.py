@@ -467,7 +467,8 @@ def curve_points(curve_object) -> np.ndarray:
 
 
 def _chain(edges: np.ndarray, count: int) -> np.ndarray:
-    """Vertex order along a polyline given by its edges (the first spline)."""
+    """Vertex order along a polyline given by its edges (the first spline): from
+    an end (any vertex of a closed one), each step to a neighbour not yet visited."""
     if not len(edges):
         return np.arange(count)
     neighbours: dict[int, list[int]] = {}
@@ -475,13 +476,10 @@ def _chain(edges: np.ndarray, count: int) -> np.ndarray:
         neighbours.setdefault(int(a), []).append(int(b))
         neighbours.setdefault(int(b), []).append(int(a))
     start = next((v for v, n in neighbours.items() if len(n) == 1), int(edges[0, 0]))
-    order, previous = [start], None
-    while True:
-        nxt = [v for v in neighbours[order[-1]] if v != previous and v not in order[-2:]]
-        if not nxt or nxt[0] == start:
-            break
-        previous = order[-1]
+    order, visited = [start], {start}
+    while nxt := [v for v in neighbours[order[-1]] if v not in visited]:
         order.append(nxt[0])
+        visited.add(nxt[0])
     return np.array(order)
 
 
