@@ -70,9 +70,12 @@ def test_agreeing_pins_are_met_exactly_and_conflicting_ones_in_between():
     point = np.array([[0.1, 0.2, 1.1]] * 2)
     apart = np.array([[0.2, 0.2, 1.1], [0.0, 0.2, 1.1]])
     even = solve_pins(lattice, Pins(point, apart, np.ones(2)))
-    np.testing.assert_allclose(even.residuals, [0.1, 0.1], atol=1e-6)
+    # Exactly halfway: the repeated row's null direction is dropped, not
+    # amplified by 1/eps (whose round-off favoured one pin by 2e-5 on some BLAS).
+    np.testing.assert_allclose(even.residuals, [0.1, 0.1], atol=1e-9)
     heavy = solve_pins(lattice, Pins(point, apart, np.array([4.0, 1.0])))
-    assert heavy.residuals[0] < heavy.residuals[1]
+    # Weighted least squares: misses in inverse proportion to the weights.
+    np.testing.assert_allclose(heavy.residuals, [0.04, 0.16], atol=1e-9)
 
 
 def test_an_orientation_pin_turns_the_axes():

@@ -42,6 +42,9 @@ BENDING = {"smooth": 0.1, "ridge": 0.01, "bend": 1.0}
 #: Regularisation of the pins' own system, relative to its scale: pins that
 #: agree are met to about this share of their distance.
 EPSILON = 1e-12
+#: Directions of the pins' system below this share of its largest eigenvalue
+#: are null (repeated or dependent pins), not tiny.
+NULL_SHARE = 1e-10
 #: Damping steps tried when the full change folds a cell.
 FOLD_STEPS = 12
 
@@ -190,6 +193,22 @@ class _FoldGuard:
         return bool((fold_measure(to_soa(jacobians)) <= FOLD_TOLERANCE).any())
 
 
+def _weighted_inverse(gram: np.ndarray, weights: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """``(gram + eps W^-1)^-1 rhs`` for the pins' (R, R) ``gram`` and row weights
+    (R,), computed as ``W^1/2 (W^1/2 gram W^1/2 + eps I)^+ W^1/2 rhs``: where pins
+    repeat a row (one point asked to go two places) the whitened gram is
+    singular, and its null directions, which change no offset, are dropped
+    instead of amplified by 1/eps (whose round-off would then favour one pin)."""
+    root = np.sqrt(np.maximum(weights, 1e-12))
+    whitened = root[:, None] * gram * root[None, :]
+    values, vectors = np.linalg.eigh(whitened)
+    scale = max(float(values.max(initial=0.0)), 1e-300)
+    kept = values > NULL_SHARE * scale
+    inverse = np.zeros_like(values)
+    inverse[kept] = 1.0 / (values[kept] + EPSILON * scale)
+    return root[:, None] * (vectors @ (inverse[:, None] * (vectors.T @ (root[:, None] * rhs))))
+
+
 def solve_pins(
     lattice: Lattice,
     pins: Pins,
@@ -204,10 +223,7 @@ def solve_pins(
     cell = float((lattice.box_size / (np.array(lattice.resolution) - 1)).min())
     rows, rhs, weights = _system(lattice, pins, cell)
     spread = _inverse_metric(tuple(lattice.resolution), smooth, ridge, bend) @ rows.T  # (P, R)
-    gram = rows @ spread
-    scale = max(float(np.trace(gram)) / max(len(gram), 1), 1e-300)
-    gram[np.diag_indices_from(gram)] += EPSILON * scale / np.maximum(weights, 1e-12)
-    change = (spread @ np.linalg.solve(gram, rhs)).reshape(shape)
+    change = (spread @ _weighted_inverse(rows @ spread, weights, rhs)).reshape(shape)
     guard = _FoldGuard(lattice, change)
     damping = 1.0
     if not guard.folds(0.0) and guard.folds(1.0):
