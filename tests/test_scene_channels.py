@@ -196,3 +196,57 @@ def test_euler_sequence_never_flips(order):
     euler = euler_sequence(rot[:, None], order, np.zeros((1, 3)))[:, 0]
     np.testing.assert_allclose(euler_to_matrix(euler, order), rot, atol=1e-12)
     assert np.abs(np.diff(euler, axis=0)).max() < np.radians(15)
+
+
+def test_one_batch_of_siblings_with_every_inherit_setting_reproduces_blender(empty_scene):
+    """Siblings of every inherit setting under one parent are one batch of the
+    chain solve; each one's pose is Blender's."""
+    import bpy
+
+    from spacewarp_addon.kernel.channels import BoneGroup, with_offsets
+
+    data = bpy.data.armatures.new("Fan")
+    ob = bpy.data.objects.new("Fan", data)
+    bpy.context.scene.collection.objects.link(ob)
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.object.mode_set(mode="EDIT")
+    rng = np.random.default_rng(11)
+    hub = data.edit_bones.new("hub")
+    hub.head, hub.tail, hub.roll = (0, 0, 0), (0.2, 0.3, 1.0), 0.4
+    for i, (rot, scale, local, _) in enumerate(CASES):
+        eb = data.edit_bones.new(f"s{i}")
+        eb.head = rng.normal(size=3)
+        eb.tail = np.asarray(eb.head) + rng.normal(size=3)
+        eb.roll = rng.uniform(-3, 3)
+        eb.parent = hub
+        eb.use_inherit_rotation, eb.inherit_scale, eb.use_local_location = rot, scale, local
+    bpy.ops.object.mode_set(mode="OBJECT")
+    loc, quat, scale = _random_channels(rng, len(ob.pose.bones))
+    scale[0] = scale[0, 0]  # a uniformly scaled parent: Blender's shear handling is not modelled
+    for pb, l, q, s in zip(ob.pose.bones, loc, quat, scale, strict=True):
+        pb.rotation_mode = "QUATERNION"
+        pb.location, pb.rotation_quaternion, pb.scale = l, q, s
+    bpy.context.view_layer.update()
+    blender = _pose_read(bpy, ob)
+    rests = with_offsets(_rests(ob))
+    siblings = list(range(1, len(rests)))
+    group = BoneGroup.of(rests, siblings)
+    assert (
+        len(
+            {(b.use_inherit_rotation, b.inherit_scale, b.use_local_location) for b in ob.data.bones}
+        )
+        > 20
+    )
+    basis = compose_basis(Channels(loc, quat, scale, "QUATERNION"))
+    transform = group.transforms(blender[None], 1)
+    poses = basis_to_pose(transform, basis[None, siblings])[0]
+    np.testing.assert_allclose(poses, blender[siblings], atol=2e-5)
+    # And back: the chain solve moves the hub and every sibling keeps its channels.
+    target = blender[0].copy()
+    target[:3, 3] += (0.3, -0.1, 0.2)
+    new_pose, new_basis = solve_chain(rests, blender[None], {0: target[None]})
+    np.testing.assert_allclose(new_basis[0, siblings], basis[siblings], atol=2e-5)
+    moved = group.transforms(new_pose, 1)
+    np.testing.assert_allclose(
+        new_pose[0, siblings], basis_to_pose(moved, new_basis[:, siblings])[0], atol=1e-9
+    )

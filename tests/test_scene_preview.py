@@ -374,3 +374,41 @@ def test_warped_paths_follow_the_lattices_outside_mode(empty_scene):
         np.testing.assert_allclose(paths.point_positions, expected.reshape(-1, 3), atol=1e-9)
         dots[mode] = paths.point_positions
     assert np.abs(dots["CLAMP"] - dots["FALLOFF"]).max() > 1e-3 * rest.diagonal
+
+
+def test_channel_writes_set_bones_in_bulk_keep_masked_components_and_see_moves(empty_scene):
+    import bpy
+
+    from spacewarp_addon.scene.channel_writes import ChannelWrites
+    from spacewarp_addon.scene.controls import ControlRef
+
+    rig = chain_armature(bpy, "Rig", np.random.default_rng(3))
+    prop = keyed_empty(bpy, "Prop", [(1, (0, 0, 0), (0, 0, 0))])
+    bpy.context.scene.frame_set(1)
+    bones = [ControlRef("Rig", "bone1"), ControlRef("Rig", "bone2")]
+    before = [tuple(rig.pose.bones[r.bone_name].location) for r in bones]
+    moved_to = np.array([[[0.1, 0.2, 0.3], [0.4, 0.5, 0.6]], [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]])
+    writes = ChannelWrites(
+        [
+            (bones[0], [("location", moved_to[:, 0], np.array([True, False, True]))]),
+            (bones[1], [("location", moved_to[:, 1], np.ones(3, bool))]),
+            (ControlRef("Prop"), [("location", moved_to[:, 0], np.array([False, True, False]))]),
+        ]
+    )
+    writes.apply(1)
+    one, two = (tuple(rig.pose.bones[r.bone_name].location) for r in bones)
+    np.testing.assert_allclose(one, [1.0, before[0][1], 3.0], rtol=1e-7)  # y kept
+    np.testing.assert_allclose(two, [4.0, 5.0, 6.0], rtol=1e-7)
+    np.testing.assert_allclose(prop.location, [0.0, 2.0, 0.0], rtol=1e-7)
+    # The depsgraph sees the bulk write: the bone's pose matrix follows it.
+    bpy.context.view_layer.update()
+    rest = np.array(rig.data.bones["bone2"].matrix_local)
+    parent = np.array(rig.pose.bones["bone1"].matrix) @ np.linalg.inv(
+        np.array(rig.data.bones["bone1"].matrix_local)
+    )
+    expected = (parent @ rest)[:3, :3] @ np.array([4.0, 5.0, 6.0]) + (parent @ rest)[:3, 3]
+    np.testing.assert_allclose(np.array(rig.pose.bones["bone2"].matrix)[:3, 3], expected, atol=1e-5)
+    assert writes.moved() == []
+    rig.pose.bones["bone2"].location.x += 0.01  # the animator drags a bone
+    prop.location.z += 0.01
+    assert writes.moved() == [bones[1], ControlRef("Prop")]

@@ -15,7 +15,8 @@ non-uniform scale under rotation.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -55,8 +56,6 @@ class BoneRest:
 
 def with_offsets(bones: list[BoneRest]) -> list[BoneRest]:
     """The bones with their rest offsets from their parents precomputed."""
-    from dataclasses import replace
-
     return [
         replace(b, offset=affine_inverse(bones[b.parent].matrix_local) @ b.matrix_local)
         if b.parent >= 0
@@ -76,7 +75,8 @@ class ParentTransform:
 
 
 def _column_lengths(m: np.ndarray) -> np.ndarray:
-    return np.linalg.norm(m[..., :3, :3], axis=-2)
+    axes = m[..., :3, :3]
+    return np.sqrt(np.einsum("...ij,...ij->...j", axes, axes))
 
 
 def _normalized(m: np.ndarray) -> np.ndarray:
@@ -94,76 +94,158 @@ def parent_transform(
     ``parent_rest`` is the parent's (4, 4) ``matrix_local``; ``parent_pose`` its
     (F, 4, 4) pose matrices, armature space. Both None for a root bone.
     """
-    offset = None if bone.offset is None else bone.offset[None]
-    t = parent_transforms(
-        bone,
-        bone.matrix_local[None],
-        offset,
-        None if parent_rest is None else np.asarray(parent_rest)[None],
-        None if parent_pose is None else parent_pose[:, None],
-        frames,
-    )
+    if parent_pose is None:
+        bones = [replace(bone, parent=-1, offset=None)]
+        poses = np.zeros((frames, 1, 4, 4))  # not read: the bone is a root
+    else:
+        parent = BoneRest(np.asarray(parent_rest, dtype=float))
+        bones = [parent, replace(bone, parent=0, offset=None)]
+        poses = np.asarray(parent_pose, dtype=float)[:, None]
+    group = BoneGroup.of(bones, [len(bones) - 1])
+    t = group.transforms(poses, frames)
     return ParentTransform(t.rotscale[:, 0], t.loc[:, 0], t.post_scale[:, 0])
 
 
-def parent_transforms(flags, matrix_local, offset, parent_rest, parent_pose, frames):
-    """Parent transforms of n bones that share ``flags`` (a BoneRest: inherit
-    rotation, inherit scale, local location), as (F, n, ...) arrays.
+#: Inherit scale modes that take the parent's axes without their lengths.
+_NORMALIZING = ("NONE", "AVERAGE", "NONE_LEGACY", "ALIGNED")
 
-    ``matrix_local`` (n, 4, 4) are the bones' rest matrices, ``offset`` (n, 4, 4)
-    their rest in their parents' rest space (None: computed), ``parent_rest``
-    (n, 4, 4) and ``parent_pose`` (F, n, 4, 4) their parents' (None for roots).
+
+@dataclass(frozen=True)
+class BoneGroup:
+    """Bones whose parent transforms are computed together, each with its own
+    inherit settings (as masks), so that one hierarchy level is one batch.
+
+    Attributes:
+        members: (n,) bone indices. parents: (n,) their parents' (-1: root).
+        offset: (n, 4, 4) rest in the parent's rest space (a root's: its rest).
+        parent_rest: (n, 4, 4) the parents' rest (identity for roots).
+        inherit, local_location, aligned, average: (n,) bool settings;
+        rest_scaled: no inherited rotation, but the parent's scale (FULL, FIX_SHEAR).
+        column_factor: whether any member rescales its parent's axes.
+        plain_loc: whether every member's translation goes through ``rotscale``.
     """
-    n = len(matrix_local)
-    post_scale = np.ones((frames, n, 3))
-    if parent_pose is None:
-        rotscale = np.broadcast_to(matrix_local, (frames, n, 4, 4)).copy()
+
+    members: tuple
+    parents: np.ndarray
+    offset: np.ndarray
+    parent_rest: np.ndarray
+    inherit: np.ndarray
+    normalized: np.ndarray
+    rest_scaled: np.ndarray
+    aligned: np.ndarray
+    average: np.ndarray
+    local_location: np.ndarray
+    full_local: np.ndarray
+
+    @classmethod
+    def of(cls, bones: list[BoneRest], members) -> BoneGroup:
+        """The group of ``members`` (indices into ``bones``, offsets precomputed)."""
+        chosen = [bones[i] for i in members]
+        parents = np.array([b.parent for b in chosen], dtype=int)
+        eye = np.eye(4)
+        parent_rest = np.array(
+            [bones[b.parent].matrix_local if b.parent >= 0 else eye for b in chosen]
+        )
+        offset = np.array([
+            b.matrix_local if b.parent < 0
+            else b.offset if b.offset is not None
+            else affine_inverse(bones[b.parent].matrix_local) @ b.matrix_local
+            for b in chosen
+        ])  # fmt: skip
+        mode = np.array([b.inherit_scale for b in chosen])
+        inherit = np.array([b.inherit_rotation for b in chosen], dtype=bool)
+        local = np.array([b.local_location for b in chosen], dtype=bool)
+        full = inherit & (mode == "FULL")
+        return cls(
+            tuple(int(i) for i in members),
+            parents,
+            offset,
+            parent_rest,
+            inherit,
+            inherit & np.isin(mode, _NORMALIZING),
+            ~inherit & np.isin(mode, ("FULL", "FIX_SHEAR")),
+            mode == "ALIGNED",
+            mode == "AVERAGE",
+            local,
+            full & local,
+        )
+
+    def __len__(self) -> int:
+        return len(self.members)
+
+    def parent_poses(self, poses: np.ndarray) -> np.ndarray:
+        """(F, n, 4, 4) the members' parents' poses in ``poses`` (F, B, 4, 4),
+        identity for roots."""
+        rooted = self.parents >= 0
+        if rooted.all():
+            return poses[:, self.parents]
+        out = np.broadcast_to(np.eye(4), (poses.shape[0], len(self), 4, 4)).copy()
+        out[:, rooted] = poses[:, self.parents[rooted]]
+        return out
+
+    @functools.cached_property
+    def _columns(self) -> dict:
+        """Member columns by what their transform needs beyond the parent's pose."""
+        where = np.flatnonzero
+        return {
+            "rest": where(~self.inherit),
+            "scaled": where(self.normalized | self.rest_scaled | self.average),
+            "aligned": where(self.aligned),
+            "split": where(~self.full_local),
+            "loose": where(~self.local_location),
+        }
+
+    def transforms(self, poses: np.ndarray, frames: int) -> ParentTransform:
+        """The members' parent transforms (F, n, ...) below their parents' poses
+        in ``poses`` (F, B, 4, 4), as Blender's ``BKE_bone_parent_transform_calc``
+        per inherit mode; for a root the parent is the identity. Each mode's
+        own work is done on its members only (most bones inherit FULL)."""
+        parent_pose = self.parent_poses(poses)
+        columns = self._columns
+        base = parent_pose
+        rest, scaled = columns["rest"], columns["scaled"]
+        if rest.size or scaled.size:
+            base = parent_pose.copy()
+            base[:, rest] = self.parent_rest[rest]
+        if scaled.size:
+            parents = parent_pose[:, scaled]
+            lengths = _column_lengths(parents)  # (F, k, 3)
+            safe = np.where(lengths > 0, lengths, 1.0)
+            factor = np.where(self.normalized[scaled, None], 1.0 / safe, 1.0)
+            factor = np.where(self.rest_scaled[scaled, None], lengths, factor)
+            average = self.average[scaled]
+            if average.any():
+                volume = np.cbrt(np.abs(np.linalg.det(parents[..., :3, :3])))
+                factor = factor * np.where(average, volume, 1.0)[..., None]
+            base[:, scaled, :3, :3] *= factor[..., None, :]
+        rotscale = base @ self.offset
+        post_scale = np.ones((frames, len(self), 3))
+        aligned = columns["aligned"]
+        if aligned.size:
+            post_scale[:, aligned] = _column_lengths(parent_pose[:, aligned])
+        split = columns["split"]
+        if not split.size:
+            return ParentTransform(rotscale, rotscale, post_scale)
         loc = rotscale.copy()
-        if not flags.local_location:
-            loc[..., :3, :3] = np.eye(3)
+        loc[:, split] = parent_pose[:, split] @ self.offset[split]
+        loose = columns["loose"]
+        if loose.size:
+            loc[:, loose, :3, :3] = parent_pose[:, loose, :3, :3]
         return ParentTransform(rotscale, loc, post_scale)
 
-    if offset is None:
-        offset = affine_inverse(parent_rest) @ matrix_local
-    mode = flags.inherit_scale
-    full = flags.inherit_rotation and mode == "FULL"
-    if full:
-        rotscale = parent_pose @ offset
-    else:
-        if flags.inherit_rotation:
-            base = parent_pose.copy()
-            if mode in ("NONE", "AVERAGE", "NONE_LEGACY"):
-                base = _normalized(base)
-            elif mode == "ALIGNED":
-                post_scale = _column_lengths(base)
-                base = _normalized(base)
-        else:
-            base = np.broadcast_to(parent_rest, (frames, n, 4, 4)).copy()
-            if mode in ("FULL", "FIX_SHEAR"):
-                base[..., :3, :3] *= _column_lengths(parent_pose)[..., None, :]
-            elif mode == "ALIGNED":
-                post_scale = _column_lengths(parent_pose)
-        if mode == "AVERAGE":
-            volume = np.abs(np.linalg.det(parent_pose[..., :3, :3]))
-            base[..., :3, :3] *= np.cbrt(volume)[..., None, None]
-        rotscale = base @ offset
-
-    if not flags.local_location:
-        loc = np.zeros((frames, n, 4, 4))
-        loc[..., :3, :3] = parent_pose[..., :3, :3]
-        loc[..., :3, 3] = (parent_pose @ offset[..., 3:])[..., :3, 0]
-        loc[..., 3, 3] = 1.0
-    elif not full:
-        loc = parent_pose @ offset
-    else:
-        loc = rotscale
-    return ParentTransform(rotscale, loc, post_scale)
+    def subset(self, mask) -> BoneGroup:
+        """The members where ``mask`` (n,) is True."""
+        return BoneGroup(
+            tuple(m for m, k in zip(self.members, mask, strict=True) if k),
+            *(getattr(self, f.name)[mask] for f in fields(self)[1:]),
+        )
 
 
 def basis_to_pose(transform: ParentTransform, basis: np.ndarray) -> np.ndarray:
     """Pose matrices (..., 4, 4) from bone-local ``matrix_basis`` (..., 4, 4)."""
     pose = transform.rotscale @ basis
-    pose[..., :3, 3] = (transform.loc @ basis[..., :, 3:])[..., :3, 0]
+    if transform.loc is not transform.rotscale:
+        pose[..., :3, 3] = (transform.loc @ basis[..., :, 3:])[..., :3, 0]
     pose[..., :3, :3] *= transform.post_scale[..., None, :]
     return pose
 
@@ -186,37 +268,54 @@ def pose_to_basis(transform: ParentTransform, pose: np.ndarray, inverses=None) -
     return basis
 
 
-def _flag_key(bone: BoneRest):
-    return (bone.parent >= 0, bone.inherit_rotation, bone.inherit_scale, bone.local_location)
+@dataclass(frozen=True)
+class _Level:
+    """One batch of ``solve_chain``: bones whose parents' new poses are known
+    before it.
+
+    Attributes:
+        group: its bones. still: no member's parent moves (the same transforms
+            at every solve). targeted: (n,) which members have targets;
+            columns: their columns in the stacked targets. moving: (m,) the
+            members whose poses the batch gives (not known before it).
+    """
+
+    group: BoneGroup
+    still: bool
+    targeted: np.ndarray
+    columns: np.ndarray
+    moving: np.ndarray
 
 
-def _levels(bones: list[BoneRest], targeted: frozenset):
-    """The moved bones level by level, grouped by inherit settings, with their
-    stacked rest data: [(members, flags, parents, rest, offset, parent_rest)]."""
-    # A bone's level counts only the moved bones above it: a bone whose parent
-    # keeps its pose can go in the first batch, however deep it hangs.
-    depth = np.zeros(len(bones), dtype=int)
-    moved = np.zeros(len(bones), dtype=bool)
+def _levels(bones: list[BoneRest], order: tuple, exact: frozenset) -> list[_Level]:
+    """The moved bones in batches, parents' batches first, for targets on the
+    bones ``order`` (in the order of the stacked targets)."""
+    targeted = set(order)
+    # A bone's pose is known after its batch, or before any for a targeted bone
+    # that reaches its target exactly: its children need not wait for it.
+    known = np.full(len(bones), -2)  # batch after which the pose is known; -2: not moved
+    batch = {}
     for index, bone in enumerate(bones):
         p = bone.parent
-        parent_moved = p >= 0 and moved[p]
-        depth[index] = depth[p] + 1 if parent_moved else 0
-        moved[index] = index in targeted or parent_moved
+        parent_known = known[p] if p >= 0 else -2
+        if index not in targeted and parent_known == -2:
+            continue
+        level = parent_known + 1 if parent_known >= 0 else 0
+        batch[index] = (level, parent_known == -2)
+        known[index] = -1 if index in exact else level
+    column = {b: c for c, b in enumerate(order)}
     plan = []
-    for level in np.unique(depth[moved]):
-        groups: dict = {}
-        for index in np.flatnonzero(moved & (depth == level)):
-            groups.setdefault(_flag_key(bones[index]), []).append(int(index))
-        for members in groups.values():
-            flags = bones[members[0]]
-            parents = [bones[i].parent for i in members]
-            rest = np.array([bones[i].matrix_local for i in members])
-            offset = parent_rest = None
-            if flags.parent >= 0:
-                offsets = [bones[i].offset for i in members]
-                offset = None if any(o is None for o in offsets) else np.array(offsets)
-                parent_rest = np.array([bones[p].matrix_local for p in parents])
-            plan.append((members, flags, parents, rest, offset, parent_rest, level == 0))
+    for key in sorted(set(batch.values()), key=lambda k: (k[0], not k[1])):
+        members = [i for i, k in batch.items() if k == key]
+        plan.append(
+            _Level(
+                BoneGroup.of(bones, members),
+                key[1],
+                np.array([i in targeted for i in members], dtype=bool),
+                np.array([column[i] for i in members if i in targeted], dtype=int),
+                np.array([j for j, i in enumerate(members) if i not in exact], dtype=int),
+            )
+        )
     return plan
 
 
@@ -226,106 +325,97 @@ def solve_chain(
     targets: dict[int, np.ndarray],
     settle=None,
     cache: dict | None = None,
+    settled: frozenset | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """New pose and basis matrices of an armature's bones when some get new poses.
 
-    ``bones`` lists the bones parents first; ``old_pose`` (F, B, 4, 4) is their
-    captured pose, armature space; ``targets`` maps bone index to its new
-    (F, 4, 4) pose. Bones without a target keep their own basis and follow their
-    (possibly moved) parents. ``settle(indices, bases)`` may turn the bases
-    (F, n, 4, 4) that targeted bones need into the ones they can have (locked
-    channels); their children then follow the settled poses. Bones are solved a
-    hierarchy level at a time, all bones of a level that share their inherit
-    settings in one go. ``cache`` (a dict kept by the caller for the same bones)
-    keeps that plan, the parent transforms of bones whose parents do not move and
-    the bases of bones that only follow their parents, between calls with the
-    same frames and old poses. Returns new poses and bases, both
-    (F, B, 4, 4); the basis is NaN for bones that neither move nor hang below one
-    that does.
+    ``bones`` lists the bones parents first (offsets from ``with_offsets``);
+    ``old_pose`` (F, B, 4, 4) is their captured pose, armature space;
+    ``targets`` maps bone index to its new (F, 4, 4) pose, or is a pair (bone
+    indices (k,), poses (F, k, 4, 4)). Bones without a target keep their own
+    basis and follow their (possibly moved) parents. ``settle(indices,
+    bases)`` may turn the bases (F, n, 4, 4) that targeted bones need into the
+    ones they can have (locked channels); their children then follow the
+    settled poses. ``settled`` names the targeted bones ``settle`` may change
+    (default: all of them); the others reach their targets, so their children
+    need not wait for them. Bones are solved in batches, all bones whose
+    parents' poses are known in one go, whatever their inherit settings.
+    ``cache`` (a dict kept by the caller for the same bones) keeps that plan,
+    the parent transforms of bones whose parents do not move and the bases of
+    bones that only follow their parents, between calls with the same frames
+    and old poses. Returns new poses and bases, both (F, B, 4, 4); the basis is
+    NaN for bones that neither move nor hang below one that does.
     """
     frames = old_pose.shape[0]
+    if isinstance(targets, dict):
+        order = tuple(targets)
+        stacked = np.stack([targets[b] for b in order], axis=1) if order else None
+    else:
+        order, stacked = tuple(int(b) for b in targets[0]), targets[1]
+    if settle is None:
+        settled = frozenset()
+    exact = frozenset(order) - (frozenset(order) if settled is None else settled)
     new_pose = old_pose.copy()
     basis = np.full_like(old_pose, np.nan)
-    targeted_bones = frozenset(targets)
     cache = {} if cache is None else cache
-    plan = cache.get(targeted_bones)
+    plan_key = (order, exact)
+    plan = cache.get(plan_key)
     if plan is None:
-        plan = cache[targeted_bones] = _levels(bones, targeted_bones)
-    for number, group in enumerate(plan):
-        members, flags, parents, rest, offset, parent_rest, first = group
-        targeted = np.array([i in targets for i in members])
-        if first:
+        plan = cache[plan_key] = _levels(bones, order, exact)
+    if exact:
+        columns = [c for c, b in enumerate(order) if b in exact]
+        new_pose[:, [order[c] for c in columns]] = stacked[:, columns]
+    for number, level in enumerate(plan):
+        group, targeted = level.group, level.targeted
+        members = list(group.members)
+        if level.still:
             # Parents that do not move: the same parent transform at every solve.
-            key = (targeted_bones, "transform", number)
+            key = (plan_key, "transform", number)
             if key not in cache:
-                transform = _group_transform(
-                    flags, rest, offset, parent_rest, old_pose, parents, frames
-                )
-                inverses = _inverses(_take(transform, targeted)) if targeted.any() else None
+                transform = group.transforms(old_pose, frames)
+                inverses = _inverses(_take(transform, targeted)) if len(level.columns) else None
                 cache[key] = (transform, inverses)
             new_t, inverses = cache[key]
         else:
-            new_t = _group_transform(flags, rest, offset, parent_rest, new_pose, parents, frames)
+            new_t = group.transforms(new_pose, frames)
             inverses = None
-        group_basis = np.empty((frames, len(members), 4, 4))
-        if targeted.any():
-            chosen = [i for i in members if i in targets]
-            sub = _take(new_t, targeted)
-            wanted = pose_to_basis(sub, np.stack([targets[i] for i in chosen], axis=1), inverses)
-            group_basis[:, targeted] = wanted if settle is None else settle(chosen, wanted)
-        if (~targeted).any():
-            key = (targeted_bones, "followers", number)
+        if targeted.all():
+            group_basis = pose_to_basis(new_t, stacked[:, level.columns], inverses)
+            if settle is not None:
+                group_basis = settle(members, group_basis)
+        else:
+            group_basis = np.empty((frames, len(members), 4, 4))
+            if len(level.columns):
+                chosen = [i for i, t in zip(members, targeted, strict=True) if t]
+                sub = _take(new_t, targeted)
+                wanted = pose_to_basis(sub, stacked[:, level.columns], inverses)
+                group_basis[:, targeted] = wanted if settle is None else settle(chosen, wanted)
+            key = (plan_key, "followers", number)
             if key not in cache:
-                cache[key] = _follower_bases(group, targeted, old_pose, targets)
+                cache[key] = _follower_bases(group, targeted, old_pose)
             group_basis[:, ~targeted] = cache[key]
         basis[:, members] = group_basis
-        new_pose[:, members] = basis_to_pose(new_t, group_basis)
+        if len(level.moving) == len(members):
+            new_pose[:, members] = basis_to_pose(new_t, group_basis)
+        elif len(level.moving):
+            chosen = [members[j] for j in level.moving]
+            moving_t = _take(new_t, level.moving)
+            new_pose[:, chosen] = basis_to_pose(moving_t, group_basis[:, level.moving])
     return new_pose, basis
 
 
-def _follower_bases(group, targeted, old_pose, targets) -> np.ndarray:
-    """The captured bases (F, n, 4, 4) of a level group's bones that only follow
+def _follower_bases(group: BoneGroup, targeted, old_pose) -> np.ndarray:
+    """The captured bases (F, n, 4, 4) of a batch's bones that only follow
     their parents: the same at every solve with these frames."""
-    members, flags, parents, rest, offset, parent_rest, _ = group
-    frames = old_pose.shape[0]
-    old_t = _group_transform(flags, rest, offset, parent_rest, old_pose, parents, frames)
-    others = [i for i in members if i not in targets]
-    return pose_to_basis(_take(old_t, ~targeted), old_pose[:, others])
-
-
-def poses_from_bases(bones: list[BoneRest], poses: np.ndarray, indices, bases) -> np.ndarray:
-    """Pose matrices (F, n, 4, 4), armature space, of the bones ``indices`` with
-    bases (F, n, 4, 4), below their parents' poses in ``poses`` (F, B, 4, 4)."""
-    frames = poses.shape[0]
-    out = np.empty_like(bases)
-    groups: dict = {}
-    for j, i in enumerate(indices):
-        groups.setdefault(_flag_key(bones[i]), []).append(j)
-    for cols in groups.values():
-        members = [indices[j] for j in cols]
-        flags = bones[members[0]]
-        rest = np.array([bones[i].matrix_local for i in members])
-        offset = parent_rest = None
-        parents = [bones[i].parent for i in members]
-        if flags.parent >= 0:
-            offsets = [bones[i].offset for i in members]
-            offset = None if any(o is None for o in offsets) else np.array(offsets)
-            parent_rest = np.array([bones[p].matrix_local for p in parents])
-        transform = _group_transform(flags, rest, offset, parent_rest, poses, parents, frames)
-        out[:, cols] = basis_to_pose(transform, bases[:, cols])
-    return out
-
-
-def _group_transform(flags, rest, offset, parent_rest, poses, parents, frames):
-    if flags.parent >= 0:
-        return parent_transforms(flags, rest, offset, parent_rest, poses[:, parents], frames)
-    return parent_transforms(flags, rest, None, None, None, frames)
+    others = group.subset(~targeted)
+    old_t = others.transforms(old_pose, old_pose.shape[0])
+    return pose_to_basis(old_t, old_pose[:, list(others.members)])
 
 
 def _take(transform: ParentTransform, mask) -> ParentTransform:
-    return ParentTransform(
-        transform.rotscale[:, mask], transform.loc[:, mask], transform.post_scale[:, mask]
-    )
+    rotscale = transform.rotscale[:, mask]
+    loc = rotscale if transform.loc is transform.rotscale else transform.loc[:, mask]
+    return ParentTransform(rotscale, loc, transform.post_scale[:, mask])
 
 
 # -- matrix_basis <-> channels ----------------------------------------------------------
@@ -537,6 +627,16 @@ def decompose_many(basis: np.ndarray, rotation_mode: str, reference: np.ndarray)
     """``decompose_basis`` of n controls at once: bases (F, n, 4, 4), references
     (n, width) for the first frame, or (F, n, width) per frame (Euler only: the
     others take the first); channels shaped (F, n, width)."""
+    location, rotation, scale = split_basis(basis)
+    return Channels(
+        location, rotation_channels(rotation, rotation_mode, reference), scale, rotation_mode
+    )
+
+
+def split_basis(basis: np.ndarray):
+    """Location (F, n, 3), rotation matrices (F, n, 3, 3) and scale (F, n, 3) of
+    bases (F, n, 4, 4), as Blender's ``mat4_to_loc_rot_size`` (a mirrored basis
+    takes a negative scale; sheared rotations their nearest rotation)."""
     f, n = basis.shape[:2]
     location = basis[..., :3, 3].copy()
     scale = _column_lengths(basis)
@@ -545,15 +645,19 @@ def decompose_many(basis: np.ndarray, rotation_mode: str, reference: np.ndarray)
     safe = np.where(scale != 0, scale, 1.0)
     rotation = basis[..., :3, :3] / safe[..., None, :]
     rotation = _nearest_rotation_if_needed(rotation.reshape(-1, 3, 3)).reshape(f, n, 3, 3)
+    return location, rotation, scale
+
+
+def rotation_channels(rotation: np.ndarray, rotation_mode: str, reference) -> np.ndarray:
+    """Rotation channels (F, n, width) of rotation matrices (F, n, 3, 3),
+    continuous over the frames from ``reference`` (see ``decompose_many``)."""
     reference = np.asarray(reference, dtype=float)
     start = reference[0] if reference.ndim == 3 else reference
     if rotation_mode == "QUATERNION":
-        values = quaternion_sequence(rotation, start)
-    elif rotation_mode == "AXIS_ANGLE":
-        values = axis_angle_sequence(rotation, start)
-    else:
-        values = euler_sequence(rotation, rotation_mode, reference)
-    return Channels(location, values, scale, rotation_mode)
+        return quaternion_sequence(rotation, start)
+    if rotation_mode == "AXIS_ANGLE":
+        return axis_angle_sequence(rotation, start)
+    return euler_sequence(rotation, rotation_mode, reference)
 
 
 def _nearest_rotation_if_needed(rotation: np.ndarray) -> np.ndarray:

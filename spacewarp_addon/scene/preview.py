@@ -9,17 +9,15 @@ change then only sets the cached values.
 from __future__ import annotations
 
 import contextlib
-from itertools import groupby
-from operator import itemgetter
 
 import bpy
 
 import numpy as np
 
 from ..kernel import MatrixWarp
-from ..kernel.channels import rotation_path
 from .actions import channelbag
 from .capture import SampleSet
+from .channel_writes import ChannelWrites
 from .controls import TRANSFORM_CHANNELS
 from .frames import suspended
 from .lattice_object import SAMPLES_KEY, is_animated, kernel_lattice, point_array, warp_options
@@ -45,9 +43,9 @@ class Preview:
         self.solver = Solver(self.samples)
         self.plants = plant_setup_of(lattice_object)
         self._warp = None
+        self._frame_weights = None  # (frame index, MatrixWarp) of the current frame
         self._rest = None
-        self._owners = {}
-        self._written: dict = {}  # (ref, channel) -> the values last set
+        self._lookups: dict = {}  # of Blender's data, for ChannelWrites
         #: The objects whose channels the preview sets.
         self.owners = {ref.object_name for ref in self.samples.controls}
         self._key = None
@@ -92,12 +90,15 @@ class Preview:
                 return
             if is_animated(ob):
                 lattices = lattices_at(context, ob, [frame], **self.options)
+                targets, _, _ = warp_targets(
+                    lattices, self.world[index : index + 1], self.keep_axis
+                )
             else:
                 # Within a depsgraph handler its depsgraph is already evaluated.
                 graph = depsgraph or context.evaluated_depsgraph_get()
                 lattices = [self._read(ob, graph)]
                 self._key = None  # the whole range is stale now
-            targets, _, _ = warp_targets(lattices, self.world[index : index + 1], self.keep_axis)
+                targets = self._frame_warp(index, lattices[0])
             targets = self._planted(ob, targets, lattices, [index])
             self._set(index, self.solver.solve(targets, [index]))
             return
@@ -120,6 +121,19 @@ class Preview:
         self._set(None, self.solver.solve(targets))
         self._key = key
 
+    def _frame_warp(self, index: int, lattice) -> np.ndarray:
+        """(1, C, 4, 4) the warped world matrices at frame ``index``: while the
+        animator edits at one frame, its weights are computed once."""
+        cached = self._frame_weights
+        if cached is None or cached[0] != index:
+            cached = (index, MatrixWarp(lattice, self.world[index], self.keep_axis))
+            self._frame_weights = cached
+        try:
+            return cached[1].warp(lattice).matrices[None]
+        except ValueError:  # the rest lattice changed (resolution, object's rest box)
+            self._frame_weights = None
+            return self._frame_warp(index, lattice)
+
     def _planted(self, ob, targets, lattices, rows):
         """The targets with the feet kept planted as the lattice says now."""
         if not (self.plants.legs or self.plants.ik_feet):
@@ -139,23 +153,27 @@ class Preview:
         return planted
 
     def _set(self, index, solutions) -> None:
-        """Keep the solutions and, per control, the components to set: over the
-        range the ones the warp changes (the others keep playing from their
-        F-curves between frames); at one frame every writable one (the same
-        values, without a comparison per control on each edit)."""
-        changes = []
+        """Keep the solutions' channels to set: over the range the components
+        the warp changes (the others keep playing from their F-curves between
+        frames); at one frame every writable one (the same values, without a
+        comparison per control on each edit)."""
+        components = []
         for s in solutions:
-            components = []
-            listed = s.changed_components() if index is None else _writable_components(s)
-            # Listed channel by channel.
-            for name, items in groupby(listed, key=itemgetter(0)):
-                items = list(items)
-                width = 3 if name in ("location", "scale") else s.channels.rotation.shape[1]
-                # A whole vector is set in one go, a part component by component.
-                indices = None if len(items) == width else [i for _, i, _ in items]
-                components.append((name, indices, [values for *_, values in items]))
-            changes.append((s.ref, components))
-        self.solutions = (index, changes)
+            channels = s.channels
+            if index is None:
+                changed = {(path, i) for path, i, _ in s.changed_components()}
+            listed = []
+            for path, values in (
+                ("location", channels.location),
+                (channels.rotation_path, channels.rotation),
+                ("scale", channels.scale),
+            ):
+                mask = s.writable[path]
+                if index is None:
+                    mask = mask & [(path, i) in changed for i in range(len(mask))]
+                listed.append((path, values, mask))
+            components.append((s.ref, listed))
+        self.solutions = (index, ChannelWrites(components, self._lookups))
 
     def _read(self, ob, depsgraph):
         """The lattice as evaluated, its rest points read once."""
@@ -179,52 +197,19 @@ class Preview:
         index = self.frame_index(frame)
         if index is None:
             return
-        start, changes = self.solutions
-        row = 0 if start is not None else index
+        start, writes = self.solutions
         if start is not None and start != index:
             return
-        try:
-            self._set_values(changes, row)
-        except ReferenceError:  # undo or a reload replaced the data: look it up again
-            self._owners.clear()
-            self._set_values(changes, row)
+        writes.apply(0 if start is not None else index)
 
     def forget_data(self) -> None:
         """Drop every reference to Blender data (after undo, redo or a reload)."""
-        self._owners.clear()
-        self._written.clear()
-
-    def _set_values(self, changes, row) -> None:
-        owners = self._owners
-        for ref, components in changes:
-            owner = owners.get(ref)
-            if owner is None:
-                owner = owners[ref] = ref.transform_owner()
-            for name, indices, values in components:
-                if indices is None:
-                    setattr(owner, name, [v[row] for v in values])
-                else:
-                    vector = getattr(owner, name)
-                    for i, v in zip(indices, values, strict=True):
-                        vector[i] = v[row]
-            # What it shows now, set or played: an edit differs from it.
-            for name in ("location", rotation_path(owner.rotation_mode), "scale"):
-                self._written[(ref, name)] = tuple(getattr(owner, name))
+        self._lookups.clear()
 
     def moved_controls(self) -> list:
-        """Controls whose channels differ from what the preview last set: the
+        """Controls whose channels differ from what the preview last showed: the
         animator moved them (in the viewport) since."""
-        moved = []
-        for (ref, name), values in self._written.items():
-            try:
-                now = getattr(self._owners.get(ref) or ref.transform_owner(), name)
-            except (ReferenceError, ValueError):
-                continue
-            if ref not in moved and any(
-                abs(a - b) > 1e-5 for a, b in zip(now, values, strict=True)
-            ):
-                moved.append(ref)
-        return moved
+        return [] if self.solutions is None else self.solutions[1].moved()
 
     def restore(self, context) -> None:
         """Give every control its source state: static channels their values,
@@ -235,21 +220,6 @@ class Preview:
         scene = context.scene
         with suspended():
             scene.frame_set(scene.frame_current, subframe=scene.frame_subframe)
-
-
-def _writable_components(solution) -> list:
-    """(channel path, index, values (F,)) of every writable component of a
-    control's solution, channel by channel."""
-    channels = solution.channels
-    out = []
-    for path, values in (
-        ("location", channels.location),
-        (channels.rotation_path, channels.rotation),
-        ("scale", channels.scale),
-    ):
-        mask = solution.writable[path]
-        out += [(path, i, values[:, i]) for i in range(values.shape[1]) if mask[i]]
-    return out
 
 
 #: Running previews, by lattice object name.

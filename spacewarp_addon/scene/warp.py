@@ -20,18 +20,21 @@ from ..kernel import Lattice, warp_matrices
 from ..kernel.channels import (
     FLOAT32_EPSILON,
     UNCHANGED_SHARE,
+    BoneGroup,
     BoneRest,
     Channels,
+    basis_to_pose,
     compose_basis,
     decompose_basis,
     decompose_many,
     default_tolerance,
     keep_unwritable,
-    poses_from_bases,
+    rotation_channels,
     rotation_matrices,
     rotation_path,
     shifted_onto,
     solve_chain,
+    split_basis,
     with_offsets,
 )
 from ..kernel.rotation import EULER_ORDERS, affine_inverse, rotation_angle
@@ -265,6 +268,28 @@ class _ArmaturePlan:
     chain_cache: dict = field(default_factory=dict)
 
     @functools.cached_property
+    def bones(self) -> list[int]:
+        """The controls' bone indices."""
+        return list(self.controls)
+
+    @functools.cached_property
+    def after(self) -> list[int]:
+        """Controls converted to channels after the chain (all but ``settle_in_chain``)."""
+        return [b for b in self.controls if b not in self.settle_in_chain]
+
+    @functools.cached_property
+    def locked_after(self) -> np.ndarray:
+        """(len(after),) which of them may not write every channel: their poses
+        follow from their settled channels."""
+        return np.array([not self.controls[b].free for b in self.after], dtype=bool)
+
+    @functools.cached_property
+    def locked_group(self) -> BoneGroup:
+        """The ``locked_after`` bones, for their parent transforms."""
+        chosen = [b for b, k in zip(self.after, self.locked_after, strict=True) if k]
+        return BoneGroup.of(self.rests, chosen)
+
+    @functools.cached_property
     def settle_in_chain(self) -> frozenset:
         """Controls with channels they may not write that other captured bones
         hang below: their settled pose must be known before their children's."""
@@ -308,6 +333,10 @@ class Solver:
         self.armatures = {
             name: _armature_plan(samples, arm) for name, arm in samples.armatures.items()
         }
+        self._columns = {
+            name: [self.column[plan.controls[b].ref] for b in plan.bones]
+            for name, plan in self.armatures.items()
+        }
         self._groups = {}
         # Originals sliced at the frames of the latest solve: a live preview
         # solves the same frame again at every edit.
@@ -329,6 +358,7 @@ class Solver:
                 Channels.stack([c.original for c in controls]),
                 Channels.stack([plan.base[b] for b in bones]),
                 masks,
+                all(c.free for c in controls),
             )
             self._groups[key] = cached
         return cached
@@ -342,30 +372,51 @@ class Solver:
             sliced = self._slices[key] = channels[frames]
         return sliced
 
-    def _convert(self, plan, bones, wanted, frames, frames_key, out) -> np.ndarray:
+    def _modes(self, plan: _ArmaturePlan, bones: tuple) -> list:
+        """[(rotation mode, columns (k,), bones)] of ``bones``, once per tuple."""
+        key = ("modes", plan.samples.name, bones)
+        cached = self._groups.get(key)
+        if cached is None:
+            by_mode: dict = {}
+            for j, b in enumerate(bones):
+                by_mode.setdefault(plan.controls[b].rotation_mode, []).append(j)
+            cached = self._groups[key] = [
+                (mode, np.array(cols), tuple(bones[j] for j in cols))
+                for mode, cols in by_mode.items()
+            ]
+        return cached
+
+    def _convert(self, plan, bones, wanted, frames, frames_key, out, composed=None):
         """Channels of ``bones`` (into ``out``) from their wanted bases (F, n, 4, 4);
-        returns the bases those channels give (locked components kept)."""
+        returns the bases those channels give (locked components kept), of the
+        bones where ``composed`` (n,) is True (default all; the others unset)."""
         result = np.empty_like(wanted)
-        for mode in {plan.controls[b].rotation_mode for b in bones}:
-            cols = [j for j, b in enumerate(bones) if plan.controls[b].rotation_mode == mode]
-            group = tuple(bones[j] for j in cols)
-            original, base, masks = self._group(plan, group)
+        location, rotation, scale = split_basis(wanted)
+        for mode, cols, group in self._modes(plan, tuple(bones)):
+            original, base, masks, free = self._group(plan, group)
             name = plan.samples.name
             original = self._slice(("original", name, group), original, frames, frames_key)
             base = self._slice(("base", name, group), base, frames, frames_key)
             # Euler: each frame on the animator's own branch first.
             reference = original.rotation if mode in EULER_ORDERS else original.rotation[0]
-            new = decompose_many(wanted[:, cols], mode, reference)
-            final = keep_unwritable(shifted_onto(original, new, base), original, masks)
-            result[:, cols] = compose_basis(final)
+            values = rotation_channels(rotation[:, cols], mode, reference)
+            new = Channels(location[:, cols], values, scale[:, cols], mode)
+            final = shifted_onto(original, new, base)
+            if not free:
+                final = keep_unwritable(final, original, masks)
+            needed = None if composed is None else composed[cols]
+            if needed is None or needed.all():
+                result[:, cols] = compose_basis(final)
+            elif needed.any():
+                result[:, cols[needed]] = compose_basis(final[:, needed])
             for j, b in enumerate(group):
                 out[b] = final[:, j]
         return result
 
     def _solve_armature(self, plan: _ArmaturePlan, targets, frames, frames_key) -> dict:
         arm = plan.samples
-        bones = list(plan.controls)
-        columns = [self.column[plan.controls[b].ref] for b in bones]
+        bones = plan.bones
+        columns = self._columns[arm.name]
         local = plan.inverse_world[frames][:, None] @ targets[:, columns]
         settled = {}
 
@@ -384,30 +435,36 @@ class Solver:
             return result
 
         chain_cache = plan.chain_cache.setdefault(frames_key, {})
-        targets_by_bone = {b: local[:, j] for j, b in enumerate(bones)}
         new_pose, wanted = solve_chain(
-            plan.rests, arm.pose[frames], targets_by_bone, settle, chain_cache
+            plan.rests,
+            arm.pose[frames],
+            (bones, local),
+            settle,
+            chain_cache,
+            settled=plan.settle_in_chain,
         )
-        after = [b for b in bones if b not in plan.settle_in_chain]
+        after = plan.after
         if after:
-            bases = self._convert(plan, after, wanted[:, after], frames, frames_key, settled)
+            locked = plan.locked_after
+            bases = self._convert(
+                plan, after, wanted[:, after], frames, frames_key, settled, locked
+            )
             # Locked bones settled after the chain: their poses from their settled bases.
-            late = [j for j, b in enumerate(after) if not plan.controls[b].free]
-            if late:
-                indices = [after[j] for j in late]
-                new_pose[:, indices] = poses_from_bases(
-                    plan.rests, new_pose, indices, bases[:, late]
+            if locked.any():
+                transform = plan.locked_group.transforms(new_pose, new_pose.shape[0])
+                new_pose[:, list(plan.locked_group.members)] = basis_to_pose(
+                    transform, bases[:, locked]
                 )
         posed_world = arm.world[frames][:, None] @ new_pose[:, bones]
         out = {}
-        for j, b in enumerate(bones):
+        for j, (b, c) in enumerate(zip(bones, columns, strict=True)):
             control = plan.controls[b]
             out[control.ref] = ControlSolution(
                 control.ref,
                 settled[b],
                 self._slice(("original", control.ref), control.original, frames, frames_key),
                 control.writable,
-                targets[:, self.column[control.ref]],
+                targets[:, c],
                 posed_world[:, j],
                 list(control.notes),
             )
