@@ -409,3 +409,49 @@ def test_followers_of_a_control_are_predicted_where_the_source_shows_how(
     report = bake(bpy.context, lattice, BakeSettings("ALL_FRAMES"))
     assert report.passes == passes
     assert_bake_matches_warp(bpy, lattice)
+
+
+def _turning_points(values, band):
+    steps = np.diff(values)
+    signs = np.sign(steps[np.abs(steps) > band])
+    return int((signs[1:] != signs[:-1]).sum())
+
+
+def test_refine_adds_no_turning_point_on_a_channel_whose_target_has_none(rigify_cycle, addon):
+    """The hand-keyed walk bent sideways (an animator's smooth warp): evaluated at
+    a tenth of a frame, the refitted location curves turn where the warped
+    motion turns and nowhere else (the plain least-squares refit added 8
+    turning points to the feet's sideways channels here)."""
+    import sys
+
+    import bpy
+
+    from spacewarp_addon.scene.actions import evaluate
+
+    session = sys.modules[addon.__name__ + ".scene.session"]
+    bake = sys.modules[addon.__name__ + ".scene.bake"]
+    lattice = _build(bpy, [f"rig:{n}" for n in CYCLE_CONTROLS])
+    rest = kernel_lattice(lattice)
+    grid, size = rest.rest_points, rest.box_size
+    t = (grid[..., 1] - grid[..., 1].min()) / size[1]  # along the walk
+    moved = grid.copy()
+    moved[..., 0] += 0.3 * size[1] * (2 * t - 1) ** 2
+    write_points(lattice, rest.with_displacements(moved - grid))
+    warp = session.warp_of(bpy.context, lattice)
+    wanted = {}
+    for s in warp.controls:
+        values = s.channels.components()
+        for k, (path, index) in enumerate(s.channels.component_names()):
+            wanted[(f'pose.bones["{s.ref.bone_name}"].{path}', index)] = values[:, k]
+    tolerance = 1e-3
+    session.bake(bpy.context, lattice, bake.BakeSettings("KEEP_KEYS", "REFINE", tolerance))
+    scene = bpy.context.scene
+    fine = np.arange(scene.frame_start, scene.frame_end + 1e-9, 0.1)
+    band = 0.02 * tolerance  # the dead band: 2% of the tolerance
+    added = {}
+    for key, fcurve in control_fcurves(rigify_cycle, CYCLE_CONTROLS).items():
+        if key in wanted and key[0].endswith(".location"):
+            turns = _turning_points(evaluate(fcurve, fine), band / 10)
+            added[key] = turns - _turning_points(wanted[key], band)
+    assert len(added) >= 12
+    assert sum(max(a, 0) for a in added.values()) == 0, added

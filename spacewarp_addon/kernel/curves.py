@@ -157,6 +157,106 @@ def max_error(curve: HermiteCurve, frames, targets) -> float:
     return float(np.abs(curve(frames) - targets).max()) if len(frames) else 0.0
 
 
+#: Share of the tolerance a curve may turn back by on a span whose targets do
+#: not turn (the dead band of "no new turning point").
+TURN_SHARE = 0.02
+
+
+def _span_directions(knots, values, frames, targets, dead_band) -> np.ndarray:
+    """Per span (K-1,): +1 or -1 where the targets inside rise or fall without
+    turning back by more than ``dead_band``, 0 where they stay flat within it,
+    NaN where they turn (the curve may turn there too)."""
+    out = np.full(len(knots) - 1, np.nan)
+    span = np.clip(np.searchsorted(knots, frames, side="right") - 1, 0, len(knots) - 2)
+    for i in range(len(knots) - 1):
+        inside = np.concatenate([[values[i]], targets[span == i], [values[i + 1]]])
+        rise = values[i + 1] - values[i]
+        if np.ptp(inside) <= dead_band:
+            out[i] = 0.0
+        elif rise > 0 and (np.maximum.accumulate(inside) - inside).max() <= dead_band:
+            out[i] = 1.0
+        elif rise < 0 and (inside - np.minimum.accumulate(inside)).max() <= dead_band:
+            out[i] = -1.0
+    return out
+
+
+def limit_turns(curve: HermiteCurve, frames, targets, dead_band: float, periodic=False):
+    """``curve`` with its slopes limited so that every span whose ``targets``
+    (S,) at ``frames`` (S,) do not turn does not turn either (Fritsch and
+    Carlson 1980: slopes of the span's sign, at most three times its secant);
+    flat spans get flat ends. A periodic curve's end slopes stay one."""
+    knots, values = curve.knots, curve.values
+    if len(knots) < 2:
+        return curve
+    directions = _span_directions(knots, values, frames, targets, dead_band)
+    secant = np.abs(np.diff(values) / np.diff(knots))
+    out = curve.slopes.copy()
+    into = curve.slopes.copy() if curve.slopes_in is None else curve.slopes_in.copy()
+
+    def bounds(i):
+        d = directions[i]
+        if np.isnan(d):
+            return -np.inf, np.inf
+        if d == 0:
+            return 0.0, 0.0
+        return (0.0, 3.0 * secant[i]) if d > 0 else (-3.0 * secant[i], 0.0)
+
+    lows_out, highs_out = np.full(len(knots), -np.inf), np.full(len(knots), np.inf)
+    lows_in, highs_in = lows_out.copy(), highs_out.copy()
+    for i in range(len(knots) - 1):
+        lows_out[i], highs_out[i] = bounds(i)
+        lows_in[i + 1], highs_in[i + 1] = bounds(i)
+    if curve.slopes_in is None or periodic:
+        # One slope per knot (and a cycle's ends are one knot): both spans bound it.
+        low, high = np.maximum(lows_out, lows_in), np.minimum(highs_out, highs_in)
+        if periodic:
+            low[0] = low[-1] = max(low[0], low[-1])
+            high[0] = high[-1] = min(high[0], high[-1])
+        out = np.clip(out, low, high)
+        into = np.clip(into, low, high)
+        if periodic:
+            into[-1] = out[0]
+        if curve.slopes_in is None:
+            return HermiteCurve(knots, values, out)
+        return HermiteCurve(knots, values, out, into)
+    return HermiteCurve(
+        knots, values, np.clip(out, lows_out, highs_out), np.clip(into, lows_in, highs_in)
+    )
+
+
+def without_new_turns(curve, frames, targets, tolerance, candidates, periodic=False):
+    """``curve`` (within ``tolerance`` of ``targets`` (S,) at ``frames`` (S,))
+    with ``limit_turns``; where the limit costs the tolerance, a knot is added
+    in each span that misses, at the candidate frame nearest its largest miss
+    (value: the target there), and the slopes are fitted again, a few times
+    over. ``curve`` itself if that does not meet the tolerance."""
+    dead_band = TURN_SHARE * tolerance
+    candidates = np.asarray(candidates, float)
+    current = curve
+    for _ in range(8):
+        limited = limit_turns(current, frames, targets, dead_band, periodic)
+        error = np.abs(limited(frames) - targets)
+        if error.max() <= tolerance:
+            return limited
+        knots = limited.knots
+        span = np.clip(np.searchsorted(knots, frames, side="right") - 1, 0, len(knots) - 2)
+        added = []
+        for i in np.unique(span[error > tolerance]):
+            inside = candidates[(candidates > knots[i]) & (candidates < knots[i + 1])]
+            if not len(inside):
+                continue
+            rows = np.flatnonzero(span == i)
+            worst = frames[rows[np.argmax(error[rows])]]
+            added.append(inside[np.argmin(np.abs(inside - worst))])
+        if not added:
+            break
+        new_knots = np.union1d(knots, added)
+        values = np.interp(new_knots, frames, targets)
+        values[np.searchsorted(new_knots, knots)] = limited.values
+        current = fit(new_knots, frames, targets, values=values, periodic=periodic)
+    return curve
+
+
 def _segment_slopes(a, b, value_a, value_b, frames, targets):
     """Least-squares end slopes of one cubic segment [a, b] with its end values
     fixed, and its largest error over the samples (frames, targets) inside."""
@@ -260,7 +360,7 @@ def refine_spans(
     smooth = fit(knots, frames, targets, values=start_values, periodic=periodic)
     error = np.abs(smooth(frames) - targets)
     if error.max() <= tolerance:
-        return smooth
+        return without_new_turns(smooth, frames, targets, tolerance, candidates, periodic)
     index = np.searchsorted(candidates, knots)
     chosen, segment_slopes = [index[0]], []
     for a, b in itertools.pairwise(index):
@@ -281,7 +381,7 @@ def refine_spans(
     values = value_at[chosen]
     again = fit(new_knots, frames, targets, values=values, periodic=periodic)
     if max_error(again, frames, targets) <= tolerance:
-        return again
+        return without_new_turns(again, frames, targets, tolerance, candidates, periodic)
     curve = _assemble(new_knots, values, segment_slopes)
     if periodic:
         # A cycle leaves its last knot as it enters its first.
@@ -290,7 +390,7 @@ def refine_spans(
         out, into = curve.slopes.copy(), slopes_in.copy()
         out[0] = into[-1] = slope
         curve = HermiteCurve(curve.knots, curve.values, out, into)
-    return curve
+    return without_new_turns(curve, frames, targets, tolerance, candidates, periodic)
 
 
 def simplify(frames, targets, tolerance: float, candidates=None) -> HermiteCurve:
@@ -323,8 +423,9 @@ def simplify(frames, targets, tolerance: float, candidates=None) -> HermiteCurve
     values = value_at[chosen]
     smooth = fit(knots, frames, targets)
     if max_error(smooth, frames, targets) <= tolerance:
-        return smooth
+        return without_new_turns(smooth, frames, targets, tolerance, candidates)
     tangent = fit(knots, frames, targets, values=values)
     if max_error(tangent, frames, targets) <= tolerance:
-        return tangent
-    return _assemble(knots, values, segment_slopes)
+        return without_new_turns(tangent, frames, targets, tolerance, candidates)
+    curve = _assemble(knots, values, segment_slopes)
+    return without_new_turns(curve, frames, targets, tolerance, candidates)
