@@ -11,8 +11,9 @@ path, a local lift, a 1.3x stretch), per bake mode beside ALL_FRAMES+simplify:
 keys written, the animator's key frames kept, turning points added (the curve
 at a tenth of a frame against the per-frame target, dead band 2% of the
 tolerance), handle types changed at the animator's keys, the largest error
-of the written curves at every frame (the report's), and the loop's value and
-slope jump at the cycle's seam.
+of the written curves at every frame and quarter frame (the report's, against
+the source evaluated there; every frame only for a plain ALL_FRAMES bake),
+and the loop's value and slope jump at the cycle's seam.
 
 Usage: .venv/bin/python scripts/bench_fallbacks.py
 """
@@ -172,6 +173,7 @@ def smooth_warps(path: str) -> None:
             # The dead band: 2% of the 1 mm location tolerance.
             figures = _curve_figures(curves, sources, reference, first, last, 0.02 * 1e-3)
             error = lattice.spacewarp.report.splitlines()[0].split("largest curve error ")[-1]
+            error = error.split(" deg")[0] + " deg"
             label = f"{mode}+{fallback or 'simplify'}"
             total = sum(len(s[0]) for s in sources.values())
             print(

@@ -37,7 +37,9 @@ class ControlReport:
     """One control after a bake: its keys, its channels, how close it got.
 
     ``curve_position_error`` (scene units) and ``curve_rotation_error``
-    (degrees) are the largest errors of the F-curves written, at every frame;
+    (degrees) are the largest errors of the F-curves written, at every frame
+    and, where ``between_frames``, at every quarter frame (against the source
+    evaluated there);
     ``max_position_error`` and ``max_rotation_error`` the solve's own miss of
     the warp's target, which only locked, driven or constrained channels make.
     """
@@ -51,6 +53,7 @@ class ControlReport:
     notes: list[str]
     curve_position_error: float = 0.0
     curve_rotation_error: float = 0.0
+    between_frames: bool = False
 
     @property
     def channels_written(self) -> list[str]:
@@ -68,6 +71,7 @@ class ControlReport:
             "keys_after": self.keys_after,
             "curve_position_error": self.curve_position_error,
             "curve_rotation_error": self.curve_rotation_error,
+            "measured_between_frames": self.between_frames,
             "solve_position_miss": self.max_position_error,
             "solve_rotation_miss": self.max_rotation_error,
             "channels": [c.as_dict() for c in self.channels],
@@ -110,9 +114,13 @@ class BakeReport:
 
     def summary(self) -> str:
         written = sum(1 for c in self.controls if c.channels_written)
+        where = "frames"
+        if any(c.between_frames for c in self.controls):
+            where = "frames and quarter frames"
         text = (
             f"Baked {written} of {len(self.controls)} controls (largest curve error "
-            f"{self.length(self.curve_position_error)}, {self.curve_rotation_error:.3g} deg)"
+            f"{self.length(self.curve_position_error)}, {self.curve_rotation_error:.3g} deg "
+            f"at {where})"
         )
         fell_back = sum(len(c.fell_back) for c in self.controls)
         if fell_back:
@@ -184,6 +192,13 @@ class BakeSettings:
     location_tolerance: float = DEFAULT_LOCATION_TOLERANCE
     rotation_tolerance: float = DEFAULT_ROTATION_TOLERANCE
     simplify: bool = False
+    #: Measure the curves at quarter frames too (where the bake leaves them sparse).
+    between_frames: bool = True
+
+    @property
+    def sparse(self) -> bool:
+        """Whether the curves written may have fewer keys than frames."""
+        return self.mode != "ALL_FRAMES" or self.simplify
 
     def tolerance(self, channel: str, index: int) -> float:
         """The value tolerance of one F-curve component; rotations are checked
@@ -438,7 +453,7 @@ def _depend_on_each_other(refs: list[ControlRef]) -> bool:
     return bool(object_controls(refs)) and len(refs) > 1
 
 
-def bake_steps(context, warp: WarpSolution, settings: BakeSettings = BakeSettings()):
+def bake_steps(context, warp: WarpSolution, settings: BakeSettings = BakeSettings(), between=None):
     """Write the warp into the controls' F-curves in the bake's mode, one control
     at a time: a generator that yields (done, total) after each control, for
     progress and cancelling, and returns the report.
@@ -472,7 +487,7 @@ def bake_steps(context, warp: WarpSolution, settings: BakeSettings = BakeSetting
         passes = yield from _correct(
             context, risky_order, solutions, written, samples.frames, settings
         )
-    return _report(context, warp, solutions, written, before, passes)
+    return _report(context, warp, solutions, written, before, passes, between)
 
 
 def _mispredicted(context, predicted, solutions, frames, settings) -> list[ControlRef]:
@@ -531,7 +546,9 @@ def _written_curves(ref: ControlRef, fits) -> dict:
     return found
 
 
-def _report(context, warp: WarpSolution, solutions, written, before, passes) -> BakeReport:
+def _report(context, warp, solutions, written, before, passes, between=None) -> BakeReport:
+    """The bake's report; ``between`` (BetweenFrames or None) has the warp at
+    quarter frames of the controls measured there too."""
     samples = warp.samples
     units = context.scene.unit_settings
     report = BakeReport(
@@ -552,6 +569,13 @@ def _report(context, warp: WarpSolution, solutions, written, before, passes) -> 
         unmeasured = [fit for fit in fits if fit.played is None]
         curves = _written_curves(ref, unmeasured)
         position, rotation = curve_errors(solution, fits, curves, samples.frames)
+        measured_between = between is not None and ref in between.solutions and bool(fits)
+        if measured_between:
+            every = _written_curves(ref, fits)
+            at_quarters = curve_errors(
+                between.solutions[ref], fits, every, between.frames, use_fitted=False
+            )
+            position, rotation = max(position, at_quarters[0]), max(rotation, at_quarters[1])
         report.controls.append(
             ControlReport(
                 label,
@@ -563,6 +587,7 @@ def _report(context, warp: WarpSolution, solutions, written, before, passes) -> 
                 [] if label in added else solution.notes,
                 position,
                 rotation,
+                measured_between,
             )
         )
         outside = np.flatnonzero(warp.outside_distance[:, c] > 0)

@@ -11,33 +11,36 @@ from ..kernel.rotation import affine_inverse, rotation_angle
 from .actions import evaluate
 
 
-def played_channels(solution, fits, fcurves: dict, frames):
+def played_channels(solution, fits, fcurves: dict, frames, use_fitted: bool = True):
     """The solution's channels (F, width) with every component a bake wrote as
     its curve plays it at ``frames``, modifiers included: ``fits`` are the
-    ChannelFits written (their ``played`` values where the fit measured them),
-    ``fcurves`` ((channel, index) -> F-curve) the curves to evaluate otherwise."""
+    ChannelFits written (their ``played`` values at the sample frames where the
+    fit measured them, unless ``use_fitted`` is False), ``fcurves`` ((channel,
+    index) -> F-curve) the curves to evaluate otherwise."""
     played = solution.channels.copy()
     columns = {"location": played.location, "scale": played.scale}
     columns[played.rotation_path] = played.rotation
     for fit in fits:
         if fit.path not in columns:
             continue
-        if fit.played is not None:
+        if fit.played is not None and use_fitted:
             columns[fit.path][:, fit.index] = fit.played
         elif (fit.path, fit.index) in fcurves:
             columns[fit.path][:, fit.index] = evaluate(fcurves[(fit.path, fit.index)], frames)
     return played
 
 
-def curve_errors(solution, fits, fcurves: dict, frames) -> tuple[float, float]:
+def curve_errors(solution, fits, fcurves: dict, frames, use_fitted=True) -> tuple[float, float]:
     """(largest distance in scene units, largest angle in degrees) between the
     world matrices the written curves give and those the solved channels give,
-    at ``frames`` (the sample frames of ``solution``). Each frame's parent space
-    (what turns a control's basis into its world matrix) is the solved one."""
+    at ``frames`` (the sample frames of ``solution``; ``use_fitted`` False
+    evaluates every written curve there). Each frame's parent space (what turns
+    a control's basis into its world matrix) is the solved one."""
     if not fits:
         return 0.0, 0.0
     solved = compose_basis(solution.channels)
     parent_space = solution.achieved @ affine_inverse(solved)  # (F, 4, 4)
-    played = parent_space @ compose_basis(played_channels(solution, fits, fcurves, frames))
+    channels = played_channels(solution, fits, fcurves, frames, use_fitted)
+    played = parent_space @ compose_basis(channels)
     distance = np.linalg.norm(played[:, :3, 3] - solution.achieved[:, :3, 3], axis=1)
     return float(distance.max()), float(rotation_angle(played, solution.achieved).max())

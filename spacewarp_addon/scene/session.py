@@ -11,7 +11,15 @@ import numpy as np
 
 from ..kernel import Lattice, polar_rotation
 from . import preview
-from .bake import BakeReport, BakeSettings, bake_steps, check_writable, run_steps
+from .bake import (
+    BakeReport,
+    BakeSettings,
+    bake_steps,
+    check_writable,
+    controls_at_risk,
+    run_steps,
+)
+from .between_frames import keyed_on_every_frame, warp_between
 from .capture import SampleSet, capture
 from .controls import ControlError, ControlRef, ordered
 from .footskate_data import RISKS_KEY, describe, extra_bones
@@ -246,7 +254,8 @@ def _bake(context, ob, warp: WarpSolution, settings: BakeSettings):
         try:
             # Every bake starts again from the source, never from a warped result.
             restore_sources(ob.spacewarp, remove_created=False)
-            report: BakeReport = yield from bake_steps(context, warp, settings)
+            between = _between(context, ob, warp, settings)
+            report: BakeReport = yield from bake_steps(context, warp, settings, between)
             finished = True
         finally:
             if not finished:
@@ -256,6 +265,23 @@ def _bake(context, ob, warp: WarpSolution, settings: BakeSettings):
     ob.spacewarp.report = report.as_text()
     remember_written(ob, report)
     return report
+
+
+def _between(context, ob, warp: WarpSolution, settings: BakeSettings):
+    """The warp at quarter frames of the controls a bake leaves sparse, from the
+    source (evaluated before anything is written), or None."""
+    if not (settings.between_frames and settings.sparse):
+        return None
+    samples = warp.samples
+    risky = set(controls_at_risk(samples))
+    # Mocap keeps its keys on every frame: between them it plays as it did.
+    dense = settings.mode == "KEEP_KEYS"
+    refs = [
+        ref
+        for ref in samples.controls
+        if ref not in risky and not (dense and keyed_on_every_frame(ref, samples.frames))
+    ]
+    return warp_between(context, ob, samples, refs, plant_setup_of(ob))
 
 
 def bake(context, ob, settings: BakeSettings, progress=None) -> BakeReport:
