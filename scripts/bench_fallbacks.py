@@ -15,6 +15,9 @@ of the written curves at every frame and quarter frame (the report's, against
 the source evaluated there; every frame only for a plain ALL_FRAMES bake),
 and the loop's value and slope jump at the cycle's seam.
 
+Last, three hand-keyed objects under a noisy lattice: keys written per mode
+against the source's (goal: KEEP_KEYS+REFINE at most twice the source's).
+
 Usage: .venv/bin/python scripts/bench_fallbacks.py
 """
 
@@ -74,6 +77,7 @@ def main():
         where = ",".join(f"{s.start}:{s.stop}" for s in bump)
         print(f"{resolution:>6}^3 {where:>28} | {counts[0]:>6} {counts[1]:>7} | {fell} channels")
     smooth_warps(path)
+    three_objects()
 
 
 def _turning_points(values: np.ndarray, band: float) -> int:
@@ -181,6 +185,57 @@ def smooth_warps(path: str) -> None:
                 f"{figures[2]:6d} | {figures[3]:7d} | {error.split(')')[0]:>11} "
                 f"| {figures[4]:.2g}, {figures[5]:.2g}"
             )
+
+
+def three_objects() -> None:
+    """Three hand-keyed objects (a key every 12 frames, location and rotation)
+    warped by a noisy lattice (every point moved by up to 0.3 of a cell): keys
+    per bake mode against the source's."""
+    from scenes import bend_lattice, keyed_empty
+
+    print()
+    print("three keyed objects under a noisy 4x4x4 lattice (tolerance 1 mm, 0.1 deg)")
+    modes = (("KEEP_KEYS", "REFINE"), ("KEEP_KEYS", "CHANNEL"), ("ALL_FRAMES", None))
+    for mode, fallback in modes:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        addon_utils.enable("spacewarp_addon", default_set=True)
+        scene = bpy.context.scene
+        scene.frame_start, scene.frame_end = 1, 61
+        rng = np.random.default_rng(5)
+        names = []
+        for n in range(3):
+            keys = [
+                (
+                    f,
+                    rng.normal(scale=1.0, size=3) + [2.0 * n, 0.0, 0.0],
+                    rng.normal(scale=0.5, size=3),
+                )
+                for f in range(1, 62, 12)
+            ]
+            names.append(keyed_empty(bpy, f"Prop{n}", keys).name)
+        source = sum(_object_keys(name) for name in names)
+        bpy.ops.spacewarp.build_lattice(controls=";".join(names))
+        lattice = next(ob for ob in bpy.data.objects if ob.type == "LATTICE")
+        bend_lattice(lattice, np.random.default_rng(6), amount=0.3)
+        options = {"mode": mode}
+        if fallback is not None:
+            options["fallback"] = fallback
+        else:
+            options["simplify"] = True
+        bpy.ops.spacewarp.bake(lattice=lattice.name, **options)
+        keys = sum(_object_keys(name) for name in names)
+        error = lattice.spacewarp.report.splitlines()[0].split("largest curve error ")[-1]
+        print(
+            f"  {mode + '+' + (fallback or 'simplify'):>22}: {keys:4d} keys from {source} "
+            f"({keys / source:.2f}x), curve error {error.split(' deg')[0]} deg"
+        )
+
+
+def _object_keys(name: str) -> int:
+    from spacewarp_addon.scene.actions import channelbag
+
+    bag = channelbag(bpy.data.objects[name], create=False)
+    return sum(len(fc.keyframe_points) for fc in bag.fcurves)
 
 
 if __name__ == "__main__":

@@ -273,11 +273,11 @@ def fail_write_at(monkeypatch, addon, call: int) -> list:
     original = bake_module.write_solutions
     calls = []
 
-    def failing(solutions, frames, settings):
+    def failing(solutions, frames, settings, between=None):
         calls.append(1)
         if len(calls) == call:
             raise RuntimeError("injected failure")
-        return original(solutions, frames, settings)
+        return original(solutions, frames, settings, between)
 
     monkeypatch.setattr(bake_module, "write_solutions", failing)
     return calls

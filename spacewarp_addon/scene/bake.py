@@ -206,14 +206,36 @@ class BakeSettings:
         return channel_tolerance(channel, index, self.location_tolerance, self.rotation_tolerance)
 
 
-def _fit_component(fcurve, existed, frames, values, tolerance, settings, path, index):
+def _fit_component(fcurve, existed, frames, values, tolerance, settings, path, index, between):
     if settings.mode == "ALL_FRAMES":
-        return write_every_frame(
-            fcurve, frames, values, path, index, tolerance if settings.simplify else None
-        )
+        simplify_tolerance = tolerance if settings.simplify else None
+        return write_every_frame(fcurve, frames, values, path, index, simplify_tolerance, between)
     if not existed:
-        return new_channel(fcurve, frames, values, tolerance, path, index)
-    return keep_keys(fcurve, frames, values, tolerance, settings.fallback, path, index)
+        return new_channel(fcurve, frames, values, tolerance, path, index, between)
+    return keep_keys(fcurve, frames, values, tolerance, settings.fallback, path, index, between)
+
+
+def _between_values(between, solution: ControlSolution, name: str, index: int):
+    """(frames, values) of one channel component between frames from the warp
+    there (a ``BetweenFrames``), or None: none for this control, or an
+    axis-angle rotation (whose sign the two solves may choose apart)."""
+    if between is None or solution.ref not in between.solutions:
+        return None
+    channels = between.solutions[solution.ref].channels
+    if name == "location":
+        return between.frames, channels.location[:, index]
+    if name == "scale":
+        return between.frames, channels.scale[:, index]
+    if name != channels.rotation_path or channels.rotation_mode == "AXIS_ANGLE":
+        return None
+    values = channels.rotation[:, index]
+    if channels.rotation_mode == "QUATERNION":
+        # The hemisphere of the frame before each: one continuous rotation.
+        whole = solution.channels.rotation
+        before = np.repeat(np.arange(len(whole) - 1), len(between.frames) // (len(whole) - 1))
+        sign = np.sign(np.einsum("ij,ij->i", channels.rotation, whole[before]))
+        values = values * np.where(sign == 0, 1.0, sign)
+    return between.frames, values
 
 
 def _rotation_error(solution: ControlSolution, fcurves: dict, frames) -> float:
@@ -231,14 +253,18 @@ def _rotation_error(solution: ControlSolution, fcurves: dict, frames) -> float:
 
 
 def write_solutions(
-    solutions: list[ControlSolution], frames: np.ndarray, settings: BakeSettings = BakeSettings()
+    solutions: list[ControlSolution],
+    frames: np.ndarray,
+    settings: BakeSettings = BakeSettings(),
+    between=None,
 ) -> dict:
-    """Write the channels the warp changes, in the bake's mode. Returns
-    {label: [ChannelFit]}."""
-    return {s.ref.label: _write_solution(s, frames, settings) for s in solutions}
+    """Write the channels the warp changes, in the bake's mode; ``between``
+    (a ``BetweenFrames`` or None) gives the targets between frames of the
+    controls it holds. Returns {label: [ChannelFit]}."""
+    return {s.ref.label: _write_solution(s, frames, settings, between) for s in solutions}
 
 
-def _write_solution(solution: ControlSolution, frames, settings: BakeSettings) -> list:
+def _write_solution(solution: ControlSolution, frames, settings: BakeSettings, between) -> list:
     """The ``ChannelFit`` of every channel component of one control the warp changes."""
     components = solution.changed_components(settings.tolerance)
     if not components:
@@ -258,8 +284,10 @@ def _write_solution(solution: ControlSolution, frames, settings: BakeSettings) -
     def fit(name, index, values, shrink=1.0, fit_settings=settings):
         tolerance = shrink * settings.tolerance(name, index)
         existed = originals[(name, index)][1]
+        inner = _between_values(between, solution, name, index)
+        fcurve = curves[(name, index)]
         return _fit_component(
-            curves[(name, index)], existed, frames, values, tolerance, fit_settings, name, index
+            fcurve, existed, frames, values, tolerance, fit_settings, name, index, inner
         )
 
     exact = {}
@@ -477,7 +505,7 @@ def bake_steps(context, warp: WarpSolution, settings: BakeSettings = BakeSetting
         solutions.update({s.ref: s for s in solve(check, targets)})
     total = len(refs) + len(risky)
     for done, ref in enumerate(refs, 1):
-        written.update(write_solutions([solutions[ref]], samples.frames, settings))
+        written.update(write_solutions([solutions[ref]], samples.frames, settings, between))
         yield done, total
     passes = 1
     unpredicted = [ref for ref in risky if ref not in predicted]

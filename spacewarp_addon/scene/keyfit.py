@@ -75,14 +75,33 @@ def half_frame_samples(frames: np.ndarray, targets: np.ndarray):
     return samples, evaluate_spline(frames, targets, slopes, samples)
 
 
+def fit_samples(frames: np.ndarray, targets: np.ndarray, between=None):
+    """(sample frames (S,), targets there (S,), stride of the whole frames in
+    them) a channel is fitted and measured at: with ``between`` (frames (k (F -
+    1),) between each two of ``frames``, targets evaluated there) those and
+    every frame; else every frame and half frame, the targets between frames a
+    cubic through the per-frame ones."""
+    if between is None:
+        samples, wanted = half_frame_samples(frames, targets)
+        return samples, wanted, 2
+    at, values = (np.asarray(a, dtype=float) for a in between)
+    per = len(at) // (len(frames) - 1)
+
+    def woven(whole, inner):
+        body = np.concatenate([whole[:-1, None], inner.reshape(-1, per)], axis=1)
+        return np.append(body.ravel(), whole[-1])
+
+    return woven(np.asarray(frames, float), at), woven(np.asarray(targets, float), values), per + 1
+
+
 def curve_error(fcurve, samples: np.ndarray, targets: np.ndarray) -> float:
     """Largest difference between the played curve and ``targets`` at ``samples``."""
     return measured(fcurve, samples, targets)[0]
 
 
 def measured(fcurve, samples: np.ndarray, targets: np.ndarray) -> tuple[float, np.ndarray]:
-    """(largest difference from ``targets``, the curve's values) at ``samples``:
-    every frame and half frame of a range, whose whole frames are ``[::2]``."""
+    """(largest difference from ``targets``, the curve's values) at ``samples``
+    (``fit_samples``: every frame and the frames between)."""
     values = evaluate(fcurve, samples)
     return float(np.abs(values - targets).max()), values
 
@@ -168,16 +187,18 @@ def _set_inside(keys, inside, values, handles=None):
     return out
 
 
-def write_every_frame(fcurve, frames, targets, path, index, simplify_tolerance=None):
+def write_every_frame(fcurve, frames, targets, path, index, simplify_tolerance=None, between=None):
     """Key every frame (the curve then passes through every target); with
-    ``simplify_tolerance``, simplify the result after and measure its error."""
+    ``simplify_tolerance``, simplify the result after and measure its error
+    (``between``: see ``fit_samples``)."""
     before = len(fcurve.keyframe_points)
     rewrite_range(fcurve, frames, targets, frames[0], frames[-1])
     error, played = 0.0, None
     if simplify_tolerance is not None:
         simplify_fcurve(fcurve, simplify_tolerance, frames[0], frames[-1])
-        error, values = measured(fcurve, *half_frame_samples(frames, targets))
-        played = values[::2]
+        samples, wanted, stride = fit_samples(frames, targets, between)
+        error, values = measured(fcurve, samples, wanted)
+        played = values[::stride]
     elif not any(not m.mute for m in fcurve.modifiers if m.type != "CYCLES"):
         # A key on every frame: at its keys a curve plays the keys' (float32) values.
         played = np.asarray(targets, np.float32).astype(float)
@@ -185,24 +206,28 @@ def write_every_frame(fcurve, frames, targets, path, index, simplify_tolerance=N
     return ChannelFit(path, index, before, keys, error, "all frames", played)
 
 
-def new_channel(fcurve, frames, targets, tolerance, path, index) -> ChannelFit:
+def new_channel(fcurve, frames, targets, tolerance, path, index, between=None) -> ChannelFit:
     """A channel that had no keys in the range: few keys, in the spirit of KEEP_KEYS."""
-    samples, wanted = half_frame_samples(frames, targets)
+    samples, wanted, stride = fit_samples(frames, targets, between)
     curve = simplify(samples, wanted, tolerance, frames)
     write_curve(fcurve, curve, frames[0], frames[-1])
     error, values = measured(fcurve, samples, wanted)
-    return ChannelFit(path, index, 0, len(fcurve.keyframe_points), error, "new", values[::2])
+    keys = len(fcurve.keyframe_points)
+    return ChannelFit(path, index, 0, keys, error, "new", values[::stride])
 
 
-def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> ChannelFit:
-    """Fit ``targets`` (F,) at ``frames`` (F,) into ``fcurve`` keeping its keys."""
+def keep_keys(
+    fcurve, frames, targets, tolerance, fallback, path, index, between=None
+) -> ChannelFit:
+    """Fit ``targets`` (F,) at ``frames`` (F,) into ``fcurve`` keeping its keys
+    (``between``: the targets between frames, see ``fit_samples``)."""
     original = read_keys(fcurve)
     before = len(fcurve.keyframe_points)
     first, last = float(frames[0]), float(frames[-1])
     inside = _inside(original, first, last)
     if not inside.any():
-        return new_channel(fcurve, frames, targets, tolerance, path, index)
-    samples, wanted = half_frame_samples(frames, targets)
+        return new_channel(fcurve, frames, targets, tolerance, path, index, between)
+    samples, wanted, stride = fit_samples(frames, targets, between)
     key_frames = original["co"][0::2][inside].astype(float)
     slopes = finite_difference_slopes(frames, targets)
     values = evaluate_spline(frames, targets, slopes, key_frames)
@@ -216,14 +241,14 @@ def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> Chan
     write_keys(fcurve, _set_inside(original, inside, values))
     error, played = measured(fcurve, samples, wanted)
     if error <= tolerance:
-        return ChannelFit(path, index, before, before, error, "values", played[::2])
+        return ChannelFit(path, index, before, before, error, "values", played[::stride])
     if _keyed_on_every_frame(key_frames, frames):
         # Mocap: a key on every frame holds all the motion there is; between
         # frames it plays as the source's own keys did (the half-frame
         # reference is only a cubic through the same samples).
-        at_frames = float(np.abs(played[::2] - targets).max())
+        at_frames = float(np.abs(played[::stride] - targets).max())
         if at_frames <= tolerance:
-            return ChannelFit(path, index, before, before, at_frames, "values", played[::2])
+            return ChannelFit(path, index, before, before, at_frames, "values", played[::stride])
 
     # 2. Least-squares handles (Bezier keys only), values kept.
     bezier = enum_value("interpolation", "BEZIER")
@@ -235,7 +260,7 @@ def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> Chan
         if error <= tolerance:
             if _restores(path):
                 error, played = _restore_handle_types(fcurve, original, samples, wanted, tolerance)
-            return ChannelFit(path, index, before, before, error, "handles", played[::2])
+            return ChannelFit(path, index, before, before, error, "handles", played[::stride])
 
     # 3. The fallback the user chose.
     write_keys(fcurve, original)
@@ -253,10 +278,10 @@ def keep_keys(fcurve, frames, targets, tolerance, fallback, path, index) -> Chan
                 error, played = _restore_handle_types(fcurve, original, samples, wanted, tolerance)
             if error <= tolerance:
                 keys = len(fcurve.keyframe_points)
-                return ChannelFit(path, index, before, keys, error, "refine", played[::2])
+                return ChannelFit(path, index, before, keys, error, "refine", played[::stride])
             write_keys(fcurve, original)
     rewrite_range(fcurve, frames, targets, first, last)
     simplify_fcurve(fcurve, tolerance * 0.9, first, last)
     error, played = measured(fcurve, samples, wanted)
     keys = len(fcurve.keyframe_points)
-    return ChannelFit(path, index, before, keys, error, "channel", played[::2])
+    return ChannelFit(path, index, before, keys, error, "channel", played[::stride])
