@@ -455,3 +455,38 @@ def test_refine_adds_no_turning_point_on_a_channel_whose_target_has_none(rigify_
             added[key] = turns - _turning_points(wanted[key], band)
     assert len(added) >= 12
     assert sum(max(a, 0) for a in added.values()) == 0, added
+
+
+def test_keep_keys_meets_the_tolerance_between_frames_against_the_motion_there(empty_scene):
+    """Linear keys: the source has corners at its keys, which a cubic through
+    its whole-frame samples rounds off. Fitted against the warp of the source
+    evaluated at quarter frames, the written curves stay within the tolerance
+    there too (fitted against that cubic they missed by 28 mm)."""
+    import bpy
+
+    from spacewarp_addon.kernel import warp_matrices
+    from spacewarp_addon.scene.actions import evaluate
+    from spacewarp_addon.scene.capture import capture
+    from spacewarp_addon.scene.controls import ControlRef
+
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 31
+    keys = [(1, (0, 0, 0)), (11, (2, 0.5, 0)), (21, (0.5, 2, 1)), (31, (2, 2, 0))]
+    prop = keyed_empty(bpy, "Prop", [(f, loc, None) for f, loc in keys])
+    bag = channelbag(prop, create=False)
+    for fcurve in bag.fcurves:
+        for key in fcurve.keyframe_points:
+            key.interpolation = "LINEAR"
+    assert bpy.ops.spacewarp.build_lattice(controls="Prop") == {"FINISHED"}
+    lattice = next(ob for ob in bpy.data.objects if ob.type == "LATTICE")
+    bend_lattice(lattice, np.random.default_rng(3), amount=0.35)
+    quarters = np.sort(np.concatenate([np.arange(1, 31) + q for q in (0.25, 0.5, 0.75)]))
+    source = capture(bpy.context, [ControlRef("Prop")], quarters).world_matrices()[:, 0]
+    shape = kernel_lattice(lattice, interpolation=lattice.spacewarp.interpolation)
+    wanted = warp_matrices(shape, source).matrices[:, :3, 3]  # the location channels there
+    assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
+    played = np.stack(
+        [evaluate(bag.fcurves.find("location", index=i), quarters) for i in range(3)], axis=1
+    )
+    assert np.abs(played - wanted).max() <= 1e-3  # the location tolerance, per channel
+    assert "at frames and quarter frames" in lattice.spacewarp.report
