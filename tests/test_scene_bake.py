@@ -357,10 +357,10 @@ def test_keep_keys_on_mocap_sets_the_values_of_its_keys_on_every_frame(empty_sce
     assert report.curve_position_error <= 1e-3
 
 
-def _follower_rig(bpy, constraint: str, rotate_leader: bool):
+def _follower_rig(bpy, constraint: str, rotate_leader: bool, **options):
     """An armature: ``leader`` (a control), ``mch`` that follows it through a
-    ``constraint`` (COPY_TRANSFORMS or COPY_LOCATION), ``follower`` (a control)
-    parented to ``mch``; keyed over 40 frames."""
+    ``constraint`` (a type, or several joined by "+", each with ``options``),
+    ``follower`` (a control) parented to ``mch``; keyed over 40 frames."""
     data = bpy.data.armatures.new("Follow")
     ob = bpy.data.objects.new("Follow", data)
     bpy.context.scene.collection.objects.link(ob)
@@ -371,8 +371,12 @@ def _follower_rig(bpy, constraint: str, rotate_leader: bool):
         bone.head, bone.tail = head, (head[0], head[1] + 0.3, head[2])
     data.edit_bones["follower"].parent = data.edit_bones["mch"]
     bpy.ops.object.mode_set(mode="OBJECT")
-    con = ob.pose.bones["mch"].constraints.new(constraint)
-    con.target, con.subtarget = ob, "leader"
+    for kind in constraint.split("+"):
+        con = ob.pose.bones["mch"].constraints.new(kind)
+        con.target, con.subtarget = ob, "leader"
+        for key, value in options.items():
+            if hasattr(con, key):
+                setattr(con, key, value)
     rng = np.random.default_rng(12)
     for frame in (1, 20, 40):
         for name in ("leader", "follower"):
@@ -408,6 +412,34 @@ def test_followers_of_a_control_are_predicted_where_the_source_shows_how(
     bend_lattice(lattice, np.random.default_rng(13), amount=0.3)
     report = bake(bpy.context, lattice, BakeSettings("ALL_FRAMES"))
     assert report.passes == passes
+    assert_bake_matches_warp(bpy, lattice)
+
+
+@pytest.mark.parametrize(
+    ("constraint", "options"),
+    [
+        ("COPY_TRANSFORMS", {"influence": 0.5}),  # Rigify's spine: half the chest
+        ("COPY_TRANSFORMS", {"influence": 0.5, "owner_space": "LOCAL", "target_space": "LOCAL"}),
+        ("COPY_ROTATION+COPY_SCALE", {"influence": 0.7, "use_make_uniform": True}),  # the neck
+    ],
+)
+def test_followers_below_blending_constraints_are_modeled_without_a_second_pass(
+    empty_scene, constraint, options
+):
+    """Where the follower's parent blends the leader in (not rigidly), Blender's
+    constraints are modeled from the leader's warped pose: one pass, and the
+    result as exact as the correction pass makes it."""
+    import bpy
+
+    from spacewarp_addon.scene.bake import BakeSettings
+    from spacewarp_addon.scene.session import bake
+
+    _follower_rig(bpy, constraint, True, **options)
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 40
+    lattice = _build(bpy, ["Follow:leader", "Follow:follower"])
+    bend_lattice(lattice, np.random.default_rng(13), amount=0.3)
+    report = bake(bpy.context, lattice, BakeSettings("ALL_FRAMES"))
+    assert report.passes == 1
     assert_bake_matches_warp(bpy, lattice)
 
 

@@ -1,13 +1,17 @@
 """Controls whose parents follow another control through constraints, solved
-without a second evaluation of the rig where the source shows how they follow.
+without a second evaluation of the rig.
 
-A Rigify head or FK arm hangs from an MCH bone that Copy Transforms (through
-a chain of them) carry with the chest. Where, over the whole captured source,
-the parent moves rigidly with exactly one warped control (its pose in that
-control's space is constant), the parent's warped pose is predicted as that
-control's warped pose times the same constant, and the follower is solved
-against it at once. The bake then checks the prediction on a few frames as
-Blender evaluates them, and runs the full correction pass where it misses.
+A Rigify head hangs from MCH bones that Copy Rotation and Copy Transforms
+(with influences between 0 and 1) carry with the torso and chest; an FK arm
+from a shoulder that Copy Transforms its control. Where the constraints on
+the way are ones ``constraint_model`` follows, the parent's warped pose is
+modeled from the warped controls' poses as Blender evaluates it; else, where
+over the whole captured source the parent moves rigidly with exactly one
+warped control (its pose in that control's space is constant), it is
+predicted as that control's warped pose times the same constant. The
+follower is then solved against it at once. The bake checks the prediction
+on a few frames as Blender evaluates them, and runs the full correction pass
+where it misses.
 
 Spaces: armature (pose matrices). Shapes: (F, 4, 4) per bone.
 """
@@ -20,6 +24,7 @@ import numpy as np
 
 from ..kernel.rotation import affine_inverse, rotation_angle
 from .capture import ArmatureSamples, SampleSet, bones_with_ancestors
+from .constraint_model import ChainModel, Unmodeled
 from .controls import ControlRef
 from .warp import ControlSolution
 
@@ -64,6 +69,7 @@ def predicted_followers(
             continue
         inverse_world = affine_inverse(arm.world)
         chosen, parents = [], {}
+        model = None
         for ref in mine:
             bone = ob.data.bones[ref.bone_name]
             if bone.parent is None or bone.parent.name not in arm.bones:
@@ -71,6 +77,21 @@ def predicted_followers(
             # A risky control below another risky one: only the full pass knows.
             if any(p.name in {r.bone_name for r in mine} for p in bone.parent_recursive):
                 continue
+            # The constraints on the way, modeled as Blender evaluates them;
+            # where they are not, a parent the source shows moving rigidly
+            # with one warped control.
+            if model is None:
+                new_poses = {
+                    leader: inverse_world @ solutions[ControlRef(name, leader)].achieved
+                    for leader in leaders
+                }
+                model = ChainModel(ob, arm, new_poses)
+            try:
+                parents[bone.parent.name] = model.pose(bone.parent.name)
+                chosen.append(ref)
+                continue
+            except Unmodeled:
+                pass
             candidates = _rigid_leader(arm, bone.parent.name, leaders)
             if not candidates:
                 continue
