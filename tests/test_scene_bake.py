@@ -373,7 +373,12 @@ def _follower_rig(bpy, constraint: str, rotate_leader: bool, **options):
     bpy.ops.object.mode_set(mode="OBJECT")
     for kind in constraint.split("+"):
         con = ob.pose.bones["mch"].constraints.new(kind)
-        con.target, con.subtarget = ob, "leader"
+        if kind == "ARMATURE":  # a parent switch: weighted targets
+            for bone, weight in (("leader", 0.6), ("follower", 0.0)):
+                target = con.targets.new()
+                target.target, target.subtarget, target.weight = ob, bone, weight
+        else:
+            con.target, con.subtarget = ob, "leader"
         for key, value in options.items():
             if hasattr(con, key):
                 setattr(con, key, value)
@@ -421,6 +426,7 @@ def test_followers_of_a_control_are_predicted_where_the_source_shows_how(
         ("COPY_TRANSFORMS", {"influence": 0.5}),  # Rigify's spine: half the chest
         ("COPY_TRANSFORMS", {"influence": 0.5, "owner_space": "LOCAL", "target_space": "LOCAL"}),
         ("COPY_ROTATION+COPY_SCALE", {"influence": 0.7, "use_make_uniform": True}),  # the neck
+        ("ARMATURE", {"influence": 0.8}),  # Rigify's parent switches (knee targets)
     ],
 )
 def test_followers_below_blending_constraints_are_modeled_without_a_second_pass(

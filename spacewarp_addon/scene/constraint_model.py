@@ -12,8 +12,10 @@ influence.
 Modeled: Copy Transforms (Replace, at the target's head, no B-Bone shape),
 Copy Rotation (every axis, Replace, none inverted) and Copy Scale (every
 axis, no offset), on bone targets of the same armature, owner and target both
-in world space or both in local space, at the influence they have now (a
-driven one as evaluated at the current frame). Anything else raises
+in world space or both in local space; the Armature constraint (matrix blend,
+no envelopes, targets without B-Bone segments) of the same armature's bones;
+each at the influence and weights it has now (driven ones as evaluated at the
+current frame). Anything else raises
 ``Unmodeled``, and the bake's correction pass evaluates the rig as before; the
 bake also checks the prediction on a few frames as Blender evaluates them.
 
@@ -48,8 +50,25 @@ class Unmodeled(ValueError):
 _SPACES = {("WORLD", "WORLD"), ("LOCAL", "LOCAL")}
 
 
-def _check(con) -> None:
+def _targets(con) -> list[str]:
+    """Names of the bones of its own armature a constraint reads."""
+    if con.type == "ARMATURE":
+        return [t.subtarget for t in con.targets if t.subtarget]
+    subtarget = getattr(con, "subtarget", "")
+    return [subtarget] if subtarget else []
+
+
+def _check(con, ob) -> None:
     """Raise ``Unmodeled`` unless ``con`` is one of the modeled constraints."""
+    if con.type == "ARMATURE":
+        if con.use_deform_preserve_volume or con.use_bone_envelopes:
+            raise Unmodeled(f"{con.name}: Armature options")
+        for t in con.targets:
+            if t.weight > 0 and (t.target != ob or ob.data.bones[t.subtarget].bbone_segments > 1):
+                raise Unmodeled(f"{con.name}: Armature target")
+        return
+    if getattr(con, "target", None) != ob or not con.subtarget:
+        raise Unmodeled(f"{con.name}: target outside the armature")
     if (con.owner_space, con.target_space) not in _SPACES:
         raise Unmodeled(f"{con.name}: spaces {con.owner_space}/{con.target_space}")
     if con.type == "COPY_TRANSFORMS":
@@ -97,11 +116,7 @@ class ChainModel:
             self._moves[name] = False  # a cycle in constraints does not move it
             pb = self.ob.pose.bones[name]
             parent = pb.parent is not None and self.moves(pb.parent.name)
-            targets = [
-                c.subtarget
-                for c in pb.constraints
-                if c.enabled and getattr(c, "target", None) == self.ob and c.subtarget
-            ]
+            targets = [t for c in pb.constraints if c.enabled for t in _targets(c)]
             self._moves[name] = parent or any(self.moves(t) for t in targets)
         return self._moves[name]
 
@@ -179,9 +194,10 @@ class ChainModel:
             influence = float(now.influence)
             if not con.enabled or influence <= 0.0:
                 continue
-            _check(con)
-            if getattr(con, "target", None) != self.ob or not con.subtarget:
-                raise Unmodeled(f"{con.name}: target outside the armature")
+            _check(con, self.ob)
+            if con.type == "ARMATURE":
+                world = blend(world, self._armature(now, world), influence)
+                continue
             local = con.owner_space == "LOCAL"
             target = self._target(con.subtarget, local)
             owner = pose_to_basis(transform, self.inverse_world @ world) if local else world
@@ -195,6 +211,21 @@ class ChainModel:
                 result = self.world @ basis_to_pose(transform, result)
             world = blend(world, result, influence)
         return self.inverse_world @ world
+
+    def _armature(self, evaluated, world: np.ndarray) -> np.ndarray:
+        """The Armature constraint (plain matrix blend, no envelopes): the owner
+        carried by the weighted sum of its target bones' deformations, at their
+        weights as evaluated now."""
+        total, weight = np.zeros((self.frames, 4, 4)), 0.0
+        for t in evaluated.targets:
+            if t.weight <= 0:
+                continue
+            rest = np.array(self.ob.data.bones[t.subtarget].matrix_local, dtype=float)
+            total += t.weight * (self.pose(t.subtarget) @ affine_inverse(rest))
+            weight += t.weight
+        if weight <= 0:
+            return world
+        return self.world @ (total / weight) @ self.inverse_world @ world
 
     def _target(self, name: str, local: bool) -> np.ndarray:
         """(F, 4, 4) a target bone's matrix in world space, or in its own local space."""
