@@ -45,8 +45,8 @@ from spacewarp_addon.scene.warp import WarpSolution, lattices_at, solve, warp_ta
 
 #: The world-space controls the paper warps: body, IK feet and hands.
 WORLD_CONTROLS = ("torso", "chest", "hips", "foot_ik.L", "foot_ik.R", "hand_ik.L", "hand_ik.R")
-#: Knee targets follow the hips through a parent-switch constraint: warping them
-#: with the torso needs a correction pass (a second evaluation of the rig).
+#: Knee targets follow the spine through a parent-switch (Armature) constraint:
+#: modeled from the warped torso, checked on a few evaluated frames.
 DEPENDENT_CONTROLS = ("thigh_ik_target.L", "thigh_ik_target.R")
 #: Issue 9's set: world-space controls mixed with controls whose parents follow
 #: other controls through constraints (the head and the FK arm hang from spine
