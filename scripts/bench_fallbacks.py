@@ -9,13 +9,13 @@ controls' F-curve key counts after a REFINE bake and after a CHANNEL bake
 Then the same walk under three smooth warps an animator makes (a bend of the
 path, a local lift, a 1.3x stretch), per bake mode beside ALL_FRAMES+simplify:
 keys written, the animator's key frames kept, turning points added (the curve
-at a tenth of a frame against the per-frame target, dead band 2% of the
-tolerance), handle types changed at the animator's keys, the largest error
+at a tenth of a frame against the per-frame target, dead band 2% of each
+channel's tolerance), handle types changed at the animator's keys, the largest error
 of the written curves at every frame and quarter frame (the report's, against
 the source evaluated there; every frame only for a plain ALL_FRAMES bake),
 and the loop's value and slope jump at the cycle's seam.
 
-Last, three hand-keyed objects under a noisy lattice: keys written per mode
+Last, three hand-keyed objects under noisy lattices: keys written per mode
 against the source's (goal: KEEP_KEYS+REFINE at most twice the source's).
 
 Usage: .venv/bin/python scripts/bench_fallbacks.py
@@ -23,6 +23,7 @@ Usage: .venv/bin/python scripts/bench_fallbacks.py
 
 from __future__ import annotations
 
+import itertools
 import os
 import sys
 import tempfile
@@ -88,6 +89,13 @@ def _turning_points(values: np.ndarray, band: float) -> int:
     return int((signs[1:] != signs[:-1]).sum())
 
 
+def _channel_tolerance(data_path: str, index: int) -> float:
+    """The bake's default tolerance of one F-curve component."""
+    from spacewarp_addon.kernel.channels import default_tolerance
+
+    return default_tolerance(data_path.rsplit(".", 1)[-1], index)
+
+
 def _curve_figures(curves, sources, targets, first, last, band):
     """(keys, key frames kept, turning points added, handle types changed,
     value jump and slope jump (per frame) at the loop's seam)."""
@@ -109,8 +117,10 @@ def _curve_figures(curves, sources, targets, first, last, band):
         )
         if key in targets:
             played = evaluate(fc, fine)
-            # Steps a tenth of a frame long: a tenth of the band each.
-            added = _turning_points(played, band / 10) - _turning_points(targets[key], band)
+            # The band is a share of the channel's own tolerance; steps a tenth
+            # of a frame long get a tenth of it each.
+            share = band * _channel_tolerance(key[0], key[1])
+            added = _turning_points(played, share / 10) - _turning_points(targets[key], share)
             turns += max(added, 0)
         if any(m.type == "CYCLES" for m in fc.modifiers):
             # Past the last frame a cycle plays its first again: the seam.
@@ -174,8 +184,8 @@ def smooth_warps(path: str) -> None:
             if fallback == "dense":  # the per-frame target of every channel
                 reference = {key: evaluate(fc, frames) for key, fc in curves.items()}
                 continue
-            # The dead band: 2% of the 1 mm location tolerance.
-            figures = _curve_figures(curves, sources, reference, first, last, 0.02 * 1e-3)
+            # The dead band: 2% of each channel's tolerance.
+            figures = _curve_figures(curves, sources, reference, first, last, 0.02)
             error = lattice.spacewarp.report.splitlines()[0].split("largest curve error ")[-1]
             error = error.split(" deg")[0] + " deg"
             label = f"{mode}+{fallback or 'simplify'}"
@@ -189,14 +199,14 @@ def smooth_warps(path: str) -> None:
 
 def three_objects() -> None:
     """Three hand-keyed objects (a key every 12 frames, location and rotation)
-    warped by a noisy lattice (every point moved by up to 0.3 of a cell): keys
-    per bake mode against the source's."""
+    warped by a noisy lattice (every point moved by up to 0.1, 0.2 and 0.3 of
+    a cell): keys per bake mode against the source's."""
     from scenes import bend_lattice, keyed_empty
 
     print()
     print("three keyed objects under a noisy 4x4x4 lattice (tolerance 1 mm, 0.1 deg)")
     modes = (("KEEP_KEYS", "REFINE"), ("KEEP_KEYS", "CHANNEL"), ("ALL_FRAMES", None))
-    for mode, fallback in modes:
+    for amount, (mode, fallback) in itertools.product((0.1, 0.2, 0.3), modes):
         bpy.ops.wm.read_factory_settings(use_empty=True)
         addon_utils.enable("spacewarp_addon", default_set=True)
         scene = bpy.context.scene
@@ -216,7 +226,7 @@ def three_objects() -> None:
         source = sum(_object_keys(name) for name in names)
         bpy.ops.spacewarp.build_lattice(controls=";".join(names))
         lattice = next(ob for ob in bpy.data.objects if ob.type == "LATTICE")
-        bend_lattice(lattice, np.random.default_rng(6), amount=0.3)
+        bend_lattice(lattice, np.random.default_rng(6), amount=amount)
         options = {"mode": mode}
         if fallback is not None:
             options["fallback"] = fallback
@@ -225,8 +235,9 @@ def three_objects() -> None:
         bpy.ops.spacewarp.bake(lattice=lattice.name, **options)
         keys = sum(_object_keys(name) for name in names)
         error = lattice.spacewarp.report.splitlines()[0].split("largest curve error ")[-1]
+        label = mode + "+" + (fallback or "simplify")
         print(
-            f"  {mode + '+' + (fallback or 'simplify'):>22}: {keys:4d} keys from {source} "
+            f"  noise {amount}: {label:>22}: {keys:4d} keys from {source} "
             f"({keys / source:.2f}x), curve error {error.split(' deg')[0]} deg"
         )
 
