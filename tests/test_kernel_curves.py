@@ -65,3 +65,16 @@ def test_limit_turns_bounds_slopes_as_fritsch_and_carlson():
     # Rise: at most three times the secant; the flat span: flat ends.
     np.testing.assert_allclose(limited.slopes, [0.3, 0.0, 0.0, 0.2])
     assert (np.diff(limited(np.linspace(0, 30, 3001))) >= -1e-12).all()
+
+
+@pytest.mark.parametrize("centre", [6.0, 8.0, 10.0])
+def test_a_bump_between_two_keys_turns_as_the_target_does(centre):
+    """A bump inside a span (the targets turn there, up and back down): the
+    fit leaves and enters the span as the targets do, so it turns at the bump
+    and nowhere else (the plain least-squares fit turned 4-5 times)."""
+    target = 0.3 * np.exp(-(((FRAMES - centre) / 4.0) ** 2)) + 0.002 * FRAMES
+    tolerance = 0.05
+    curve = refine_spans([0, 24, 48], FRAMES, target, tolerance)
+    assert np.abs(curve(FRAMES) - target).max() <= tolerance * (1 + 1e-9)
+    band = TURN_SHARE * tolerance
+    assert _turns(curve(FINE), band / 10) == _turns(target, band)

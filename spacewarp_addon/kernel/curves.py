@@ -162,50 +162,76 @@ def max_error(curve: HermiteCurve, frames, targets) -> float:
 TURN_SHARE = 0.02
 
 
-def _span_directions(knots, values, frames, targets, dead_band) -> np.ndarray:
-    """Per span (K-1,): +1 or -1 where the targets inside rise or fall without
-    turning back by more than ``dead_band``, 0 where they stay flat within it,
-    NaN where they turn (the curve may turn there too)."""
-    out = np.full(len(knots) - 1, np.nan)
-    span = np.clip(np.searchsorted(knots, frames, side="right") - 1, 0, len(knots) - 2)
-    for i in range(len(knots) - 1):
+def _runs(values: np.ndarray, dead_band: float) -> list[int]:
+    """Directions (+1, -1) of the successive monotone runs of ``values``, a
+    turn counted where they come back by more than ``dead_band``."""
+    runs: list[int] = []
+    extreme = start = values[0]
+    for v in values[1:]:
+        if not runs:
+            if abs(v - start) > dead_band:
+                runs.append(1 if v > start else -1)
+                extreme = v
+        elif (v - extreme) * runs[-1] >= 0:
+            extreme = v
+        elif abs(v - extreme) > dead_band:
+            runs.append(-runs[-1])
+            extreme = v
+    return runs
+
+
+def _span_directions(knots, values, frames, targets, dead_band):
+    """Per span (K-1,), the directions the curve must leave its first knot and
+    enter its second: the targets' own (+1, -1; 0 where they stay flat within
+    ``dead_band``), NaN where they turn more than once (the curve may turn
+    there as it likes); and whether the span is monotone (its slopes then at
+    most three times its secant)."""
+    count = len(knots) - 1
+    start, end = np.full(count, np.nan), np.full(count, np.nan)
+    monotone = np.zeros(count, dtype=bool)
+    span = np.clip(np.searchsorted(knots, frames, side="right") - 1, 0, count - 1)
+    for i in range(count):
         inside = np.concatenate([[values[i]], targets[span == i], [values[i + 1]]])
-        rise = values[i + 1] - values[i]
-        if np.ptp(inside) <= dead_band:
-            out[i] = 0.0
-        elif rise > 0 and (np.maximum.accumulate(inside) - inside).max() <= dead_band:
-            out[i] = 1.0
-        elif rise < 0 and (inside - np.minimum.accumulate(inside)).max() <= dead_band:
-            out[i] = -1.0
-    return out
+        runs = _runs(inside, dead_band)
+        if not runs:
+            start[i] = end[i] = 0.0
+            monotone[i] = True
+        elif len(runs) == 1 and (values[i + 1] - values[i]) * runs[0] > 0:
+            start[i] = end[i] = runs[0]
+            monotone[i] = True
+        elif len(runs) == 2:
+            # One turn: leaving one way and arriving the other, a cubic turns once.
+            start[i], end[i] = runs
+    return start, end, monotone
 
 
 def limit_turns(curve: HermiteCurve, frames, targets, dead_band: float, periodic=False):
-    """``curve`` with its slopes limited so that every span whose ``targets``
-    (S,) at ``frames`` (S,) do not turn does not turn either (Fritsch and
-    Carlson 1980: slopes of the span's sign, at most three times its secant);
-    flat spans get flat ends. A periodic curve's end slopes stay one."""
+    """``curve`` with its slopes limited so that no span turns more often than
+    its ``targets`` (S,) at ``frames`` (S,): where they do not turn, slopes of
+    the span's sign, at most three times its secant (Fritsch and Carlson
+    1980), flat ends where they stay flat; where they turn once, leaving and
+    arriving as they do. A periodic curve's end slopes stay one."""
     knots, values = curve.knots, curve.values
     if len(knots) < 2:
         return curve
-    directions = _span_directions(knots, values, frames, targets, dead_band)
+    start, end, monotone = _span_directions(knots, values, frames, targets, dead_band)
     secant = np.abs(np.diff(values) / np.diff(knots))
     out = curve.slopes.copy()
     into = curve.slopes.copy() if curve.slopes_in is None else curve.slopes_in.copy()
 
-    def bounds(i):
-        d = directions[i]
+    def bounds(i, d):
+        cap = 3.0 * secant[i] if monotone[i] else np.inf
         if np.isnan(d):
             return -np.inf, np.inf
         if d == 0:
             return 0.0, 0.0
-        return (0.0, 3.0 * secant[i]) if d > 0 else (-3.0 * secant[i], 0.0)
+        return (0.0, cap) if d > 0 else (-cap, 0.0)
 
     lows_out, highs_out = np.full(len(knots), -np.inf), np.full(len(knots), np.inf)
     lows_in, highs_in = lows_out.copy(), highs_out.copy()
     for i in range(len(knots) - 1):
-        lows_out[i], highs_out[i] = bounds(i)
-        lows_in[i + 1], highs_in[i + 1] = bounds(i)
+        lows_out[i], highs_out[i] = bounds(i, start[i])
+        lows_in[i + 1], highs_in[i + 1] = bounds(i, end[i])
     if curve.slopes_in is None or periodic:
         # One slope per knot (and a cycle's ends are one knot): both spans bound it.
         low, high = np.maximum(lows_out, lows_in), np.minimum(highs_out, highs_in)
