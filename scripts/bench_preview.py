@@ -61,7 +61,7 @@ def main(argv=None):
     parser.add_argument("--repeat", type=int, default=15)
     args = parser.parse_args(argv)
     addon_utils.enable("spacewarp_addon", default_set=True)
-    _, lattice, controls = build(args.frames)
+    rig, lattice, controls = build(args.frames)
     context = bpy.context
     scene = context.scene
     scene.frame_set(args.frames // 2)
@@ -75,6 +75,19 @@ def main(argv=None):
             lattice, rest.with_displacements(rng.uniform(-0.2, 0.2, rest.points.shape) * cell)
         )
 
+    # Blender's own share of an update: the edit evaluated with the preview
+    # off, and the rig evaluated again as after the preview sets its channels.
+    def edit_only():
+        edit()
+        context.view_layer.update()
+        context.view_layer.update()
+
+    def rig_again():
+        rig.update_tag(refresh={"DATA"})
+        context.view_layer.update()
+
+    blender_edit = median_time(edit_only, args.repeat)
+    blender_rig = median_time(rig_again, args.repeat)
     lattice.spacewarp.preview = True
 
     # As in use: the preview's own handlers react to the edit and the frame change.
@@ -110,6 +123,10 @@ def main(argv=None):
     print(f"  preview, lattice edit -> current frame:    {current * 1e3:7.2f} ms (goal 8 ms)")
     print(f"  preview, lattice edit -> whole range:      {full * 1e3:7.2f} ms (goal 60 ms)")
     print(f"  of the current frame's update, the channel solve: {solve * 1e3:7.2f} ms")
+    print(
+        f"  Blender's own share: the edit with the preview off {blender_edit * 1e3:.2f} ms, "
+        f"the rig evaluated again {blender_rig * 1e3:.2f} ms"
+    )
     print(f"  ratios to frame_set: {current / reference:.1f}x and {full / reference:.1f}x")
 
 

@@ -79,13 +79,6 @@ def _column_lengths(m: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("...ij,...ij->...j", axes, axes))
 
 
-def _normalized(m: np.ndarray) -> np.ndarray:
-    out = m.copy()
-    lengths = _column_lengths(m)
-    out[..., :3, :3] /= np.where(lengths > 0, lengths, 1.0)[..., None, :]
-    return out
-
-
 def parent_transform(
     bone: BoneRest, parent_rest: np.ndarray | None, parent_pose: np.ndarray | None, frames: int
 ) -> ParentTransform:
@@ -120,9 +113,9 @@ class BoneGroup:
         offset: (n, 4, 4) rest in the parent's rest space (a root's: its rest).
         parent_rest: (n, 4, 4) the parents' rest (identity for roots).
         inherit, local_location, aligned, average: (n,) bool settings;
-        rest_scaled: no inherited rotation, but the parent's scale (FULL, FIX_SHEAR).
-        column_factor: whether any member rescales its parent's axes.
-        plain_loc: whether every member's translation goes through ``rotscale``.
+        normalized: inherits the parent's axes without their lengths;
+        rest_scaled: no inherited rotation, but the parent's scale (FULL, FIX_SHEAR);
+        full_local: inherits everything, its translation through ``rotscale``.
     """
 
     members: tuple

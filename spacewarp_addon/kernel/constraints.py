@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .channels import split_basis
 from .rotation import matrix_to_quaternion, quaternion_to_matrix
 
 
@@ -59,14 +60,10 @@ def blend(before: np.ndarray, after: np.ndarray, influence: float) -> np.ndarray
 
 
 def _loc_rot_size(m: np.ndarray):
-    """Blender's ``mat4_to_loc_rot_size``: location (F, 3), rotation (F, 3, 3)
-    and size (F, 3), a mirrored matrix taking negative sizes."""
-    size = np.linalg.norm(m[:, :3, :3], axis=1)
-    rotation = m[:, :3, :3] / np.where(size > 0, size, 1.0)[:, None, :]
-    mirrored = np.linalg.det(rotation) < 0
-    rotation[mirrored] *= -1.0
-    size[mirrored] *= -1.0
-    return m[:, :3, 3].copy(), rotation, size
+    """Location (F, 3), rotation (F, 3, 3) and size (F, 3) of (F, 4, 4) matrices,
+    as Blender's ``mat4_to_loc_rot_size`` (``split_basis``, one matrix per frame)."""
+    location, rotation, size = split_basis(m[:, None])
+    return location[:, 0], rotation[:, 0], size[:, 0]
 
 
 def _compose(location, rotation, size) -> np.ndarray:
@@ -79,8 +76,8 @@ def _compose(location, rotation, size) -> np.ndarray:
 
 def copy_rotation(owner: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Copy Rotation, every axis, Replace: the owner's location and size with
-    the target's rotation (its axes normalized; a sheared target is taken as
-    if its axes were orthogonal)."""
+    the target's rotation (its axes normalized; a sheared target's nearest
+    rotation, where Blender orthogonalizes it from its Y axis)."""
     location, _, size = _loc_rot_size(owner)
     _, rotation, _ = _loc_rot_size(target)
     return _compose(location, rotation, size)

@@ -162,46 +162,45 @@ def max_error(curve: HermiteCurve, frames, targets) -> float:
 TURN_SHARE = 0.02
 
 
-def _runs(values: np.ndarray, dead_band: float) -> list[int]:
-    """Directions (+1, -1) of the successive monotone runs of ``values``, a
-    turn counted where they come back by more than ``dead_band``."""
-    runs: list[int] = []
-    extreme = start = values[0]
-    for v in values[1:]:
-        if not runs:
-            if abs(v - start) > dead_band:
-                runs.append(1 if v > start else -1)
-                extreme = v
-        elif (v - extreme) * runs[-1] >= 0:
-            extreme = v
-        elif abs(v - extreme) > dead_band:
-            runs.append(-runs[-1])
-            extreme = v
-    return runs
+def _rises(values: np.ndarray, dead_band: float) -> bool:
+    """Whether ``values`` never come back down by more than ``dead_band``."""
+    return bool((np.maximum.accumulate(values) - values).max() <= dead_band)
+
+
+def _direction(values: np.ndarray, dead_band: float):
+    """(leaving, arriving, monotone) of the targets of one span, ends included:
+    +1 or -1 each where they rise or fall (the same where they do not turn, the
+    two where they turn once), 0 where they stay flat within ``dead_band``,
+    NaN where they turn more than once."""
+    if np.ptp(values) <= dead_band:
+        return 0.0, 0.0, True
+    for sign in (1.0, -1.0):
+        signed = sign * values
+        if signed[-1] > signed[0] and _rises(signed, dead_band):
+            return sign, sign, True
+        # One turn: up to the extreme, then back down past the dead band.
+        top = int(np.argmax(signed))
+        peak = signed[top]
+        turned = peak - signed[0] > dead_band and peak - signed[-1] > dead_band
+        if turned and _rises(signed[: top + 1], dead_band) and _rises(-signed[top:], dead_band):
+            return sign, -sign, False
+    return np.nan, np.nan, False
 
 
 def _span_directions(knots, values, frames, targets, dead_band):
     """Per span (K-1,), the directions the curve must leave its first knot and
-    enter its second: the targets' own (+1, -1; 0 where they stay flat within
-    ``dead_band``), NaN where they turn more than once (the curve may turn
-    there as it likes); and whether the span is monotone (its slopes then at
-    most three times its secant)."""
+    enter its second (see ``_direction``; NaN: the curve may turn there as it
+    likes), and whether the span is monotone (its slopes then at most three
+    times its secant). ``frames`` (S,) increase."""
     count = len(knots) - 1
     start, end = np.full(count, np.nan), np.full(count, np.nan)
     monotone = np.zeros(count, dtype=bool)
-    span = np.clip(np.searchsorted(knots, frames, side="right") - 1, 0, count - 1)
+    edges = np.searchsorted(frames, knots, side="left")
+    edges[-1] = len(frames)
     for i in range(count):
-        inside = np.concatenate([[values[i]], targets[span == i], [values[i + 1]]])
-        runs = _runs(inside, dead_band)
-        if not runs:
-            start[i] = end[i] = 0.0
-            monotone[i] = True
-        elif len(runs) == 1 and (values[i + 1] - values[i]) * runs[0] > 0:
-            start[i] = end[i] = runs[0]
-            monotone[i] = True
-        elif len(runs) == 2:
-            # One turn: leaving one way and arriving the other, a cubic turns once.
-            start[i], end[i] = runs
+        lo, hi = edges[i], edges[i + 1]
+        inside = np.concatenate([[values[i]], targets[lo:hi], [values[i + 1]]])
+        start[i], end[i], monotone[i] = _direction(inside, dead_band)
     return start, end, monotone
 
 

@@ -192,8 +192,6 @@ class BakeSettings:
     location_tolerance: float = DEFAULT_LOCATION_TOLERANCE
     rotation_tolerance: float = DEFAULT_ROTATION_TOLERANCE
     simplify: bool = False
-    #: Measure the curves at quarter frames too (where the bake leaves them sparse).
-    between_frames: bool = True
 
     @property
     def sparse(self) -> bool:

@@ -270,7 +270,7 @@ def _bake(context, ob, warp: WarpSolution, settings: BakeSettings):
 def _between(context, ob, warp: WarpSolution, settings: BakeSettings):
     """The warp at quarter frames of the controls a bake leaves sparse, from the
     source (evaluated before anything is written), or None."""
-    if not (settings.between_frames and settings.sparse):
+    if not settings.sparse:
         return None
     samples = warp.samples
     risky = set(controls_at_risk(samples))
