@@ -113,7 +113,7 @@ def main(argv=None):
         lattice, context.evaluated_depsgraph_get(), **warp_options(lattice.spacewarp)
     )
     targets, _, _ = warp_targets([warped], running.world[index : index + 1], running.keep_axis)
-    solve = median_time(lambda: running.solver.solve(targets, [index]), args.repeat)
+    solve = median_time(lambda: running.solver.solve(targets, [index], achieved=False), args.repeat)
     lattice.spacewarp.preview = False
     print(
         f"Rigify basic human, {len(controls)} controls warped, {args.frames} frames "

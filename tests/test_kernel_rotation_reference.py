@@ -48,6 +48,31 @@ def test_quaternions_and_axis_angles_match_scipy():
     np.testing.assert_allclose(axis_angle_to_matrix(axis_angles), matrices, atol=1e-13)
 
 
+def test_quaternions_of_half_turns_and_near_them_match_scipy():
+    """Where w vanishes (half turns about any axis, and within 1e-9 of one) the
+    quaternion is read from its largest other component: each of the four
+    branches of Shepperd's method is taken and agrees with the reference."""
+    axes = np.vstack([np.eye(3), RNG.normal(size=(50, 3))])
+    axes /= np.linalg.norm(axes, axis=1)[:, None]
+    angles = np.concatenate([np.full(len(axes), np.pi), np.pi - RNG.uniform(0, 1e-9, len(axes))])
+    rotations = Rotation.from_rotvec(np.vstack([axes, axes]) * angles[:, None])
+    xyzw = rotations.as_quat()
+    wxyz = np.column_stack([xyzw[:, 3], xyzw[:, :3]])
+    got = matrix_to_quaternion(rotations.as_matrix())
+    same_sign = np.sign(np.sum(got * wxyz, axis=1))[:, None]
+    np.testing.assert_allclose(got * same_sign, wxyz, atol=1e-12)
+    np.testing.assert_allclose(quaternion_to_matrix(got), rotations.as_matrix(), atol=1e-13)
+    # Shepperd's sign: the largest component comes out positive.
+    largest = np.abs(got).argmax(axis=1)
+    assert (got[np.arange(len(got)), largest] > 0).all()
+
+
+def test_quaternion_to_matrix_normalizes_first():
+    xyzw = REFERENCE.as_quat()
+    wxyz = np.column_stack([xyzw[:, 3], xyzw[:, :3]]) * RNG.uniform(0.5, 2.0, (500, 1))
+    np.testing.assert_allclose(quaternion_to_matrix(wxyz), REFERENCE.as_matrix(), atol=1e-13)
+
+
 def test_rotation_angle_matches_scipy_and_ignores_scale():
     other = Rotation.random(500, random_state=12)
     expected = np.degrees((REFERENCE.inv() * other).magnitude())
@@ -74,3 +99,19 @@ def test_continuous_euler_is_each_frame_nearest_the_one_before(order):
     for frame in range(frames):
         reference = expected[frame] = matrix_to_euler(rotations[frame], order, reference)
     np.testing.assert_allclose(euler_sequence(rotations, order, start), expected, atol=1e-12)
+
+
+@pytest.mark.parametrize("count", [3, 500])
+def test_affine_inverse_matches_lapack(count):
+    """Both paths (LAPACK for a few matrices, the closed form for many) invert
+    skewed, scaled and mirrored affine matrices, any leading shape."""
+    from spacewarp_addon.kernel.rotation import affine_inverse
+
+    m = np.zeros((count, 2, 4, 4))
+    m[..., :3, :3] = RNG.normal(size=(count, 2, 3, 3))
+    m[..., :3, 3] = RNG.normal(size=(count, 2, 3)) * 10
+    m[..., 3, 3] = 1.0
+    got = affine_inverse(m)
+    assert got.shape == m.shape
+    np.testing.assert_allclose(got @ m, np.broadcast_to(np.eye(4), m.shape), atol=1e-9)
+    np.testing.assert_allclose(got, np.linalg.inv(m), rtol=1e-9, atol=1e-9)

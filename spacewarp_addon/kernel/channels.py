@@ -280,7 +280,36 @@ class _Level:
     moving: np.ndarray
 
 
-def _levels(bones: list[BoneRest], order: tuple, exact: frozenset) -> list[_Level]:
+@dataclass(frozen=True)
+class _Riders:
+    """Bones that only follow their parents through full inheritance (rotation,
+    scale and local location): each one's pose is its anchor's (the nearest
+    ancestor that is not such a bone) times a constant, the captured
+    ``inverse(anchor pose) @ pose``, so it needs no batch of its own and its
+    children wait only for the anchor.
+
+    Attributes:
+        members: (r,) bone indices. anchors: (r,) their anchors.
+    """
+
+    members: np.ndarray
+    anchors: np.ndarray
+
+
+@dataclass(frozen=True)
+class _ChainPlan:
+    """The batches of ``solve_chain`` and, per batch (-1: before the first),
+    the riders whose anchors' poses it gives."""
+
+    levels: list[_Level]
+    riders: dict[int, _Riders]
+
+
+def _rides(bone: BoneRest) -> bool:
+    return bone.inherit_rotation and bone.inherit_scale == "FULL" and bone.local_location
+
+
+def _levels(bones: list[BoneRest], order: tuple, exact: frozenset) -> _ChainPlan:
     """The moved bones in batches, parents' batches first, for targets on the
     bones ``order`` (in the order of the stacked targets)."""
     targeted = set(order)
@@ -288,17 +317,23 @@ def _levels(bones: list[BoneRest], order: tuple, exact: frozenset) -> list[_Leve
     # that reaches its target exactly: its children need not wait for it.
     known = np.full(len(bones), -2)  # batch after which the pose is known; -2: not moved
     batch = {}
+    anchor = {}  # rider -> its anchor
     for index, bone in enumerate(bones):
         p = bone.parent
         parent_known = known[p] if p >= 0 else -2
         if index not in targeted and parent_known == -2:
+            continue
+        if index not in targeted and _rides(bone):
+            known[index] = parent_known
+            anchor[index] = anchor.get(p, p)
             continue
         level = parent_known + 1 if parent_known >= 0 else 0
         batch[index] = (level, parent_known == -2)
         known[index] = -1 if index in exact else level
     column = {b: c for c, b in enumerate(order)}
     plan = []
-    for key in sorted(set(batch.values()), key=lambda k: (k[0], not k[1])):
+    keys = sorted(set(batch.values()), key=lambda k: (k[0], not k[1]))
+    for key in keys:
         members = [i for i, k in batch.items() if k == key]
         plan.append(
             _Level(
@@ -309,7 +344,18 @@ def _levels(bones: list[BoneRest], order: tuple, exact: frozenset) -> list[_Leve
                 np.array([j for j, i in enumerate(members) if i not in exact], dtype=int),
             )
         )
-    return plan
+    # Riders move after the batch that gives their anchor's pose.
+    number = {i: keys.index(k) if known[i] >= 0 else -1 for i, k in batch.items()}
+    riders: dict = {}
+    for rider, a in anchor.items():
+        riders.setdefault(number[a], []).append((rider, a))
+    return _ChainPlan(
+        plan,
+        {
+            n: _Riders(np.array([r for r, _ in pairs]), np.array([a for _, a in pairs]))
+            for n, pairs in riders.items()
+        },
+    )
 
 
 def solve_chain(
@@ -358,7 +404,8 @@ def solve_chain(
     if exact:
         columns = [c for c, b in enumerate(order) if b in exact]
         new_pose[:, [order[c] for c in columns]] = stacked[:, columns]
-    for number, level in enumerate(plan):
+    _move_riders(plan, -1, new_pose, old_pose, cache, plan_key)
+    for number, level in enumerate(plan.levels):
         group, targeted = level.group, level.targeted
         members = list(group.members)
         if level.still:
@@ -394,13 +441,36 @@ def solve_chain(
             chosen = [members[j] for j in level.moving]
             moving_t = _take(new_t, level.moving)
             new_pose[:, chosen] = basis_to_pose(moving_t, group_basis[:, level.moving])
+        _move_riders(plan, number, new_pose, old_pose, cache, plan_key)
+    if plan.riders:
+        key = (plan_key, "rider bases")
+        if key not in cache:
+            members = np.concatenate([r.members for r in plan.riders.values()])
+            cache[key] = (members, _follower_bases(BoneGroup.of(bones, members), None, old_pose))
+        members, bases = cache[key]
+        basis[:, members] = bases
     return new_pose, basis
+
+
+def _move_riders(plan: _ChainPlan, number: int, new_pose, old_pose, cache, plan_key) -> None:
+    """Give the riders of batch ``number`` their poses (in ``new_pose``)."""
+    riders = plan.riders.get(number)
+    if riders is None:
+        return
+    key = (plan_key, "riders", number)
+    carried = cache.get(key)
+    if carried is None:
+        # (F, r, 4, 4) each rider's captured pose in its anchor's.
+        carried = affine_inverse(old_pose[:, riders.anchors]) @ old_pose[:, riders.members]
+        cache[key] = carried
+    new_pose[:, riders.members] = new_pose[:, riders.anchors] @ carried
 
 
 def _follower_bases(group: BoneGroup, targeted, old_pose) -> np.ndarray:
     """The captured bases (F, n, 4, 4) of a batch's bones that only follow
-    their parents: the same at every solve with these frames."""
-    others = group.subset(~targeted)
+    their parents (all of them where ``targeted`` is None): the same at every
+    solve with these frames."""
+    others = group if targeted is None else group.subset(~targeted)
     old_t = others.transforms(old_pose, old_pose.shape[0])
     return pose_to_basis(old_t, old_pose[:, list(others.members)])
 
@@ -632,13 +702,26 @@ def split_basis(basis: np.ndarray):
     takes a negative scale; sheared rotations their nearest rotation)."""
     f, n = basis.shape[:2]
     location = basis[..., :3, 3].copy()
-    scale = _column_lengths(basis)
-    negative = np.linalg.det(basis[..., :3, :3]) < 0
-    scale[negative] *= -1.0
+    # The 3x3 entries as rows (9, N): every step below is a few whole-row products.
+    a = basis[..., :3, :3].reshape(-1, 9).T.copy()
+    columns = a.reshape(3, 3, -1)  # [row, column]
+    lengths = np.sqrt((columns * columns).sum(axis=0))  # (3, N), per column
+    cofactors = columns[1, [1, 2, 0]] * columns[2, [2, 0, 1]]
+    cofactors -= columns[1, [2, 0, 1]] * columns[2, [1, 2, 0]]
+    negative = (columns[0] * cofactors).sum(axis=0) < 0
+    scale = np.where(negative, -lengths, lengths)
     safe = np.where(scale != 0, scale, 1.0)
-    rotation = basis[..., :3, :3] / safe[..., None, :]
-    rotation = _nearest_rotation_if_needed(rotation.reshape(-1, 3, 3)).reshape(f, n, 3, 3)
-    return location, rotation, scale
+    unit = columns / safe  # each column divided by its (signed) length
+    # Shear shows as columns that are not perpendicular (float32 captures are
+    # orthogonal to about 1e-7 only; real shear is far more); a zero column
+    # leaves no rotation either. Those take the nearest rotation.
+    cosines = (unit[:, [0, 0, 1]] * unit[:, [1, 2, 2]]).sum(axis=0)
+    bad = (np.abs(cosines).max(axis=0) > 1e-5) | (lengths == 0).any(axis=0)
+    rotation = unit.reshape(9, -1).T.reshape(-1, 3, 3)
+    if bad.any():
+        u, _, vt = np.linalg.svd(rotation[bad])
+        rotation[bad] = u @ vt
+    return location, rotation.reshape(f, n, 3, 3), scale.T.reshape(f, n, 3)
 
 
 def rotation_channels(rotation: np.ndarray, rotation_mode: str, reference) -> np.ndarray:
@@ -651,16 +734,3 @@ def rotation_channels(rotation: np.ndarray, rotation_mode: str, reference) -> np
     if rotation_mode == "AXIS_ANGLE":
         return axis_angle_sequence(rotation, start)
     return euler_sequence(rotation, rotation_mode, reference)
-
-
-def _nearest_rotation_if_needed(rotation: np.ndarray) -> np.ndarray:
-    """Orthonormalize rotations that carry shear (conversions to Euler or
-    quaternions go wrong on non-orthogonal input)."""
-    error = np.abs(rotation @ rotation.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2))
-    # float32 captures are orthogonal to about 1e-7 only; real shear is far more.
-    bad = error > 1e-5
-    if bad.any():
-        u, _, vt = np.linalg.svd(rotation[bad])
-        rotation = rotation.copy()
-        rotation[bad] = u @ vt
-    return rotation

@@ -40,25 +40,29 @@ def from_soa(soa: np.ndarray) -> np.ndarray:
 
 def affine_inverse(matrices) -> np.ndarray:
     """Inverses (..., 4, 4) of affine matrices (..., 4, 4), last row 0, 0, 0, 1,
-    through the 3x3 adjugate: a vectorized closed form, much faster than LAPACK
-    on stacks of small matrices."""
+    through the 3x3 adjugate: a closed form over the entries laid out as rows
+    (9 and 3, N), much faster than LAPACK on stacks of small matrices."""
     m = np.asarray(matrices, dtype=float)
-    if m.size <= 16 * 32:
+    if m.size <= 16 * 16:
         # A few matrices: LAPACK's per-matrix cost is below NumPy's per-call cost here.
         return np.linalg.inv(m)
-    a = m[..., :3, :3]
-    cof = np.empty_like(a)
-    for r in range(3):
-        for c in range(3):
-            r1, r2, c1, c2 = (r + 1) % 3, (r + 2) % 3, (c + 1) % 3, (c + 2) % 3
-            cof[..., r, c] = a[..., r1, c1] * a[..., r2, c2] - a[..., r1, c2] * a[..., r2, c1]
-    det = np.einsum("...i,...i->...", a[..., 0, :], cof[..., 0, :])
-    inverse3 = np.swapaxes(cof, -1, -2) / det[..., None, None]
-    out = np.zeros_like(m)
-    out[..., :3, :3] = inverse3
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", inverse3, m[..., :3, 3])
-    out[..., 3, 3] = 1.0
-    return out
+    flat = m.reshape(-1, 16)
+    a00, a01, a02, t0, a10, a11, a12, t1, a20, a21, a22, t2 = flat[:, :12].T.copy()
+    c00 = a11 * a22 - a12 * a21
+    c01 = a12 * a20 - a10 * a22
+    c02 = a10 * a21 - a11 * a20
+    r = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+    out = np.zeros_like(flat)
+    rows = (
+        (c00 * r, (a02 * a21 - a01 * a22) * r, (a01 * a12 - a02 * a11) * r),
+        (c01 * r, (a00 * a22 - a02 * a20) * r, (a02 * a10 - a00 * a12) * r),
+        (c02 * r, (a01 * a20 - a00 * a21) * r, (a00 * a11 - a01 * a10) * r),
+    )
+    for i, (x, y, z) in enumerate(rows):
+        out[:, 4 * i], out[:, 4 * i + 1], out[:, 4 * i + 2] = x, y, z
+        out[:, 4 * i + 3] = -(x * t0 + y * t1 + z * t2)
+    out[:, 15] = 1.0
+    return out.reshape(m.shape)
 
 
 def matmul_soa(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -340,33 +344,60 @@ def _continuous_euler(rot: np.ndarray, order: str, start: np.ndarray) -> np.ndar
     return out
 
 
+def _quaternion_maps():
+    """Constant maps of the two conversions below (both linear in what they read).
+
+    ``to_k`` (9, 16) and ``k_offset`` (16,) give, from a rotation's entries, the
+    symmetric 4 x 4 matrix K with K[a, b] = 4 q_a q_b (w, x, y, z) of its unit
+    quaternion q; ``from_outer`` (16, 9) gives the matrix's entries from the outer
+    product q q^T of a unit quaternion (each entry is a combination of them).
+    """
+    to_k = np.zeros((3, 3, 4, 4))
+    diagonal = [(1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)]
+    for a, signs in enumerate(diagonal):  # 1 + trace, 1 + 2 m00 - trace, ...
+        for axis, sign in enumerate(signs):
+            to_k[axis, axis, a, a] = sign
+    # Off the diagonal: differences (with w) and sums (between x, y, z) of m[r, c].
+    for a, b, r, c, sign in [
+        (0, 1, 2, 1, -1), (0, 2, 0, 2, -1), (0, 3, 1, 0, -1),
+        (1, 2, 0, 1, 1), (1, 3, 0, 2, 1), (2, 3, 1, 2, 1),
+    ]:  # fmt: skip
+        to_k[r, c, a, b] = to_k[r, c, b, a] = 1.0
+        to_k[c, r, a, b] = to_k[c, r, b, a] = float(sign)
+    from_outer = np.zeros((4, 4, 3, 3))
+    w, x, y, z = range(4)
+    for axis, (p, q, o) in enumerate([(x, y, z), (y, z, x), (z, x, y)]):
+        # Diagonal: w^2 + p^2 - q^2 - o^2 along p's own axis.
+        from_outer[w, w, axis, axis] = from_outer[p, p, axis, axis] = 1.0
+        from_outer[q, q, axis, axis] = from_outer[o, o, axis, axis] = -1.0
+        # 2 (p q -+ w o) at (p, q) and (q, p), counted on both halves of q q^T.
+        i, j = axis, (axis + 1) % 3
+        for u, v in ((p, q), (q, p)):
+            from_outer[u, v, i, j] += 1.0
+            from_outer[u, v, j, i] += 1.0
+        for u, v in ((w, o), (o, w)):
+            from_outer[u, v, i, j] -= 1.0
+            from_outer[u, v, j, i] += 1.0
+    # The constant 1 of each diagonal entry.
+    return to_k.reshape(9, 16), np.eye(4).reshape(16), from_outer.reshape(16, 9)
+
+
+_TO_K, _K_OFFSET, _FROM_OUTER = _quaternion_maps()
+
+
 def matrix_to_quaternion(rotations) -> np.ndarray:
-    """Unit quaternions (N, 4) (w, x, y, z) of rotation matrices (N, 3, 3)."""
+    """Unit quaternions (N, 4) (w, x, y, z) of rotation matrices (N, 3, 3).
+
+    Shepperd's method: the row of K = 4 q q^T at its largest diagonal entry
+    (4 q_a^2 for the largest component a, which comes out positive) divided by
+    2 |q_a|, so no component is found by dividing by a small one."""
     m = np.asarray(rotations, dtype=float)
-    trace = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
-    # Shepperd: build from the largest of 4w^2, 4x^2, 4y^2, 4z^2 for accuracy.
-    squares = np.stack(
-        [
-            1.0 + trace,
-            1.0 + 2.0 * m[:, 0, 0] - trace,
-            1.0 + 2.0 * m[:, 1, 1] - trace,
-            1.0 + 2.0 * m[:, 2, 2] - trace,
-        ],
-        axis=1,
-    )
-    best = np.argmax(squares, axis=1)
-    q = np.empty((len(m), 4))
-    s = np.sqrt(np.maximum(squares[np.arange(len(m)), best], 1e-300))  # = 2 |component|
-    d21, d02, d10 = m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]
-    s01, s02, s12 = m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]
-    cases = [
-        np.stack([s / 2, d21 / (2 * s), d02 / (2 * s), d10 / (2 * s)], 1),
-        np.stack([d21 / (2 * s), s / 2, s01 / (2 * s), s02 / (2 * s)], 1),
-        np.stack([d02 / (2 * s), s01 / (2 * s), s / 2, s12 / (2 * s)], 1),
-        np.stack([d10 / (2 * s), s02 / (2 * s), s12 / (2 * s), s / 2], 1),
-    ]
-    for c in range(4):
-        q[best == c] = cases[c][best == c]
+    n = len(m)
+    k = (m.reshape(n, 9) @ _TO_K + _K_OFFSET).reshape(n, 4, 4)
+    diagonal = np.einsum("nii->ni", k)
+    best = np.argmax(diagonal, axis=1)
+    rows = np.arange(n)
+    q = k[rows, best] / np.sqrt(np.maximum(diagonal[rows, best], 1e-300))[:, None]
     return q / np.linalg.norm(q, axis=1)[:, None]
 
 
@@ -374,16 +405,10 @@ def quaternion_to_matrix(quaternions) -> np.ndarray:
     """Rotation matrices (N, 3, 3) of quaternions (N, 4) (w, x, y, z), normalized first
     (Blender normalizes stored quaternions before use)."""
     q = np.asarray(quaternions, dtype=float)
-    q = q / np.linalg.norm(q, axis=1)[:, None]
-    w, x, y, z = q.T
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], 1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], 1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1),
-        ],
-        1,
-    )
+    n = len(q)
+    outer = (q[:, :, None] * q[:, None, :]).reshape(n, 16)
+    squared = outer[:, ::5].sum(axis=1)  # |q|^2: the diagonal of q q^T
+    return ((outer @ _FROM_OUTER) / squared[:, None]).reshape(n, 3, 3)
 
 
 def quaternion_sequence(rotations, start_reference) -> np.ndarray:

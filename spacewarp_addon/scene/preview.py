@@ -22,7 +22,7 @@ from .controls import TRANSFORM_CHANNELS
 from .frames import suspended
 from .lattice_object import SAMPLES_KEY, is_animated, kernel_lattice, point_array, warp_options
 from .plants import plant_setup_of, planted_targets, stored_contacts
-from .warp import KEEP_AXIS, Solver, lattices_at, warp_targets
+from .warp import KEEP_AXIS, Solver, changed_masks, lattices_at, warp_targets
 
 
 def _lattice_key(lattice) -> bytes:
@@ -100,7 +100,7 @@ class Preview:
                 self._key = None  # the whole range is stale now
                 targets = self._frame_warp(index, lattices[0])
             targets = self._planted(ob, targets, lattices, [index])
-            self._set(index, self.solver.solve(targets, [index]))
+            self._set(index, self.solver.solve(targets, [index], achieved=False))
             return
         lattice = self._read(ob, depsgraph or context.evaluated_depsgraph_get())
         # Edited contacts or plants switched show at once too.
@@ -118,7 +118,7 @@ class Preview:
             self._warp = MatrixWarp(lattice, self.world.reshape(-1, 4, 4), self.keep_axis)
             warped = self._warp.warp(lattice).matrices
         targets = self._planted(ob, warped.reshape(self.world.shape), [lattice], None)
-        self._set(None, self.solver.solve(targets))
+        self._set(None, self.solver.solve(targets, achieved=False))
         self._key = key
 
     def _frame_warp(self, index: int, lattice) -> np.ndarray:
@@ -158,19 +158,21 @@ class Preview:
         frames); at one frame every writable one (the same values, without a
         comparison per control on each edit)."""
         components = []
-        for s in solutions:
+        changed = changed_masks(solutions) if index is None else [None] * len(solutions)
+        for s, moved in zip(solutions, changed, strict=True):
             channels = s.channels
-            if index is None:
-                changed = {(path, i) for path, i, _ in s.changed_components()}
             listed = []
+            start = 0
             for path, values in (
                 ("location", channels.location),
                 (channels.rotation_path, channels.rotation),
                 ("scale", channels.scale),
             ):
                 mask = s.writable[path]
-                if index is None:
-                    mask = mask & [(path, i) in changed for i in range(len(mask))]
+                width = len(mask)
+                if moved is not None:
+                    mask = moved[start : start + width]
+                start += width
                 listed.append((path, values, mask))
             components.append((s.ref, listed))
         self.solutions = (index, ChannelWrites(components, self._lookups))

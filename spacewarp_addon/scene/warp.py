@@ -55,7 +55,8 @@ class ControlSolution:
         original: the captured channels.
         writable: channel path -> (width,) bool, which components may be keyed.
         target: (F, 4, 4) the warped world matrices.
-        achieved: (F, 4, 4) the world matrices the channels give.
+        achieved: (F, 4, 4) the world matrices the channels give; None for a
+            bone solved for its channels only (``Solver.solve(achieved=False)``).
         notes: why a control cannot reach its target (locks, constraints, ...).
     """
 
@@ -64,7 +65,7 @@ class ControlSolution:
     original: Channels
     writable: dict[str, np.ndarray]
     target: np.ndarray
-    achieved: np.ndarray
+    achieved: np.ndarray | None
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -84,16 +85,35 @@ class ControlSolution:
         A change counts when it exceeds ``UNCHANGED_SHARE`` of the component's
         tolerance (``tolerance(channel, index)``, the bake's) and the float32
         round-off of its captured values: an undeformed lattice writes nothing."""
-        new = self.channels
-        values = new.components()
-        original = self.original.components()
-        names = tuple(new.component_names())
+        names = tuple(self.channels.component_names())
+        moved = changed_masks([self], tolerance)[0]
+        values = self.channels.components()
+        return [(*names[k], values[:, k]) for k in np.flatnonzero(moved)]
+
+
+def changed_masks(solutions: list[ControlSolution], tolerance=default_tolerance) -> list:
+    """Per solution, (components,) bool: which writable components the warp
+    changes (see ``ControlSolution.changed_components``), compared for all
+    solutions of one rotation mode at once."""
+    out: list = [None] * len(solutions)
+    modes: dict = {}
+    for i, s in enumerate(solutions):
+        modes.setdefault(s.channels.rotation_mode, []).append(i)
+    for members in modes.values():
+        chosen = [solutions[i] for i in members]
+        path = chosen[0].channels.rotation_path
+        new = Channels.stack([s.channels for s in chosen]).components()  # (F, n, k)
+        original = Channels.stack([s.original for s in chosen]).components()
+        names = tuple(chosen[0].channels.component_names())
         noise = 4.0 * FLOAT32_EPSILON * np.abs(original).max(axis=0)
         thresholds = np.maximum(_tolerance_shares(names, tolerance), noise)
-        # All components side by side: one comparison per control, not one per channel.
-        moved = (np.abs(values - original) > thresholds).any(axis=0)
-        mask = np.concatenate([self.writable[p] for p in ("location", new.rotation_path, "scale")])
-        return [(*names[k], values[:, k]) for k in np.flatnonzero(moved & mask)]
+        moved = (np.abs(new - original) > thresholds).any(axis=0)  # (n, k)
+        writable = np.array([
+            np.concatenate([s.writable[p] for p in ("location", path, "scale")]) for s in chosen
+        ])  # fmt: skip
+        for i, row in zip(members, moved & writable, strict=True):
+            out[i] = row
+    return out
 
 
 @functools.lru_cache(maxsize=256)
@@ -413,7 +433,9 @@ class Solver:
                 out[b] = final[:, j]
         return result
 
-    def _solve_armature(self, plan: _ArmaturePlan, targets, frames, frames_key) -> dict:
+    def _solve_armature(
+        self, plan: _ArmaturePlan, targets, frames, frames_key, achieved: bool
+    ) -> dict:
         arm = plan.samples
         bones = plan.bones
         columns = self._columns[arm.name]
@@ -445,7 +467,8 @@ class Solver:
         )
         after = plan.after
         if after:
-            locked = plan.locked_after
+            # Only where the poses are asked for do locked bones need their bases.
+            locked = plan.locked_after if achieved else np.zeros(len(after), dtype=bool)
             bases = self._convert(
                 plan, after, wanted[:, after], frames, frames_key, settled, locked
             )
@@ -455,7 +478,7 @@ class Solver:
                 new_pose[:, list(plan.locked_group.members)] = basis_to_pose(
                     transform, bases[:, locked]
                 )
-        posed_world = arm.world[frames][:, None] @ new_pose[:, bones]
+        posed_world = arm.world[frames][:, None] @ new_pose[:, bones] if achieved else None
         out = {}
         for j, (b, c) in enumerate(zip(bones, columns, strict=True)):
             control = plan.controls[b]
@@ -465,19 +488,21 @@ class Solver:
                 self._slice(("original", control.ref), control.original, frames, frames_key),
                 control.writable,
                 targets[:, c],
-                posed_world[:, j],
+                None if posed_world is None else posed_world[:, j],
                 list(control.notes),
             )
         return out
 
-    def solve(self, targets: np.ndarray, frames=None) -> list[ControlSolution]:
+    def solve(self, targets: np.ndarray, frames=None, achieved=True) -> list[ControlSolution]:
         """Channels for targets (F', C, 4, 4) at ``frames`` (indices into the sample
-        frames, default all of them)."""
+        frames, default all of them); with ``achieved`` False the bones' achieved
+        world matrices are left out (a live preview sets the channels and
+        Blender shows where they go)."""
         frames = slice(None) if frames is None else np.asarray(frames)
         frames_key = "all" if isinstance(frames, slice) else tuple(frames.tolist())
         solutions: dict[ControlRef, ControlSolution] = {}
         for plan in self.armatures.values():
-            solutions.update(self._solve_armature(plan, targets, frames, frames_key))
+            solutions.update(self._solve_armature(plan, targets, frames, frames_key, achieved))
         for ref in self.samples.controls:
             if ref not in solutions:  # objects, after the bones they may hang from
                 solutions[ref] = _solve_object(
