@@ -250,3 +250,53 @@ def test_one_batch_of_siblings_with_every_inherit_setting_reproduces_blender(emp
     np.testing.assert_allclose(
         new_pose[0, siblings], basis_to_pose(moved, new_basis[:, siblings])[0], atol=1e-9
     )
+
+
+def test_targets_below_fully_inheriting_followers_reproduce_blender(empty_scene):
+    """Bones that only follow their parents through full inheritance ride on
+    the nearest ancestor that moves otherwise; targeted bones below them (and
+    below a follower that drops its parent's scale) still hit their targets
+    when Blender evaluates the solved channels, and every follower keeps its own."""
+    import bpy
+
+    from spacewarp_addon.kernel.channels import with_offsets
+
+    # b0 root, b1 targeted, b2 b3 full followers, b4 targeted, b5 follower
+    # without inherited scale, b6 full follower, b7 targeted.
+    settings = [(True, "FULL", True, False)] * 8
+    settings[5] = (True, "NONE", True, False)
+    ob = _armature(bpy, settings)
+    rng = np.random.default_rng(21)
+    loc, quat, scale = _random_channels(rng, len(ob.pose.bones))
+    scale[:] = scale[:, :1]  # uniform: Blender's shear handling is not modelled
+    for pb, l, q, s in zip(ob.pose.bones, loc, quat, scale, strict=True):
+        pb.rotation_mode = "QUATERNION"
+        pb.location, pb.rotation_quaternion, pb.scale = l, q, s
+    bpy.context.view_layer.update()
+    old = _pose_read(bpy, ob)[None].astype(float)
+    rests = with_offsets(_rests(ob))
+    targeted = [1, 4, 7]
+    targets = {}
+    for b in targeted:
+        target = old[:, b].copy()
+        target[:, :3, :3] = euler_to_matrix(rng.normal(scale=0.4, size=(1, 3)), "XYZ") @ (
+            target[:, :3, :3]
+        )
+        target[:, :3, 3] += rng.normal(scale=0.3, size=3)
+        targets[b] = target
+    new_pose, new_basis = solve_chain(rests, old, targets)
+    old_basis = compose_basis(Channels(loc, quat, scale, "QUATERNION"))
+    for b in (2, 3, 5, 6):
+        np.testing.assert_allclose(new_basis[0, b], old_basis[b], atol=2e-5)
+    # Blender, given the solved channels, puts every bone where the solve says.
+    for b in targeted:
+        channels = decompose_basis(new_basis[:, b], "QUATERNION", quat[b])
+        pb = ob.pose.bones[b]
+        pb.location = channels.location[0]
+        pb.rotation_quaternion = channels.rotation[0]
+        pb.scale = channels.scale[0]
+    bpy.context.view_layer.update()
+    evaluated = _pose_read(bpy, ob)
+    np.testing.assert_allclose(evaluated[1:], new_pose[0, 1:], atol=5e-5)
+    for b in targeted:
+        np.testing.assert_allclose(evaluated[b], targets[b][0], atol=5e-5)

@@ -412,3 +412,30 @@ def test_channel_writes_set_bones_in_bulk_keep_masked_components_and_see_moves(e
     rig.pose.bones["bone2"].location.x += 0.01  # the animator drags a bone
     prop.location.z += 0.01
     assert writes.moved() == [bones[1], ControlRef("Prop")]
+
+
+def test_preview_of_bones_in_several_rotation_modes_plays_the_warp(empty_scene):
+    """Controls in different Euler orders and in quaternions, warped over the
+    whole range at once (as scrubbing reads it), each land where the warp puts
+    them; the source comes back when the preview is off."""
+    import bpy
+
+    rng = np.random.default_rng(64)
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 40
+    euler = chain_armature(bpy, "Euler", rng, rotation_mode="ZXY")
+    euler.pose.bones["bone2"].rotation_mode = "YXZ"  # the same curves, another order
+    quaternion = chain_armature(bpy, "Quat", rng)
+    quaternion.location = (0.5, -1.0, 0.2)
+    labels = [f"{ob.name}:bone{i}" for ob in (euler, quaternion) for i in range(3)]
+    assert bpy.ops.spacewarp.build_lattice(controls=";".join(labels)) == {"FINISHED"}
+    lattice = next(ob for ob in bpy.data.objects if ob.type == "LATTICE")
+    samples = source_samples(lattice)
+    refs, source = samples.controls, samples.world_matrices()
+    diagonal = kernel_lattice(lattice).diagonal
+    bend_lattice(lattice, np.random.default_rng(65), amount=0.3)
+    lattice.spacewarp.preview = True
+    for frame in (3, 21, 38):
+        _assert_close(_at(bpy, frame, refs), _expected(bpy, lattice, frame - 1), diagonal)
+    lattice.spacewarp.preview = False
+    for frame in (3, 38):
+        np.testing.assert_allclose(_at(bpy, frame, refs), source[frame - 1], atol=1e-5)

@@ -23,7 +23,10 @@ _COF = np.array(
 #: its orientation is then undefined or mirrored.
 FOLD_TOLERANCE = 1e-6
 
-_NEWTON_TOLERANCE = 1e-14
+#: A Newton step that changes a matrix by less than this ends its iteration:
+#: the step's size is the error it started from, and Newton's convergence is
+#: quadratic, so the result is exact to round-off (about the step squared).
+_NEWTON_LAST_STEP = 1e-9
 _NEWTON_MAX_ITERATIONS = 12
 _CHUNK = 8192
 
@@ -43,8 +46,9 @@ def affine_inverse(matrices) -> np.ndarray:
     through the 3x3 adjugate: a closed form over the entries laid out as rows
     (9 and 3, N), much faster than LAPACK on stacks of small matrices."""
     m = np.asarray(matrices, dtype=float)
-    if m.size <= 16 * 16:
-        # A few matrices: LAPACK's per-matrix cost is below NumPy's per-call cost here.
+    if m.size <= 16 * 4:
+        # A few matrices: LAPACK is quicker, while its threads are idle; above
+        # this the closed form wins, and it stays as quick on a busy machine.
         return np.linalg.inv(m)
     flat = m.reshape(-1, 16)
     a00, a01, a02, t0, a10, a11, a12, t1, a20, a21, a22, t2 = flat[:, :12].T.copy()
@@ -104,7 +108,7 @@ def _newton_polar(x: np.ndarray):
         nxt += cof
         change = np.abs(nxt - x).max(axis=0)
         x = nxt
-        converged = change < _NEWTON_TOLERANCE * 8
+        converged = change < _NEWTON_LAST_STEP
         if converged.all():
             break
     return x, converged

@@ -383,14 +383,18 @@ class Solver:
             self._groups[key] = cached
         return cached
 
-    def _slice(self, key, channels: Channels, frames, frames_key) -> Channels:
-        """``channels`` at ``frames``, kept while the solves are at the same frames."""
+    def _at_frames(self, key, frames_key, make):
+        """``make()``, kept under ``key`` while the solves are at the same frames."""
         if frames_key != self._slices_frames:
             self._slices_frames, self._slices = frames_key, {}
-        sliced = self._slices.get(key)
-        if sliced is None:
-            sliced = self._slices[key] = channels[frames]
-        return sliced
+        value = self._slices.get(key)
+        if value is None:
+            value = self._slices[key] = make()
+        return value
+
+    def _slice(self, key, channels: Channels, frames, frames_key) -> Channels:
+        """``channels`` at ``frames``, kept while the solves are at the same frames."""
+        return self._at_frames(key, frames_key, lambda: channels[frames])
 
     def _modes(self, plan: _ArmaturePlan, bones: tuple) -> list:
         """[(rotation mode, columns (k,), bones)] of ``bones``, once per tuple."""
@@ -480,18 +484,29 @@ class Solver:
                 )
         posed_world = arm.world[frames][:, None] @ new_pose[:, bones] if achieved else None
         out = {}
-        for j, (b, c) in enumerate(zip(bones, columns, strict=True)):
-            control = plan.controls[b]
+        for j, (b, c, control, original) in enumerate(self._records(plan, frames, frames_key)):
             out[control.ref] = ControlSolution(
                 control.ref,
                 settled[b],
-                self._slice(("original", control.ref), control.original, frames, frames_key),
+                original,
                 control.writable,
                 targets[:, c],
                 None if posed_world is None else posed_world[:, j],
                 list(control.notes),
             )
         return out
+
+    def _records(self, plan: _ArmaturePlan, frames, frames_key) -> list:
+        """[(bone, column, ControlChannels, original channels at ``frames``)] of
+        the plan's controls, kept while the solves are at the same frames."""
+        def make():
+            columns = self._columns[plan.samples.name]
+            return [
+                (b, c, plan.controls[b], plan.controls[b].original[frames])
+                for b, c in zip(plan.bones, columns, strict=True)
+            ]
+
+        return self._at_frames(("records", plan.samples.name), frames_key, make)
 
     def solve(self, targets: np.ndarray, frames=None, achieved=True) -> list[ControlSolution]:
         """Channels for targets (F', C, 4, 4) at ``frames`` (indices into the sample
