@@ -279,8 +279,8 @@ def test_targets_below_fully_inheriting_followers_reproduce_blender(empty_scene)
     targets = {}
     for b in targeted:
         target = old[:, b].copy()
-        target[:, :3, :3] = euler_to_matrix(rng.normal(scale=0.4, size=(1, 3)), "XYZ") @ (
-            target[:, :3, :3]
+        target[:, :3, :3] = (
+            euler_to_matrix(rng.normal(scale=0.4, size=(1, 3)), "XYZ") @ (target[:, :3, :3])
         )
         target[:, :3, 3] += rng.normal(scale=0.3, size=3)
         targets[b] = target

@@ -45,6 +45,27 @@ from .frames import evaluating_only, set_frame
 from .lattice_object import is_animated, kernel_lattice
 
 
+@dataclass(frozen=True)
+class ChangeSize:
+    """How far a control's new channels move from its captured ones.
+
+    Attributes:
+        change: (components,) the largest |new - captured| of each component
+            (location, rotation, scale side by side) over the frames.
+        value: (components,) the largest |captured| of each, for its float32
+            round-off.
+    """
+
+    change: np.ndarray
+    value: np.ndarray
+
+    @classmethod
+    def between(cls, new: Channels, original: Channels) -> ChangeSize:
+        """Of channels (F, ...) or (F, n, ...): then each attribute is (n, components)."""
+        captured = original.components()
+        return cls(np.abs(new.components() - captured).max(axis=0), np.abs(captured).max(axis=0))
+
+
 @dataclass
 class ControlSolution:
     """The warped channels of one control over F frames.
@@ -58,6 +79,8 @@ class ControlSolution:
         achieved: (F, 4, 4) the world matrices the channels give; None for a
             bone solved for its channels only (``Solver.solve(achieved=False)``).
         notes: why a control cannot reach its target (locks, constraints, ...).
+        change_size: how far ``channels`` move from ``original`` (None: not
+            measured by the solve, measured when asked).
     """
 
     ref: ControlRef
@@ -67,6 +90,7 @@ class ControlSolution:
     target: np.ndarray
     achieved: np.ndarray | None
     notes: list[str] = field(default_factory=list)
+    change_size: ChangeSize | None = None
 
     @property
     def position_error(self) -> np.ndarray:
@@ -102,12 +126,11 @@ def changed_masks(solutions: list[ControlSolution], tolerance=default_tolerance)
     for members in modes.values():
         chosen = [solutions[i] for i in members]
         path = chosen[0].channels.rotation_path
-        new = Channels.stack([s.channels for s in chosen]).components()  # (F, n, k)
-        original = Channels.stack([s.original for s in chosen]).components()
+        sizes = [s.change_size or ChangeSize.between(s.channels, s.original) for s in chosen]
         names = tuple(chosen[0].channels.component_names())
-        noise = 4.0 * FLOAT32_EPSILON * np.abs(original).max(axis=0)
+        noise = 4.0 * FLOAT32_EPSILON * np.array([size.value for size in sizes])
         thresholds = np.maximum(_tolerance_shares(names, tolerance), noise)
-        moved = (np.abs(new - original) > thresholds).any(axis=0)  # (n, k)
+        moved = np.array([size.change for size in sizes]) > thresholds  # (n, k)
         writable = np.array([
             np.concatenate([s.writable[p] for p in ("location", path, "scale")]) for s in chosen
         ])  # fmt: skip
@@ -337,6 +360,12 @@ def _armature_plan(samples: SampleSet, arm: ArmatureSamples) -> _ArmaturePlan:
     return _ArmaturePlan(arm, rests, controls, base, affine_inverse(arm.world))
 
 
+def _with_largest(channels: Channels):
+    """Components (F, n, k) of stacked channels and their largest magnitudes (n, k)."""
+    components = channels.components()
+    return components, np.abs(components).max(axis=0)
+
+
 class Solver:
     """Turns target world matrices of a sample set's controls into channels.
 
@@ -411,7 +440,8 @@ class Solver:
         return cached
 
     def _convert(self, plan, bones, wanted, frames, frames_key, out, composed=None):
-        """Channels of ``bones`` (into ``out``) from their wanted bases (F, n, 4, 4);
+        """Channels of ``bones`` from their wanted bases (F, n, 4, 4), into ``out``
+        as (channels, ChangeSize) per bone;
         returns the bases those channels give (locked components kept), of the
         bones where ``composed`` (n,) is True (default all; the others unset)."""
         result = np.empty_like(wanted)
@@ -420,6 +450,9 @@ class Solver:
             original, base, masks, free = self._group(plan, group)
             name = plan.samples.name
             original = self._slice(("original", name, group), original, frames, frames_key)
+            original_components, largest_value = self._at_frames(
+                ("components", name, group), frames_key, functools.partial(_with_largest, original)
+            )
             base = self._slice(("base", name, group), base, frames, frames_key)
             # Euler: each frame on the animator's own branch first.
             reference = original.rotation if mode in EULER_ORDERS else original.rotation[0]
@@ -433,8 +466,10 @@ class Solver:
                 result[:, cols] = compose_basis(final)
             elif needed.any():
                 result[:, cols[needed]] = compose_basis(final[:, needed])
+            # What the warp changes, measured here on the stacked group.
+            change = np.abs(final.components() - original_components).max(axis=0)
             for j, b in enumerate(group):
-                out[b] = final[:, j]
+                out[b] = (final[:, j], ChangeSize(change[j], largest_value[j]))
         return result
 
     def _solve_armature(
@@ -485,20 +520,23 @@ class Solver:
         posed_world = arm.world[frames][:, None] @ new_pose[:, bones] if achieved else None
         out = {}
         for j, (b, c, control, original) in enumerate(self._records(plan, frames, frames_key)):
+            channels, change_size = settled[b]
             out[control.ref] = ControlSolution(
                 control.ref,
-                settled[b],
+                channels,
                 original,
                 control.writable,
                 targets[:, c],
                 None if posed_world is None else posed_world[:, j],
                 list(control.notes),
+                change_size,
             )
         return out
 
     def _records(self, plan: _ArmaturePlan, frames, frames_key) -> list:
         """[(bone, column, ControlChannels, original channels at ``frames``)] of
         the plan's controls, kept while the solves are at the same frames."""
+
         def make():
             columns = self._columns[plan.samples.name]
             return [
