@@ -298,11 +298,12 @@ class _Riders:
 
 @dataclass(frozen=True)
 class _ChainPlan:
-    """The batches of ``solve_chain`` and, per batch (-1: before the first),
-    the riders whose anchors' poses it gives."""
+    """The batches of ``solve_chain``, per batch (-1: before the first) the
+    riders whose anchors' poses it gives, and the bones that do not move."""
 
     levels: list[_Level]
     riders: dict[int, _Riders]
+    unmoved: np.ndarray
 
 
 def _rides(bone: BoneRest) -> bool:
@@ -355,6 +356,7 @@ def _levels(bones: list[BoneRest], order: tuple, exact: frozenset) -> _ChainPlan
             n: _Riders(np.array([r for r, _ in pairs]), np.array([a for _, a in pairs]))
             for n, pairs in riders.items()
         },
+        np.flatnonzero(known == -2),
     )
 
 
@@ -395,12 +397,13 @@ def solve_chain(
         settled = frozenset()
     exact = frozenset(order) - (frozenset(order) if settled is None else settled)
     new_pose = old_pose.copy()
-    basis = np.full_like(old_pose, np.nan)
     cache = {} if cache is None else cache
     plan_key = (order, exact)
     plan = cache.get(plan_key)
     if plan is None:
         plan = cache[plan_key] = _levels(bones, order, exact)
+    basis = np.empty_like(old_pose)  # every moved bone's is set below
+    basis[:, plan.unmoved] = np.nan
     if exact:
         columns = [c for c, b in enumerate(order) if b in exact]
         new_pose[:, [order[c] for c in columns]] = stacked[:, columns]

@@ -10,6 +10,7 @@ shape (l, m, n, 3), indexed [u, v, w].
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -62,7 +63,8 @@ class Lattice:
         if matrix.shape != (4, 4):
             raise ValueError(f"matrix_world must be (4, 4), got {matrix.shape}")
         _check_finite("matrix_world", matrix)
-        if not np.allclose(matrix[3], (0.0, 0.0, 0.0, 1.0)):
+        # np.allclose's tolerances, without its per-call cost (every edit builds one).
+        if (np.abs(matrix[3] - (0.0, 0.0, 0.0, 1.0)) > (1e-8, 1e-8, 1e-8, 1e-5 + 1e-8)).any():
             raise ValueError("matrix_world must be affine (last row 0, 0, 0, 1)")
         points = np.array(self.points, dtype=float)
         if points.ndim != 4 or points.shape[3] != 3:
@@ -195,10 +197,12 @@ class Lattice:
     def resolution(self) -> tuple[int, int, int]:
         return tuple(int(c) for c in self.points.shape[:3])
 
-    @property
+    @functools.cached_property
     def rest_points(self) -> np.ndarray:
-        """(l, m, n, 3) rest grid in world space."""
-        return rest_grid(self.matrix_world, self.grid_start, self.grid_step, self.resolution)
+        """(l, m, n, 3) rest grid in world space (read-only, computed once)."""
+        grid = rest_grid(self.matrix_world, self.grid_start, self.grid_step, self.resolution)
+        grid.setflags(write=False)
+        return grid
 
     @property
     def displacements(self) -> np.ndarray:
@@ -264,9 +268,9 @@ class Lattice:
 
 def rest_grid(matrix_world, grid_start, grid_step, resolution) -> np.ndarray:
     """(l, m, n, 3) world positions of a uniform local grid."""
-    axes = [grid_start[a] + grid_step[a] * np.arange(resolution[a]) for a in range(3)]
-    local = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-    return local @ np.asarray(matrix_world)[:3, :3].T + np.asarray(matrix_world)[:3, 3]
+    matrix = np.asarray(matrix_world, dtype=float)
+    local = np.moveaxis(np.indices(tuple(resolution), dtype=float), 0, -1) * grid_step + grid_start
+    return local @ matrix[:3, :3].T + matrix[:3, 3]
 
 
 def _as_resolution(resolution) -> tuple[int, int, int]:
