@@ -8,15 +8,25 @@ setting them, and the rig's evaluation that shows them), and of the whole range
 (what scrubbing then reads); and a ``frame_set`` of the scene with the preview
 off. Each figure is the median of ``--repeat`` edits.
 
-Usage: .venv/bin/python scripts/bench_preview.py [--frames 250] [--repeat 15]
+With ``--against REV`` the package as it was at git revision REV is timed
+beside the working tree's in the same process, edit for edit (the same
+scene, alternating), so a change is measured without the machine's noise:
+each side's preview is refreshed directly (its handlers are not installed).
+
+Usage: .venv/bin/python scripts/bench_preview.py [--frames 250] [--repeat 15] [--against REV]
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import io
 import os
+import subprocess
 import sys
+import tarfile
 import tempfile
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -55,10 +65,68 @@ def build(frames: int):
     return rig, lattice, controls
 
 
+def package_at(revision: str):
+    """The ``spacewarp_addon`` package as it was at git ``revision``, imported
+    under another name (its imports are relative) from a temporary folder."""
+    archive = subprocess.run(
+        ["git", "archive", revision, "spacewarp_addon"],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+    ).stdout
+    folder = Path(tempfile.mkdtemp(prefix="spacewarp-against-"))
+    with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+        tar.extractall(folder, filter="data")
+    (folder / "spacewarp_addon").rename(folder / "spacewarp_against")
+    sys.path.insert(0, str(folder))
+    return importlib.import_module("spacewarp_against.scene.preview")
+
+
+def side_by_side(lattice, revision: str, repeat: int) -> None:
+    """Median ms of an edit shown at the current frame and over the whole
+    range, by this tree's preview and by ``revision``'s, alternating."""
+    context = bpy.context
+    rest = kernel_lattice(lattice)
+    rng = np.random.default_rng(2)
+    cell = (rest.box_size / 3).min()
+    previews = {"this tree": preview_state.Preview(lattice)}
+    previews[revision] = package_at(revision).Preview(lattice)
+    for whole in (False, True):
+        times = {name: [] for name in previews}
+
+        def edit_and_show(p, whole=whole):
+            write_points(
+                lattice,
+                rest.with_displacements(rng.uniform(-0.2, 0.2, rest.points.shape) * cell),
+            )
+            context.view_layer.update()
+            p.refresh(context, whole_range=whole)
+            p.apply(context)
+            context.view_layer.update()
+
+        for p in previews.values():
+            edit_and_show(p)
+        for _ in range(repeat):
+            for name, p in previews.items():
+                start = time.perf_counter()
+                edit_and_show(p)
+                times[name].append(time.perf_counter() - start)
+        medians = {name: float(np.median(t)) * 1e3 for name, t in times.items()}
+        label = "whole range  " if whole else "current frame"
+        ours, theirs = medians["this tree"], medians[revision]
+        print(
+            f"  side by side, {label}: this tree {ours:7.2f} ms, {revision} {theirs:7.2f} ms "
+            f"({theirs / ours:.2f}x)"
+        )
+    for p in previews.values():
+        p.restore(context)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=250)
     parser.add_argument("--repeat", type=int, default=15)
+    parser.add_argument("--against", metavar="REV", help="a git revision to time side by side")
     args = parser.parse_args(argv)
     addon_utils.enable("spacewarp_addon", default_set=True)
     rig, lattice, controls = build(args.frames)
@@ -128,6 +196,8 @@ def main(argv=None):
         f"the rig evaluated again {blender_rig * 1e3:.2f} ms"
     )
     print(f"  ratios to frame_set: {current / reference:.1f}x and {full / reference:.1f}x")
+    if args.against:
+        side_by_side(lattice, args.against, args.repeat)
 
 
 if __name__ == "__main__":

@@ -71,7 +71,7 @@ class ParentTransform:
 
     rotscale: np.ndarray  # (F, 4, 4)
     loc: np.ndarray  # (F, 4, 4)
-    post_scale: np.ndarray  # (F, 3)
+    post_scale: np.ndarray | None  # (F, 3); None: all ones (no ALIGNED member)
 
 
 def _column_lengths(m: np.ndarray) -> np.ndarray:
@@ -96,7 +96,8 @@ def parent_transform(
         poses = np.asarray(parent_pose, dtype=float)[:, None]
     group = BoneGroup.of(bones, [len(bones) - 1])
     t = group.transforms(poses, frames)
-    return ParentTransform(t.rotscale[:, 0], t.loc[:, 0], t.post_scale[:, 0])
+    post_scale = None if t.post_scale is None else t.post_scale[:, 0]
+    return ParentTransform(t.rotscale[:, 0], t.loc[:, 0], post_scale)
 
 
 #: Inherit scale modes that take the parent's axes without their lengths.
@@ -212,9 +213,10 @@ class BoneGroup:
                 factor = factor * np.where(average, volume, 1.0)[..., None]
             base[:, scaled, :3, :3] *= factor[..., None, :]
         rotscale = base @ self.offset
-        post_scale = np.ones((frames, len(self), 3))
+        post_scale = None
         aligned = columns["aligned"]
         if aligned.size:
+            post_scale = np.ones((frames, len(self), 3))
             post_scale[:, aligned] = _column_lengths(parent_pose[:, aligned])
         split = columns["split"]
         if not split.size:
@@ -239,7 +241,8 @@ def basis_to_pose(transform: ParentTransform, basis: np.ndarray) -> np.ndarray:
     pose = transform.rotscale @ basis
     if transform.loc is not transform.rotscale:
         pose[..., :3, 3] = (transform.loc @ basis[..., :, 3:])[..., :3, 0]
-    pose[..., :3, :3] *= transform.post_scale[..., None, :]
+    if transform.post_scale is not None:
+        pose[..., :3, :3] *= transform.post_scale[..., None, :]
     return pose
 
 
@@ -257,7 +260,8 @@ def pose_to_basis(transform: ParentTransform, pose: np.ndarray, inverses=None) -
     basis = inverse_rotscale @ pose
     if inverse_loc is not None:  # the usual case shares one matrix
         basis[..., :3, 3] = (inverse_loc @ pose[..., :, 3:])[..., :3, 0]
-    basis[..., :3, :3] /= transform.post_scale[..., None, :]
+    if transform.post_scale is not None:
+        basis[..., :3, :3] /= transform.post_scale[..., None, :]
     return basis
 
 
@@ -303,16 +307,20 @@ class _ChainPlan:
 
     levels: list[_Level]
     riders: dict[int, _Riders]
-    unmoved: np.ndarray
+    unmoved: np.ndarray  # and, where only some poses are asked for, the riders
+    every_pose: bool  # all poses asked for: riders get their bases too
 
 
 def _rides(bone: BoneRest) -> bool:
     return bone.inherit_rotation and bone.inherit_scale == "FULL" and bone.local_location
 
 
-def _levels(bones: list[BoneRest], order: tuple, exact: frozenset) -> _ChainPlan:
+def _levels(
+    bones: list[BoneRest], order: tuple, exact: frozenset, poses_of: frozenset | None
+) -> _ChainPlan:
     """The moved bones in batches, parents' batches first, for targets on the
-    bones ``order`` (in the order of the stacked targets)."""
+    bones ``order`` (in the order of the stacked targets); poses are kept for
+    the bones ``poses_of`` (None: all) and those the chain reads."""
     targeted = set(order)
     # A bone's pose is known after its batch, or before any for a targeted bone
     # that reaches its target exactly: its children need not wait for it.
@@ -331,6 +339,15 @@ def _levels(bones: list[BoneRest], order: tuple, exact: frozenset) -> _ChainPlan
         level = parent_known + 1 if parent_known >= 0 else 0
         batch[index] = (level, parent_known == -2)
         known[index] = -1 if index in exact else level
+    # The poses to keep: those the batches read (their parents'), and those
+    # asked for; a rider's pose needs its anchor's. Unasked, riders get no bases.
+    unmoved = known == -2
+    if poses_of is not None:
+        unmoved[list(anchor)] = True
+    needed = {bones[i].parent for i in batch}
+    needed |= set(range(len(bones))) if poses_of is None else set(poses_of)
+    anchor = {r: a for r, a in anchor.items() if r in needed}
+    needed |= set(anchor.values())
     column = {b: c for c, b in enumerate(order)}
     plan = []
     keys = sorted(set(batch.values()), key=lambda k: (k[0], not k[1]))
@@ -342,7 +359,9 @@ def _levels(bones: list[BoneRest], order: tuple, exact: frozenset) -> _ChainPlan
                 key[1],
                 np.array([i in targeted for i in members], dtype=bool),
                 np.array([column[i] for i in members if i in targeted], dtype=int),
-                np.array([j for j, i in enumerate(members) if i not in exact], dtype=int),
+                np.array(
+                    [j for j, i in enumerate(members) if i not in exact and i in needed], dtype=int
+                ),
             )
         )
     # Riders move after the batch that gives their anchor's pose.
@@ -356,7 +375,8 @@ def _levels(bones: list[BoneRest], order: tuple, exact: frozenset) -> _ChainPlan
             n: _Riders(np.array([r for r, _ in pairs]), np.array([a for _, a in pairs]))
             for n, pairs in riders.items()
         },
-        np.flatnonzero(known == -2),
+        np.flatnonzero(unmoved),
+        poses_of is None,
     )
 
 
@@ -367,6 +387,7 @@ def solve_chain(
     settle=None,
     cache: dict | None = None,
     settled: frozenset | None = None,
+    poses_of: frozenset | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """New pose and basis matrices of an armature's bones when some get new poses.
 
@@ -385,7 +406,10 @@ def solve_chain(
     the parent transforms of bones whose parents do not move and the bases of
     bones that only follow their parents, between calls with the same frames
     and old poses. Returns new poses and bases, both (F, B, 4, 4); the basis is
-    NaN for bones that neither move nor hang below one that does.
+    NaN for bones that neither move nor hang below one that does. With
+    ``poses_of`` (bone indices) only those bones' new poses, and the ones the
+    chain itself reads, are computed (the others keep their old poses), and
+    bones that only ride on their parents get no basis (NaN).
     """
     frames = old_pose.shape[0]
     if isinstance(targets, dict):
@@ -398,10 +422,10 @@ def solve_chain(
     exact = frozenset(order) - (frozenset(order) if settled is None else settled)
     new_pose = old_pose.copy()
     cache = {} if cache is None else cache
-    plan_key = (order, exact)
+    plan_key = (order, exact, poses_of)
     plan = cache.get(plan_key)
     if plan is None:
-        plan = cache[plan_key] = _levels(bones, order, exact)
+        plan = cache[plan_key] = _levels(bones, order, exact, poses_of)
     basis = np.empty_like(old_pose)  # every moved bone's is set below
     basis[:, plan.unmoved] = np.nan
     if exact:
@@ -445,7 +469,7 @@ def solve_chain(
             moving_t = _take(new_t, level.moving)
             new_pose[:, chosen] = basis_to_pose(moving_t, group_basis[:, level.moving])
         _move_riders(plan, number, new_pose, old_pose, cache, plan_key)
-    if plan.riders:
+    if plan.riders and plan.every_pose:
         key = (plan_key, "rider bases")
         if key not in cache:
             members = np.concatenate([r.members for r in plan.riders.values()])
@@ -481,7 +505,8 @@ def _follower_bases(group: BoneGroup, targeted, old_pose) -> np.ndarray:
 def _take(transform: ParentTransform, mask) -> ParentTransform:
     rotscale = transform.rotscale[:, mask]
     loc = rotscale if transform.loc is transform.rotscale else transform.loc[:, mask]
-    return ParentTransform(rotscale, loc, transform.post_scale[:, mask])
+    post_scale = None if transform.post_scale is None else transform.post_scale[:, mask]
+    return ParentTransform(rotscale, loc, post_scale)
 
 
 # -- matrix_basis <-> channels ----------------------------------------------------------

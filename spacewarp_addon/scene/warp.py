@@ -333,6 +333,13 @@ class _ArmaturePlan:
         return BoneGroup.of(self.rests, chosen)
 
     @functools.cached_property
+    def posed(self) -> frozenset:
+        """Bones whose new poses give the controls' achieved matrices: the
+        controls, and the parents of those posed after the chain."""
+        parents = self.locked_group.parents
+        return frozenset(self.bones) | frozenset(int(p) for p in parents[parents >= 0])
+
+    @functools.cached_property
     def settle_in_chain(self) -> frozenset:
         """Controls with channels they may not write that other captured bones
         hang below: their settled pose must be known before their children's."""
@@ -350,7 +357,9 @@ def _armature_plan(samples: SampleSet, arm: ArmatureSamples) -> _ArmaturePlan:
         if ref.is_bone and ref.object_name == arm.name
     }
     # Baseline: the captured poses through the same conversion.
-    _, base_basis = solve_chain(rests, arm.pose, {b: arm.pose[:, b] for b in controls})
+    _, base_basis = solve_chain(
+        rests, arm.pose, {b: arm.pose[:, b] for b in controls}, poses_of=frozenset()
+    )
     base = {}
     for mode in {c.rotation_mode for c in controls.values()}:
         bones = [b for b, c in controls.items() if c.rotation_mode == mode]
@@ -503,6 +512,7 @@ class Solver:
             settle,
             chain_cache,
             settled=plan.settle_in_chain,
+            poses_of=plan.posed if achieved else frozenset(),
         )
         after = plan.after
         if after:
