@@ -300,3 +300,9 @@ def test_targets_below_fully_inheriting_followers_reproduce_blender(empty_scene)
     np.testing.assert_allclose(evaluated[1:], new_pose[0, 1:], atol=5e-5)
     for b in targeted:
         np.testing.assert_allclose(evaluated[b], targets[b][0], atol=5e-5)
+    # Asked for no poses, the chain gives the targeted bones the same bases (b4
+    # and b7 read the riders b3 and b6, which still move) and riders no bases.
+    _, lean = solve_chain(rests, old, targets, poses_of=frozenset())
+    np.testing.assert_array_equal(lean[:, targeted], new_basis[:, targeted])
+    assert np.isnan(lean[:, [2, 3, 6]]).all()
+    np.testing.assert_array_equal(lean[:, 5], new_basis[:, 5])  # a batch's follower
