@@ -79,8 +79,9 @@ class ControlSolution:
         achieved: (F, 4, 4) the world matrices the channels give; None for a
             bone solved for its channels only (``Solver.solve(achieved=False)``).
         notes: why a control cannot reach its target (locks, constraints, ...).
-        change_size: how far ``channels`` move from ``original`` (None: not
-            measured by the solve, measured when asked).
+        change_size: how far ``channels`` move from ``original``, measured by
+            the solve (None: measured when asked). Solutions are values: a
+            change makes a new one, never edits ``channels`` in place.
     """
 
     ref: ControlRef
