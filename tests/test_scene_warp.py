@@ -69,6 +69,42 @@ def test_controls_below_bones_that_follow_other_controls_are_corrected(rigify_wa
     assert_bake_matches_warp(bpy, lattice)
 
 
+def test_channels_only_solve_and_its_measured_changes_agree_with_the_full_one(rigify_walk):
+    """The live preview's solve (channels only, no achieved poses) gives the
+    bake's channels bit for bit, over the range and at one frame, on a rig with
+    locked, connected and constraint-driven controls; the changes it measures
+    per control are those of its channels."""
+    import dataclasses
+
+    import bpy
+
+    from spacewarp_addon.kernel import warp_matrices
+    from spacewarp_addon.scene.warp import ChangeSize, Solver, changed_masks
+
+    controls = [f"rig:{name}" for name in (*RIGIFY_CONTROLS, *RIGIFY_FK_ARM)]
+    lattice = _build(bpy, controls)
+    bend_lattice(lattice, np.random.default_rng(7), amount=0.3)
+    samples = source_samples(lattice)
+    world = samples.world_matrices()
+    warped = kernel_lattice(lattice, interpolation="BEZIER")
+    targets = warp_matrices(warped, world.reshape(-1, 4, 4)).matrices.reshape(world.shape)
+    solver = Solver(samples)
+    for frames, rows in ((None, slice(None)), ([20], [20])):
+        full = solver.solve(targets[rows], frames)
+        lean = solver.solve(targets[rows], frames, achieved=False)
+        assert all(s.achieved is not None for s in full)
+        for a, b in zip(full, lean, strict=True):
+            np.testing.assert_array_equal(a.channels.components(), b.channels.components())
+            assert b.achieved is None or not b.ref.is_bone
+            measured = ChangeSize.between(b.channels, b.original)
+            np.testing.assert_array_equal(b.change_size.change, measured.change)
+        masks = changed_masks(lean)
+        assert any(m.any() for m in masks)
+        for s, mask in zip(lean, masks, strict=True):
+            unmeasured = dataclasses.replace(s, change_size=None)
+            np.testing.assert_array_equal(mask, changed_masks([unmeasured])[0])
+
+
 def test_undeformed_lattice_changes_no_key(rigify_walk):
     import bpy
 
