@@ -303,11 +303,11 @@ class _Riders:
 @dataclass(frozen=True)
 class _ChainPlan:
     """The batches of ``solve_chain``, per batch (-1: before the first) the
-    riders whose anchors' poses it gives, and the bones that do not move."""
+    riders whose anchors' poses it gives, and the bones it gives no basis."""
 
     levels: list[_Level]
     riders: dict[int, _Riders]
-    unmoved: np.ndarray  # and, where only some poses are asked for, the riders
+    no_basis: np.ndarray  # unmoved bones; where only some poses are asked for, riders too
     every_pose: bool  # all poses asked for: riders get their bases too
 
 
@@ -341,9 +341,9 @@ def _levels(
         known[index] = -1 if index in exact else level
     # The poses to keep: those the batches read (their parents'), and those
     # asked for; a rider's pose needs its anchor's. Unasked, riders get no bases.
-    unmoved = known == -2
+    no_basis = known == -2
     if poses_of is not None:
-        unmoved[list(anchor)] = True
+        no_basis[list(anchor)] = True
     needed = {bones[i].parent for i in batch}
     needed |= set(range(len(bones))) if poses_of is None else set(poses_of)
     anchor = {r: a for r, a in anchor.items() if r in needed}
@@ -375,7 +375,7 @@ def _levels(
             n: _Riders(np.array([r for r, _ in pairs]), np.array([a for _, a in pairs]))
             for n, pairs in riders.items()
         },
-        np.flatnonzero(unmoved),
+        np.flatnonzero(no_basis),
         poses_of is None,
     )
 
@@ -427,7 +427,7 @@ def solve_chain(
     if plan is None:
         plan = cache[plan_key] = _levels(bones, order, exact, poses_of)
     basis = np.empty_like(old_pose)  # every moved bone's is set below
-    basis[:, plan.unmoved] = np.nan
+    basis[:, plan.no_basis] = np.nan
     if exact:
         columns = [c for c, b in enumerate(order) if b in exact]
         new_pose[:, [order[c] for c in columns]] = stacked[:, columns]
