@@ -65,6 +65,21 @@ def build(frames: int):
     return rig, lattice, controls
 
 
+def random_edits(lattice, seed: int):
+    """An ``edit()`` that moves every point of ``lattice`` at random, by up to a
+    fifth of a cell from its rest place, as an animator's drag would."""
+    rest = kernel_lattice(lattice)
+    rng = np.random.default_rng(seed)
+    cell = (rest.box_size / 3).min()
+
+    def edit():
+        write_points(
+            lattice, rest.with_displacements(rng.uniform(-0.2, 0.2, rest.points.shape) * cell)
+        )
+
+    return edit
+
+
 def package_at(revision: str):
     """The ``spacewarp_addon`` package as it was at git ``revision``, imported
     under another name (its imports are relative) from a temporary folder."""
@@ -86,19 +101,14 @@ def side_by_side(lattice, revision: str, repeat: int) -> None:
     """Median ms of an edit shown at the current frame and over the whole
     range, by this tree's preview and by ``revision``'s, alternating."""
     context = bpy.context
-    rest = kernel_lattice(lattice)
-    rng = np.random.default_rng(2)
-    cell = (rest.box_size / 3).min()
+    edit = random_edits(lattice, 2)
     previews = {"this tree": preview_state.Preview(lattice)}
     previews[revision] = package_at(revision).Preview(lattice)
     for whole in (False, True):
         times = {name: [] for name in previews}
 
         def edit_and_show(p, whole=whole):
-            write_points(
-                lattice,
-                rest.with_displacements(rng.uniform(-0.2, 0.2, rest.points.shape) * cell),
-            )
+            edit()
             context.view_layer.update()
             p.refresh(context, whole_range=whole)
             p.apply(context)
@@ -134,14 +144,7 @@ def main(argv=None):
     scene = context.scene
     scene.frame_set(args.frames // 2)
     reference = median_time(lambda: scene.frame_set(args.frames // 2), args.repeat)
-    rest = kernel_lattice(lattice)
-    rng = np.random.default_rng(1)
-    cell = (rest.box_size / 3).min()
-
-    def edit():
-        write_points(
-            lattice, rest.with_displacements(rng.uniform(-0.2, 0.2, rest.points.shape) * cell)
-        )
+    edit = random_edits(lattice, 1)
 
     # Blender's own share of an update: the edit evaluated with the preview
     # off, and the rig evaluated again as after the preview sets its channels.

@@ -101,9 +101,9 @@ def test_continuous_euler_is_each_frame_nearest_the_one_before(order):
     np.testing.assert_allclose(euler_sequence(rotations, order, start), expected, atol=1e-12)
 
 
-@pytest.mark.parametrize("count", [3, 500])
+@pytest.mark.parametrize("count", [2, 500])
 def test_affine_inverse_matches_lapack(count):
-    """Both paths (LAPACK for a few matrices, the closed form for many) invert
+    """Both paths (LAPACK for up to 4 matrices, the closed form for more) invert
     skewed, scaled and mirrored affine matrices, any leading shape."""
     from spacewarp_addon.kernel.rotation import affine_inverse
 

@@ -308,7 +308,6 @@ class _ChainPlan:
     levels: list[_Level]
     riders: dict[int, _Riders]
     no_basis: np.ndarray  # unmoved bones; where only some poses are asked for, riders too
-    every_pose: bool  # all poses asked for: riders get their bases too
 
 
 def _rides(bone: BoneRest) -> bool:
@@ -376,7 +375,6 @@ def _levels(
             for n, pairs in riders.items()
         },
         np.flatnonzero(no_basis),
-        poses_of is None,
     )
 
 
@@ -469,7 +467,7 @@ def solve_chain(
             moving_t = _take(new_t, level.moving)
             new_pose[:, chosen] = basis_to_pose(moving_t, group_basis[:, level.moving])
         _move_riders(plan, number, new_pose, old_pose, cache, plan_key)
-    if plan.riders and plan.every_pose:
+    if plan.riders and poses_of is None:  # all poses asked for: riders get bases too
         key = (plan_key, "rider bases")
         if key not in cache:
             members = np.concatenate([r.members for r in plan.riders.values()])

@@ -62,8 +62,18 @@ class ChangeSize:
     @classmethod
     def between(cls, new: Channels, original: Channels) -> ChangeSize:
         """Of channels (F, ...) or (F, n, ...): then each attribute is (n, components)."""
-        captured = original.components()
-        return cls(np.abs(new.components() - captured).max(axis=0), np.abs(captured).max(axis=0))
+        return cls.of(new, *captured_components(original))
+
+    @classmethod
+    def of(cls, new: Channels, captured: np.ndarray, value: np.ndarray) -> ChangeSize:
+        """``between`` with the captured side given by ``captured_components``."""
+        return cls(np.abs(new.components() - captured).max(axis=0), value)
+
+
+def captured_components(original: Channels) -> tuple[np.ndarray, np.ndarray]:
+    """Components (F, ..., k) of captured channels and their largest magnitudes (..., k)."""
+    components = original.components()
+    return components, np.abs(components).max(axis=0)
 
 
 @dataclass
@@ -370,12 +380,6 @@ def _armature_plan(samples: SampleSet, arm: ArmatureSamples) -> _ArmaturePlan:
     return _ArmaturePlan(arm, rests, controls, base, affine_inverse(arm.world))
 
 
-def _with_largest(channels: Channels):
-    """Components (F, n, k) of stacked channels and their largest magnitudes (n, k)."""
-    components = channels.components()
-    return components, np.abs(components).max(axis=0)
-
-
 class Solver:
     """Turns target world matrices of a sample set's controls into channels.
 
@@ -460,8 +464,10 @@ class Solver:
             original, base, masks, free = self._group(plan, group)
             name = plan.samples.name
             original = self._slice(("original", name, group), original, frames, frames_key)
-            original_components, largest_value = self._at_frames(
-                ("components", name, group), frames_key, functools.partial(_with_largest, original)
+            captured = self._at_frames(
+                ("components", name, group),
+                frames_key,
+                functools.partial(captured_components, original),
             )
             base = self._slice(("base", name, group), base, frames, frames_key)
             # Euler: each frame on the animator's own branch first.
@@ -477,9 +483,9 @@ class Solver:
             elif needed.any():
                 result[:, cols[needed]] = compose_basis(final[:, needed])
             # What the warp changes, measured here on the stacked group.
-            change = np.abs(final.components() - original_components).max(axis=0)
+            size = ChangeSize.of(final, *captured)
             for j, b in enumerate(group):
-                out[b] = (final[:, j], ChangeSize(change[j], largest_value[j]))
+                out[b] = (final[:, j], ChangeSize(size.change[j], size.value[j]))
         return result
 
     def _solve_armature(
