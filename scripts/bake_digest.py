@@ -104,13 +104,14 @@ def main(argv=None) -> int:
         source = rigify if clip == "rigify" else DATA / clip
         out = work / (name.replace(" ", "_") + ".blend")
         command = [sys.executable, str(ROOT / "scripts" / "spacewarp_batch.py"), str(source)]
-        command += ["-o", str(out), "--preset", str(PRESET), *options]
+        warp = [] if "--variations" in options else ["--preset", str(PRESET)]
+        command += ["-o", str(out), *warp, *options]
         run = subprocess.run(command, capture_output=True, text=True)
         if run.returncode not in (0, 3):
             print(f"{name}: exit {run.returncode}: {run.stderr.strip().splitlines()[-1:]}")
             continue
         keys, value = digest(bpy, str(out))
-        print(f"{name:26s} {keys:7d} keys  {value}")
+        print(f"{name:26s} {keys:7d} keys  {value}", flush=True)
     return 0
 
 
