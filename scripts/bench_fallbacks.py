@@ -40,7 +40,7 @@ import addon_utils
 import numpy as np
 from scenes import RIGIFY_CONTROLS, control_fcurves, make_rigify_cycle
 
-from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
+from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, write_points
 
 BUMPS = (
     (8, (slice(3, 5), slice(0, 2), slice(0, 2))),
@@ -99,7 +99,7 @@ def _channel_tolerance(data_path: str, index: int) -> float:
 def _curve_figures(curves, sources, targets, first, last, band):
     """(keys, key frames kept, turning points added, handle types changed,
     value jump and slope jump (per frame) at the loop's seam)."""
-    from spacewarp_addon.scene.actions import evaluate
+    from spacewarp_addon.scene.blender.actions import evaluate
 
     keys = kept = turns = handles = 0
     value_jump = slope_jump = 0.0
@@ -148,7 +148,7 @@ def _smooth_warp(lattice, kind: str) -> None:
 
 
 def smooth_warps(path: str) -> None:
-    from spacewarp_addon.scene.actions import evaluate
+    from spacewarp_addon.scene.blender.actions import evaluate
 
     controls = ";".join(f"rig:{name}" for name in RIGIFY_CONTROLS)
     print()
@@ -243,7 +243,7 @@ def three_objects() -> None:
 
 
 def _object_keys(name: str) -> int:
-    from spacewarp_addon.scene.actions import channelbag
+    from spacewarp_addon.scene.blender.actions import channelbag
 
     bag = channelbag(bpy.data.objects[name], create=False)
     return sum(len(fc.keyframe_points) for fc in bag.fcurves)

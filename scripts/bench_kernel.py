@@ -35,7 +35,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from spacewarp_addon.kernel import FFDWeights, MatrixWarp, deform, warp_matrices
-from spacewarp_addon.scene.lattice_object import KERNEL_TO_BLENDER, kernel_lattice, write_points
+from spacewarp_addon.scene.lattice.lattice_object import (
+    KERNEL_TO_BLENDER,
+    kernel_lattice,
+    write_points,
+)
 
 MODES = ("BEZIER", "LINEAR", "CARDINAL", "CATMULL_ROM", "BSPLINE")
 

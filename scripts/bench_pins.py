@@ -140,8 +140,8 @@ def follow_table(repeat: int) -> None:
 
 
 def _positions(bpy, label, frames):
-    from spacewarp_addon.scene.capture import capture
-    from spacewarp_addon.scene.controls import ControlRef
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.capture.samples import capture
 
     return capture(bpy.context, [ControlRef.parse(label)], frames).world_matrices()[:, 0]
 
@@ -164,10 +164,10 @@ def _distance_to(points: np.ndarray, path: np.ndarray) -> np.ndarray:
 def walk_run(bpy, controls: str, frames: range, kind: str) -> dict:
     """Follow one path with the scene as it is (the clip loaded), the lattice
     built around ``controls`` (labels by ";", the root first): the goals' figures."""
-    from spacewarp_addon.scene.bake import BakeSettings
-    from spacewarp_addon.scene.controls import ControlRef
-    from spacewarp_addon.scene.pins import follow_path
-    from spacewarp_addon.scene.plants import stored_contacts
+    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.feet.plants import stored_contacts
+    from spacewarp_addon.scene.lattice.pins import follow_path
     from spacewarp_addon.scene.session import LatticeOptions, bake, build_lattice
 
     context = bpy.context
@@ -286,7 +286,7 @@ def rigify_walk_file(bpy, path: str, frames: int = 96) -> None:
 
 
 def _load_bvh(bpy, path):
-    from spacewarp_addon.scene.actions import animation_span
+    from spacewarp_addon.scene.blender.actions import animation_span
 
     with _quiet():
         bpy.ops.wm.read_homefile(use_empty=True)
@@ -316,7 +316,7 @@ def walk_table() -> None:
 
     import addon_utils
 
-    from spacewarp_addon.scene.controls import default_controls
+    from spacewarp_addon.scene.blender.controls import default_controls
 
     addon_utils.enable("spacewarp_addon", default_set=True)
     print("clip                         path          points  root off  end    heading (goal)"

@@ -38,12 +38,12 @@ import numpy as np
 from timing import median_time
 
 from spacewarp_addon.kernel.preset import Preset
-from spacewarp_addon.scene.bake import BakeSettings
-from spacewarp_addon.scene.capture import capture
-from spacewarp_addon.scene.controls import ControlRef, default_controls
-from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
-from spacewarp_addon.scene.plants import plant_setup_of, stored_contacts
-from spacewarp_addon.scene.presets import apply_preset
+from spacewarp_addon.scene.bake.action import BakeSettings
+from spacewarp_addon.scene.blender.controls import ControlRef, default_controls
+from spacewarp_addon.scene.capture.samples import capture
+from spacewarp_addon.scene.feet.plants import plant_setup_of, stored_contacts
+from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, write_points
+from spacewarp_addon.scene.lattice.presets import apply_preset
 from spacewarp_addon.scene.session import LatticeOptions, bake, build_lattice, warp_of
 
 #: The shared motion library, beside the repository (or beside its worktrees' folder).

@@ -43,7 +43,7 @@ def _lattice(points: int):
 
 def _one_at_a_time(lattice_object, preset) -> None:
     """How a keyed preset was applied before: a key per point, time by time."""
-    from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
+    from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, write_points
 
     rest = kernel_lattice(lattice_object)
     rest = rest.with_points(rest.rest_points)
@@ -61,7 +61,7 @@ def main() -> None:
     parser.add_argument("--keys", type=int, default=100, help="preset keys")
     args = parser.parse_args()
     addon_utils.enable("spacewarp_addon", default_set=True)
-    from spacewarp_addon.scene.presets import apply_preset
+    from spacewarp_addon.scene.lattice.presets import apply_preset
 
     resolution = (args.points,) * 3
     rng = np.random.default_rng(0)

@@ -41,9 +41,9 @@ import numpy as np
 from scenes import rigify_basic_human
 from timing import median_time
 
-from spacewarp_addon.scene import preview as preview_state
-from spacewarp_addon.scene.lattice_object import kernel_lattice, warp_options, write_points
-from spacewarp_addon.scene.warp import warp_targets
+from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, warp_options, write_points
+from spacewarp_addon.scene.preview.live import live as preview_state
+from spacewarp_addon.scene.solve.warp import warp_targets
 
 SKIP = ("ORG-", "DEF-", "MCH-", "VIS_")
 
@@ -94,7 +94,10 @@ def package_at(revision: str):
         tar.extractall(folder, filter="data")
     (folder / "spacewarp_addon").rename(folder / "spacewarp_against")
     sys.path.insert(0, str(folder))
-    return importlib.import_module("spacewarp_against.scene.preview")
+    try:
+        return importlib.import_module("spacewarp_against.scene.preview.live")
+    except ModuleNotFoundError:  # a revision from before scene/ had subpackages
+        return importlib.import_module("spacewarp_against.scene.preview")
 
 
 def side_by_side(lattice, revision: str, repeat: int) -> None:

@@ -34,8 +34,8 @@ sys.path.insert(0, str(ROOT / "tests"))  # the turning points the tests count
 
 from turns import turning_points
 
-from spacewarp_addon.scene.actions import channelbag, key_values, sample
-from spacewarp_addon.scene.simplify import sample_frames, simplify_fcurve
+from spacewarp_addon.scene.bake.simplify import sample_frames, simplify_fcurve
+from spacewarp_addon.scene.blender.actions import channelbag, key_values, sample
 
 # The shared motion library beside the checkout (or beside the worktrees' folder).
 DATA = next(

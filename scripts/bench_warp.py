@@ -38,11 +38,12 @@ sys.path.insert(0, str(ROOT / "tests"))  # the test scenes double as benchmark s
 
 from scenes import rigify_basic_human
 
-from spacewarp_addon.scene import capture as capture_module
-from spacewarp_addon.scene import compat, session
-from spacewarp_addon.scene.bake import BakeSettings
-from spacewarp_addon.scene.controls import ControlRef
-from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
+from spacewarp_addon.scene import session
+from spacewarp_addon.scene.bake.action import BakeSettings
+from spacewarp_addon.scene.blender import compat
+from spacewarp_addon.scene.blender.controls import ControlRef
+from spacewarp_addon.scene.capture.samples import samples as capture_module
+from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, write_points
 
 #: The world-space controls the paper warps: body, IK feet and hands.
 WORLD_CONTROLS = ("torso", "chest", "hips", "foot_ik.L", "foot_ik.R", "hand_ik.L", "hand_ik.R")

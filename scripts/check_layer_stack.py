@@ -23,8 +23,8 @@ sys.path.insert(0, str(ROOT / "tests"))  # the test scenes' helpers
 
 from scenes import bend_lattice
 
-from spacewarp_addon.scene.lattice_object import kernel_lattice
-from spacewarp_addon.scene.layer import find_layer
+from spacewarp_addon.scene.bake.layer import find_layer
+from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
 
 CLIPS = Path("/work/shared/data/bvh")
 

@@ -880,8 +880,8 @@ def resolve(args, checked: Checked):
     """The controls and the frame range; BadInput when they do not make sense."""
     import bpy
 
-    from spacewarp_addon.scene.actions import animation_span
-    from spacewarp_addon.scene.controls import (
+    from spacewarp_addon.scene.blender.actions import animation_span
+    from spacewarp_addon.scene.blender.controls import (
         ControlError,
         default_controls,
         resolve_control_specs,
@@ -926,7 +926,7 @@ def _check_feet(specs: list[str]) -> None:
 
     import bpy
 
-    from spacewarp_addon.scene.controls import split_object_name
+    from spacewarp_addon.scene.blender.controls import split_object_name
 
     for spec in specs:
         name, glob = split_object_name(spec)
@@ -957,8 +957,9 @@ def _lattice(context, args, checked: Checked, refs, frames):
     the file's own (a plain one adopted)."""
     import bpy
 
-    from spacewarp_addon.scene.lattice_object import SAMPLES_KEY, is_spacewarp_lattice
-    from spacewarp_addon.scene.presets import apply_preset
+    from spacewarp_addon.scene.capture.samples import SAMPLES_KEY
+    from spacewarp_addon.scene.lattice.lattice_object import is_spacewarp_lattice
+    from spacewarp_addon.scene.lattice.presets import apply_preset
     from spacewarp_addon.scene.session import LatticeOptions, adopt_lattice, build_lattice
 
     preset = checked.preset
@@ -996,7 +997,7 @@ def _refuse_layered(refs) -> None:
     """BadInput where a control's object already plays Spacewarp layers, as a
     file the batch wrote with --target layer: a new lattice would stack its warp
     over the one there (a second track), never replace it."""
-    from spacewarp_addon.scene.layer import layer_lattice, layer_tracks
+    from spacewarp_addon.scene.bake.layer import layer_lattice, layer_tracks
 
     for ob in dict.fromkeys(ref.object() for ref in refs):
         tracks = layer_tracks(ob)
@@ -1016,7 +1017,7 @@ def warp(args, checked: Checked, refs, frames, stages: Stages):
 
     from spacewarp_addon.kernel import StretchThresholds
     from spacewarp_addon.kernel.preset import PresetError
-    from spacewarp_addon.scene.bake import BakeSettings
+    from spacewarp_addon.scene.bake.action import BakeSettings
     from spacewarp_addon.scene.session import SpacewarpError, bake
     from spacewarp_addon.scene.variations import make_variations
 
@@ -1071,9 +1072,9 @@ def _solve_pins(context, args, checked: Checked, refs, frames, lattice):
     """Pin the controls and follow the path, then solve the lattice: the
     PinReport (None without pins); BadInput for pins that make no sense."""
 
-    from spacewarp_addon.scene.controls import ControlRef
-    from spacewarp_addon.scene.lattice_object import kernel_lattice
-    from spacewarp_addon.scene.pins import (
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
+    from spacewarp_addon.scene.lattice.pins import (
         Pin,
         PinError,
         curve_points,
@@ -1244,7 +1245,7 @@ def _units(report, source=None) -> dict:
 def _baked(lattice, report) -> dict:
     """The controls whose curves the bake wrote: the user's, and the leg bones
     captured only to keep the feet planted."""
-    from spacewarp_addon.scene.plants import plant_setup_of
+    from spacewarp_addon.scene.feet.plants import plant_setup_of
 
     added = set(plant_setup_of(lattice).added)
     written = [c.label for c in report.controls if c.channels_written]
@@ -1271,7 +1272,11 @@ def _plants_document(lattice, report) -> dict:
     none were found), their contacts (scene frames) and what stands in each
     (heel, toe), and what it took (root lowered where, by how much, in scene
     units; contacts left on the plain warp and why)."""
-    from spacewarp_addon.scene.plants import contact_parts, plant_setup_of, stored_contacts
+    from spacewarp_addon.scene.feet.plants import (
+        contact_parts,
+        plant_setup_of,
+        stored_contacts,
+    )
 
     setup = plant_setup_of(lattice)
     contacts: dict[str, list[list[int]]] = {foot: [] for foot in setup.feet}
@@ -1299,7 +1304,7 @@ def _plants_document(lattice, report) -> dict:
 def _feet_line(lattice, report) -> str:
     """The feet found per armature and their contacts; where none were found,
     why and what to do; the contacts left on the plain warp."""
-    from spacewarp_addon.scene.plants import plant_setup_of
+    from spacewarp_addon.scene.feet.plants import plant_setup_of
 
     setup = plant_setup_of(lattice)
     held = report.plants.contacts if report.plants is not None else {}
@@ -1327,8 +1332,7 @@ def _feet_line(lattice, report) -> str:
 def _stretch_warnings(kernel_lattice, refs, lattice_ob) -> list[dict]:
     """Stretch, shrink and fold warnings of one variation's lattice on the source."""
     from spacewarp_addon.kernel import StretchThresholds, point_stretch
-    from spacewarp_addon.scene.capture import SampleSet
-    from spacewarp_addon.scene.lattice_object import SAMPLES_KEY
+    from spacewarp_addon.scene.capture.samples import SAMPLES_KEY, SampleSet
 
     samples = SampleSet.from_idprop(lattice_ob[SAMPLES_KEY])
     positions = samples.world_matrices()[..., :3, 3]
@@ -1435,9 +1439,9 @@ def _plot_geometry(context, lattice_ob, thresholds):
 
     from spacewarp_addon.kernel import deform, point_stretch
     from spacewarp_addon.kernel.overlay import lattice_cells, motion_paths, severity
-    from spacewarp_addon.scene.capture import SampleSet
-    from spacewarp_addon.scene.footskate_data import footskate, risk_geometry
-    from spacewarp_addon.scene.lattice_object import SAMPLES_KEY, kernel_lattice, warp_options
+    from spacewarp_addon.scene.capture.samples import SAMPLES_KEY, SampleSet
+    from spacewarp_addon.scene.diagnostics.skate_risks import footskate, risk_geometry
+    from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, warp_options
 
     options = warp_options(lattice_ob.spacewarp)
     lattice = kernel_lattice(lattice_ob, context.evaluated_depsgraph_get(), **options)
@@ -1682,7 +1686,7 @@ def _played_actions():
 
     from bpy_extras import anim_utils
 
-    from spacewarp_addon.scene.layer import layer_tracks, source_track
+    from spacewarp_addon.scene.bake.layer import layer_tracks, source_track
 
     scene = bpy.context.scene
     keyed = dict.fromkeys(("do_pose", "do_object", "do_location", "do_rotation", "do_scale"), True)
@@ -1750,7 +1754,7 @@ def _export_bvh(context, refs, frames, path: str, source: Path | None) -> None:
     import bpy
 
     from spacewarp_addon.kernel.bvh import Y_UP_TO_Z_UP, change_bvh_axes
-    from spacewarp_addon.scene.actions import channelbag, path_bone
+    from spacewarp_addon.scene.blender.actions import channelbag, path_bone
 
     armature = next(r.object() for r in refs if r.object().type == "ARMATURE")
     bag = channelbag(armature, create=False)
@@ -1886,7 +1890,7 @@ def wrote(args, written: Written) -> int:
 def summary_line(lattice, report, refs, frames, found) -> str:
     """The run's line: frames and controls captured, what was baked, the
     largest curve error, then everything the report found, by name."""
-    from spacewarp_addon.scene.plants import plant_setup_of
+    from spacewarp_addon.scene.feet.plants import plant_setup_of
 
     added = set(plant_setup_of(lattice).added)
     baked = [c.label for c in report.controls if c.channels_written]
@@ -1970,7 +1974,7 @@ def report_warnings(lattice, report, refs) -> list[dict]:
     import bpy
 
     from spacewarp_addon.kernel import StretchThresholds
-    from spacewarp_addon.scene.overlay_data import control_warnings
+    from spacewarp_addon.scene.diagnostics.overlay import control_warnings
 
     warnings = control_warnings(bpy.context, lattice, StretchThresholds())
     for control in report.controls:
@@ -1984,8 +1988,8 @@ def _unplanted_feet(lattice, refs) -> list[dict]:
     """A warning per armature with legs that stand but whose feet are not kept
     planted (the feet ``scene.feet.find_legs`` finds, less those planted): its
     "bones" are the feet left free."""
-    from spacewarp_addon.scene.feet import control_above, find_legs
-    from spacewarp_addon.scene.plants import plant_setup_of
+    from spacewarp_addon.scene.feet.legs import control_above, find_legs
+    from spacewarp_addon.scene.feet.plants import plant_setup_of
 
     if not lattice.spacewarp.plants:
         return []

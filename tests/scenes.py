@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from spacewarp_addon.kernel import warp_matrices
-from spacewarp_addon.scene.capture import SampleSet, capture
-from spacewarp_addon.scene.lattice_object import SAMPLES_KEY, kernel_lattice, write_points
+from spacewarp_addon.scene.capture.samples import SAMPLES_KEY, SampleSet, capture
+from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, write_points
 
 RIGIFY_CONTROLS = ("torso", "foot_ik.L", "foot_ik.R", "hand_ik.L", "hand_ik.R")
 RIGIFY_FK_ARM = ("upper_arm_fk.L", "forearm_fk.L", "hand_fk.L")
@@ -192,7 +192,7 @@ def assert_bake_matches_warp(bpy, lattice_ob, position=1e-4, rotation=0.01):
 
 def fcurve_snapshot(ob) -> dict:
     """{(data_path, index): (K, 2) keys} of every F-curve of ``ob``'s active action."""
-    from spacewarp_addon.scene.actions import channelbag, key_values
+    from spacewarp_addon.scene.blender.actions import channelbag, key_values
 
     bag = channelbag(ob, create=False)
     if bag is None:
@@ -211,7 +211,7 @@ def make_rigify_cycle(bpy, path: str, length: int = 48) -> None:
     """Rigify's basic human with an in-place walk cycle keyed by hand: torso, IK
     feet and hands, a key every 12 frames, Bezier, the last key equal to the
     first, and a Cycles modifier on every F-curve. Saved to ``path``."""
-    from spacewarp_addon.scene.actions import channelbag
+    from spacewarp_addon.scene.blender.actions import channelbag
 
     rig = rigify_basic_human(bpy, length + 1)
     bpy.context.view_layer.objects.active = rig
@@ -243,7 +243,7 @@ def make_rigify_cycle(bpy, path: str, length: int = 48) -> None:
 
 def control_fcurves(ob, bone_names) -> dict:
     """{(data_path, index): fcurve} of the named bones' transform channels."""
-    from spacewarp_addon.scene.actions import channelbag
+    from spacewarp_addon.scene.blender.actions import channelbag
 
     bag = channelbag(ob, create=False)
     return {
@@ -269,7 +269,7 @@ def fail_write_at(monkeypatch, addon, call: int) -> list:
     at its ``call``-th call (1-based). Returns the list its calls append to."""
     import sys
 
-    bake_module = sys.modules[addon.__name__ + ".scene.bake"]
+    bake_module = sys.modules[addon.__name__ + ".scene.bake.action"]
     original = bake_module.write_solutions
     calls = []
 

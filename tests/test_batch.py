@@ -26,7 +26,7 @@ def _comparable(report: dict) -> dict:
 
 def _hips_keys(bpy, path):
     """(data_path, index) -> keys of the warped armature's action in a saved file."""
-    from spacewarp_addon.scene.actions import channelbag, key_values
+    from spacewarp_addon.scene.blender.actions import channelbag, key_values
 
     bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False, use_scripts=False)
     rig = next(ob for ob in bpy.data.objects if ob.type == "ARMATURE")
@@ -97,7 +97,7 @@ def test_a_bvh_clip_with_a_preset(tmp_path, addon):
     warped = _hips_keys(bpy, out)
     bpy.ops.wm.read_homefile(use_empty=True)
     bpy.ops.import_anim.bvh(filepath=str(WALK))
-    from spacewarp_addon.scene.actions import channelbag, key_values
+    from spacewarp_addon.scene.blender.actions import channelbag, key_values
 
     source = {
         (fc.data_path, fc.array_index): key_values(fc)
@@ -165,8 +165,8 @@ def test_one_preset_gives_the_same_relative_warp_on_clips_of_any_size(tmp_path, 
     from spacewarp_addon.kernel import deform
     from spacewarp_addon.kernel.lattice import Lattice
     from spacewarp_addon.kernel.preset import Preset
-    from spacewarp_addon.scene.capture import capture
-    from spacewarp_addon.scene.lattice_object import kernel_lattice
+    from spacewarp_addon.scene.capture.samples import capture
+    from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
 
     preset = Preset.from_json(PRESET.read_text())
     unit = preset.applied(
@@ -412,7 +412,7 @@ def test_feet_planted_by_default_and_left_alone_with_plants_off(tmp_path, addon)
         runs[plants] = (_hips_keys(bpy, out), json.loads(report.read_text())["plants"])
     bpy.ops.wm.read_homefile(use_empty=True)
     bpy.ops.import_anim.bvh(filepath=str(WALK))
-    from spacewarp_addon.scene.actions import channelbag, key_values
+    from spacewarp_addon.scene.blender.actions import channelbag, key_values
 
     source = {
         (fc.data_path, fc.array_index): key_values(fc)

@@ -251,8 +251,8 @@ def test_the_default_range_is_the_clip_and_an_overlapping_range_is_accepted(tmp_
 
     import numpy as np
 
-    from spacewarp_addon.scene.capture import capture
-    from spacewarp_addon.scene.controls import ControlRef
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.capture.samples import capture
 
     result = batch(
         WALK, "--preset", PRESET, "-o", tmp_path / "a.blend", "--report", tmp_path / "a.json"

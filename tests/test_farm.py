@@ -37,7 +37,7 @@ def test_the_template_runs_each_job_as_the_batch_command_does(tmp_path, addon):
 
     import numpy as np
 
-    from spacewarp_addon.scene.actions import channelbag, key_values
+    from spacewarp_addon.scene.blender.actions import channelbag, key_values
 
     jobs = [
         {"input": str(WALK), "preset": str(PRESET), "frames": "2:60", "output": "walk.blend",

@@ -19,8 +19,9 @@ def _module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def _imports() -> dict[str, set[str]]:
-    """Module -> the package modules it imports (relative imports, lazy ones too)."""
+def _imports(unresolved: list | None = None) -> dict[str, set[str]]:
+    """Module -> the package modules it imports (relative imports, lazy ones too);
+    relative imports that name no module of the package go to ``unresolved``."""
     modules = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
     graph = {}
     for name, path in modules.items():
@@ -30,6 +31,8 @@ def _imports() -> dict[str, set[str]]:
             if isinstance(node, ast.ImportFrom) and node.level:
                 base = package.split(".")[: len(package.split(".")) - node.level + 1]
                 target = ".".join(base + ([node.module] if node.module else []))
+                if target not in modules and unresolved is not None:
+                    unresolved.append(f"{name}: from {'.' * node.level}{node.module or ''}")
                 for candidate in (target, *(f"{target}.{a.name}" for a in node.names)):
                     if candidate in modules and candidate != name:
                         deps.add(candidate)
@@ -75,6 +78,12 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
+def test_every_relative_import_names_a_module_of_the_package():
+    unresolved = []
+    _imports(unresolved)
+    assert unresolved == []
+
+
 def test_no_module_imports_one_that_imports_it_back():
     assert _cycles(_imports()) == []
 
@@ -109,17 +118,75 @@ def test_the_kernel_imports_neither_bpy_nor_mathutils():
                 assert name.split(".")[0] not in {"bpy", "mathutils", "bpy_extras"}, path
 
 
+#: scene/'s subpackages in the order of the data's way through: each imports
+#: only those before it. The three outputs (curves, the live preview's
+#: channels, the viewport's diagnostics) never import each other; the use
+#: cases (``session``, then ``variations``, which bakes through it) come last.
+SUBPACKAGE_ORDER = {
+    "blender": 0,
+    "capture": 1,
+    "feet": 2,
+    "lattice": 3,
+    "solve": 4,
+    "bake": 5,
+    "preview": 5,
+    "diagnostics": 5,
+    "session": 6,
+    "variations": 7,
+}
+
+
+def _scene_part(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[2] if len(parts) > 2 and parts[1] == "scene" else None
+
+
+def test_scene_subpackages_follow_the_data_flow():
+    for module, deps in _imports().items():
+        part = _scene_part(module)
+        if part is None:
+            continue
+        assert part in SUBPACKAGE_ORDER, f"{module}: a scene module outside the known subpackages"
+        for dep in deps:
+            other = _scene_part(dep)
+            if other is None or other == part:
+                continue
+            assert SUBPACKAGE_ORDER[other] < SUBPACKAGE_ORDER[part], f"{module} imports {dep}"
+
+
+def test_private_modules_are_imported_only_inside_their_subpackage():
+    """``scene/<part>/_name.py`` is that part's own: no other part imports it
+    (nor does ui/ or a script: they see the public modules)."""
+    for module, deps in _imports().items():
+        for dep in deps:
+            if dep.rpartition(".")[2].startswith("_") and not dep.endswith("__init__"):
+                owner = dep.rpartition(".")[0]
+                assert module.startswith(owner + "."), f"{module} imports the private {dep}"
+    for folder in ("scripts", "spacewarp_addon/ui"):
+        for path in (ROOT / folder).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.ImportFrom) and "scene" in (node.module or ""):
+                    last = node.module.rpartition(".")[2]
+                    assert not last.startswith("_"), f"{path.name} imports {node.module}"
+
+
 #: The live preview is imported only by itself, by the session, which pauses it
 #: while a bake runs, and by what bakes through the session (variations).
-PREVIEW_USERS = {"preview", "session", "variations"}
+PREVIEW_USERS = {"preview.live", "session", "variations"}
+
+SCENE_MODULES = sorted(
+    ".".join(p.relative_to(PACKAGE / "scene").with_suffix("").parts)
+    for p in (PACKAGE / "scene").rglob("*.py")
+    if p.name != "__init__.py"
+)
 
 
-@pytest.mark.parametrize("module", sorted(p.stem for p in (PACKAGE / "scene").glob("[!_]*.py")))
+@pytest.mark.parametrize("module", SCENE_MODULES)
 def test_each_scene_module_imports_on_its_own(module):
     code = (
         "import sys, bpy\n"
         f"import spacewarp_addon.scene.{module}\n"
-        "print('spacewarp_addon.scene.preview' in sys.modules)\n"
+        "print('spacewarp_addon.scene.preview.live' in sys.modules)\n"
     )
     result = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from conftest import ADDON_MODULE, PanelRecorder
 
-from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
+from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, write_points
 
 pytestmark = pytest.mark.blender
 

@@ -7,9 +7,9 @@ import pytest
 from scenes import RIGIFY_CONTROLS, build_spacewarp, control_fcurves, source_samples, travel_cycle
 
 from spacewarp_addon.kernel import warp_matrices
-from spacewarp_addon.scene.actions import read_keys
-from spacewarp_addon.scene.capture import capture
-from spacewarp_addon.scene.lattice_object import kernel_lattice, warp_options, write_points
+from spacewarp_addon.scene.blender.actions import read_keys
+from spacewarp_addon.scene.capture.samples import capture
+from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, warp_options, write_points
 
 pytestmark = pytest.mark.blender
 

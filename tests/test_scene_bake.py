@@ -15,8 +15,8 @@ from scenes import (
     world_errors,
 )
 
-from spacewarp_addon.scene.actions import channelbag, key_values
-from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
+from spacewarp_addon.scene.blender.actions import channelbag, key_values
+from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, write_points
 
 pytestmark = pytest.mark.blender
 
@@ -27,7 +27,7 @@ LOCATION_BOUND = 1e-3 * np.sqrt(3) * 1.01
 
 def _every_key(bag) -> dict:
     """{(data_path, index): every attribute of every key} of a channelbag."""
-    from spacewarp_addon.scene.actions import read_keys
+    from spacewarp_addon.scene.blender.actions import read_keys
 
     return {(fc.data_path, fc.array_index): read_keys(fc) for fc in bag.fcurves}
 
@@ -185,7 +185,7 @@ def test_whole_rotations_meet_the_tolerance_whatever_the_components_allow(
 
     # Per-component tolerances far too loose for the rotation they make: the
     # bake must still check and tighten the rotation as a whole.
-    settings_class = sys.modules[addon.__name__ + ".scene.bake"].BakeSettings
+    settings_class = sys.modules[addon.__name__ + ".scene.bake.action"].BakeSettings
     component = settings_class.tolerance
 
     def loose(settings, name, index):
@@ -255,8 +255,8 @@ def test_simplify_finds_a_known_answer(empty_scene):
     slopes = np.array([0.1, 0.0, -0.05, 0.08, 0.0])
     frames = np.arange(1, 81)
     ob.animation_data_create()
-    from spacewarp_addon.scene import compat
-    from spacewarp_addon.scene.actions import channelbag as bag_of
+    from spacewarp_addon.scene.blender import compat
+    from spacewarp_addon.scene.blender.actions import channelbag as bag_of
 
     bag = bag_of(ob, create=True)
     fcurve = compat.ensure_fcurve(bag, "location", 0)
@@ -267,7 +267,7 @@ def test_simplify_finds_a_known_answer(empty_scene):
         knots, np.arange(1, 80.25, 0.25), evaluate(knots, values, slopes, np.arange(1, 80.25, 0.25))
     )
     exact = HermiteCurve(frames.astype(float), dense(frames), _slopes(dense, frames))
-    from spacewarp_addon.scene.simplify import write_curve
+    from spacewarp_addon.scene.bake.simplify import write_curve
 
     write_curve(fcurve, exact, 1, 80)
     bpy.context.view_layer.objects.active = ob
@@ -281,7 +281,7 @@ def test_simplify_finds_a_known_answer(empty_scene):
 def test_simplify_meets_its_bound_on_a_mocap_clip(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.simplify import sample_frames
+    from spacewarp_addon.scene.bake.simplify import sample_frames
 
     bpy.ops.import_anim.bvh(filepath=str(ROOT / "tests" / "data" / "cmu_12_03_walk.bvh"))
     rig = bpy.context.active_object
@@ -321,7 +321,7 @@ def test_cancelling_a_bake_midway_restores_every_action(rigify_cycle, addon):
     lattice = _build(bpy, [f"rig:{n}" for n in CYCLE_CONTROLS])
     bend_lattice(lattice, np.random.default_rng(50), amount=0.3)
     session = sys.modules[addon.__name__ + ".scene.session"]
-    bake = sys.modules[addon.__name__ + ".scene.bake"]
+    bake = sys.modules[addon.__name__ + ".scene.bake.action"]
     steps = session.start_bake(bpy.context, lattice, bake.BakeSettings())
     next(steps)
     next(steps)
@@ -340,7 +340,7 @@ def test_keep_keys_on_mocap_sets_the_values_of_its_keys_on_every_frame(empty_sce
     only a cubic through the same samples)."""
     import bpy
 
-    from spacewarp_addon.scene.bake import BakeSettings
+    from spacewarp_addon.scene.bake.action import BakeSettings
     from spacewarp_addon.scene.session import bake
 
     bpy.ops.import_anim.bvh(filepath=str(ROOT / "tests" / "data" / "cmu_12_03_walk.bvh"))
@@ -410,7 +410,7 @@ def test_followers_of_a_control_are_predicted_where_the_source_shows_how(
 ):
     import bpy
 
-    from spacewarp_addon.scene.bake import BakeSettings
+    from spacewarp_addon.scene.bake.action import BakeSettings
     from spacewarp_addon.scene.session import bake
 
     _follower_rig(bpy, constraint, rotate_leader)
@@ -439,7 +439,7 @@ def test_followers_below_blending_constraints_are_modeled_without_a_second_pass(
     result as exact as the correction pass makes it."""
     import bpy
 
-    from spacewarp_addon.scene.bake import BakeSettings
+    from spacewarp_addon.scene.bake.action import BakeSettings
     from spacewarp_addon.scene.session import bake
 
     _follower_rig(bpy, constraint, True, **options)
@@ -466,10 +466,10 @@ def test_refine_adds_no_turning_point_on_a_channel_whose_target_has_none(rigify_
 
     import bpy
 
-    from spacewarp_addon.scene.actions import evaluate
+    from spacewarp_addon.scene.blender.actions import evaluate
 
     session = sys.modules[addon.__name__ + ".scene.session"]
-    bake = sys.modules[addon.__name__ + ".scene.bake"]
+    bake = sys.modules[addon.__name__ + ".scene.bake.action"]
     lattice = _build(bpy, [f"rig:{n}" for n in CYCLE_CONTROLS])
     rest = kernel_lattice(lattice)
     grid, size = rest.rest_points, rest.box_size
@@ -505,9 +505,9 @@ def test_keep_keys_meets_the_tolerance_between_frames_against_the_motion_there(e
     import bpy
 
     from spacewarp_addon.kernel import warp_matrices
-    from spacewarp_addon.scene.actions import evaluate
-    from spacewarp_addon.scene.capture import capture
-    from spacewarp_addon.scene.controls import ControlRef
+    from spacewarp_addon.scene.blender.actions import evaluate
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.capture.samples import capture
 
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = 1, 31

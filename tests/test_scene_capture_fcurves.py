@@ -34,7 +34,7 @@ def _ulps(a, b) -> float:
 
 def _keyed_curve(ob, prop, frames, values, rng, **settings):
     """A custom property of ``ob`` keyed at frames; ``settings`` applied to every key."""
-    from spacewarp_addon.scene.actions import channelbag
+    from spacewarp_addon.scene.blender.actions import channelbag
 
     ob[prop] = 0.0
     for frame, value in zip(frames, values, strict=True):
@@ -59,7 +59,7 @@ def test_bulk_evaluation_equals_blender_fcurve_evaluate(empty_scene):
     import bpy
 
     from spacewarp_addon.kernel.fcurve_eval import EASINGS, INTERPOLATIONS, evaluate
-    from spacewarp_addon.scene.fcurve_capture import read_curves, unmodeled
+    from spacewarp_addon.scene.capture.fcurves import read_curves, unmodeled
 
     ob = bpy.data.objects.new("Curves", None)
     empty_scene.collection.objects.link(ob)
@@ -113,7 +113,7 @@ def _edit_bone(armature, name, head, tail, parent=None, roll=0.0, connect=False)
 def _key_channels(pb, rng, frames, interpolations, cycles=False, uniform=False):
     """Location, rotation (in the bone's mode) and scale keyed at ``frames``
     (``uniform``: scale the same on every axis, not keyed)."""
-    from spacewarp_addon.scene.actions import channelbag
+    from spacewarp_addon.scene.blender.actions import channelbag
 
     rotation = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}
     path = rotation.get(pb.rotation_mode, "rotation_euler")
@@ -181,7 +181,7 @@ def _inherit_rig(bpy, scene):
 
 
 def _both_ways(bpy, refs, frames, extra_bones=None):
-    from spacewarp_addon.scene.capture import capture, capture_with_paths
+    from spacewarp_addon.scene.capture.samples import capture, capture_with_paths
 
     fast, paths = capture_with_paths(bpy.context, refs, frames, extra_bones=extra_bones)
     stepped = capture(bpy.context, refs, frames, extra_bones=extra_bones, step_all=True)
@@ -217,7 +217,7 @@ def _assert_same_samples(fast, stepped, matrix_ulps=16.0):
 def test_bone_chains_from_fcurves_equal_frame_stepping(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.controls import ControlRef, ordered
+    from spacewarp_addon.scene.blender.controls import ControlRef, ordered
 
     ob = _inherit_rig(bpy, empty_scene)
     refs = ordered([ControlRef(ob.name, pb.name) for pb in ob.pose.bones])
@@ -236,7 +236,7 @@ def test_bone_chains_from_fcurves_equal_frame_stepping(empty_scene):
 def test_object_controls_from_fcurves_equal_frame_stepping(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.controls import ControlRef
+    from spacewarp_addon.scene.blender.controls import ControlRef
 
     rng = np.random.default_rng(4)
     holder = bpy.data.objects.new("Holder", None)
@@ -309,7 +309,7 @@ def _chain_rig(bpy, scene):
 def test_constraints_and_drivers_in_the_chain_step_frames(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.controls import ControlRef, ordered
+    from spacewarp_addon.scene.blender.controls import ControlRef, ordered
 
     ob = _chain_rig(bpy, empty_scene)
     refs = ordered([ControlRef(ob.name, n) for n in ("a", "c", "d", "e")])
@@ -353,9 +353,8 @@ def _bake_both_ways(bpy, make_lattice, settings):
     the first report. (A new scene, not a revert: a revert leaves a baked
     value in channels the bake gave new F-curves, see the report.)"""
     from spacewarp_addon.scene import session
-    from spacewarp_addon.scene.capture import SampleSet, capture
-    from spacewarp_addon.scene.footskate_data import RISKS_KEY, extra_bones
-    from spacewarp_addon.scene.lattice_object import SAMPLES_KEY
+    from spacewarp_addon.scene.capture.samples import SAMPLES_KEY, SampleSet, capture
+    from spacewarp_addon.scene.diagnostics.skate_risks import RISKS_KEY, extra_bones
 
     snapshots, reports = [], []
     for step_all in (False, True):
@@ -394,7 +393,7 @@ def _latest_lattice(bpy):
 
 def _size(bpy) -> float:
     """The diagonal of the latest lattice's box (scene units)."""
-    from spacewarp_addon.scene.lattice_object import kernel_lattice
+    from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
 
     return float(kernel_lattice(_latest_lattice(bpy)).diagonal)
 
@@ -402,7 +401,7 @@ def _size(bpy) -> float:
 def test_rigify_walk_bakes_the_same_through_either_capture(rigify_walk_file):
     import bpy
 
-    from spacewarp_addon.scene.bake import BakeSettings
+    from spacewarp_addon.scene.bake.action import BakeSettings
 
     controls = [f"rig:{n}" for n in (*RIGIFY_CONTROLS, RIGIFY_FK_ARM[0])]
 
@@ -423,7 +422,7 @@ def test_rigify_walk_bakes_the_same_through_either_capture(rigify_walk_file):
 def test_bvh_clip_bakes_the_same_through_either_capture(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.bake import BakeSettings
+    from spacewarp_addon.scene.bake.action import BakeSettings
 
     def make_lattice():
         bpy.ops.wm.read_homefile(use_empty=True)

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scenes import RIGIFY_CONTROLS, build_spacewarp, control_fcurves, travel_cycle
 
-from spacewarp_addon.scene.actions import read_keys
-from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
+from spacewarp_addon.scene.blender.actions import read_keys
+from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, write_points
 
 pytestmark = pytest.mark.blender
 
@@ -110,8 +110,8 @@ def test_refitted_keys_keep_their_automatic_handles_where_the_curve_allows(rigif
     within tolerance with them (before, every refitted key became Aligned)."""
     import bpy
 
-    from spacewarp_addon.scene.bake import BakeSettings
-    from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
+    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, write_points
     from spacewarp_addon.scene.session import bake
 
     rig = rigify_cycle

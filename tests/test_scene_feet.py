@@ -55,9 +55,13 @@ def test_the_feet_of_every_skeleton_family_are_found_and_their_contacts(
 ):
     import bpy
 
-    from spacewarp_addon.scene.controls import ControlRef
-    from spacewarp_addon.scene.feet import find_legs
-    from spacewarp_addon.scene.plants import contact_parts, plant_setup_of, stored_contacts
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.feet.legs import find_legs
+    from spacewarp_addon.scene.feet.plants import (
+        contact_parts,
+        plant_setup_of,
+        stored_contacts,
+    )
 
     rig = _import(bpy, clip, up)
     found = sorted((leg.thigh, leg.shin, leg.foot) for leg in find_legs(rig))
@@ -82,8 +86,8 @@ def test_the_feet_of_every_skeleton_family_are_found_and_their_contacts(
 def test_a_clip_lying_down_has_no_feet_and_the_report_says_how_to_name_them(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.feet import find_legs
-    from spacewarp_addon.scene.plants import plant_setup_of
+    from spacewarp_addon.scene.feet.legs import find_legs
+    from spacewarp_addon.scene.feet.plants import plant_setup_of
 
     rig = _import(bpy, "fair_zombie_trim.bvh", up="Y")  # a Z-up file read Y-up
     assert find_legs(rig) == []  # no arm or spine guessed for a leg
@@ -97,7 +101,7 @@ def test_a_clip_lying_down_has_no_feet_and_the_report_says_how_to_name_them(empt
     assert f"no feet found on '{rig.name}'" in report and "--feet" in report, report
     assert frames[1] > frames[0]
     # The panel says so too, and names the field that names them.
-    from spacewarp_addon.scene.plants import feet_rows
+    from spacewarp_addon.scene.feet.plants import feet_rows
 
     rows = feet_rows(lattice)
     assert (f"{rig.name}: no feet found ({why})", "ERROR") in rows, rows
@@ -267,7 +271,7 @@ def _mixamo_rig(bpy):
 def test_feet_of_rigs_with_twist_and_share_bones_namespaces_and_duplicate_chains(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.feet import find_legs
+    from spacewarp_addon.scene.feet.legs import find_legs
 
     def legs(ob):
         return sorted((leg.thigh, leg.shin, leg.foot) for leg in find_legs(ob))
@@ -363,10 +367,10 @@ def _walk(bpy, rig, frames=72):
 def test_a_four_legged_walk_has_four_feet_each_with_its_contacts(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.capture import capture
-    from spacewarp_addon.scene.controls import ControlRef
-    from spacewarp_addon.scene.feet import find_legs
-    from spacewarp_addon.scene.plants import plant_setup_of, stored_contacts
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.capture.samples import capture
+    from spacewarp_addon.scene.feet.legs import find_legs
+    from spacewarp_addon.scene.feet.plants import plant_setup_of, stored_contacts
 
     rig = _quadruped(bpy)
     _walk(bpy, rig)
@@ -392,7 +396,7 @@ def test_a_four_legged_walk_has_four_feet_each_with_its_contacts(empty_scene):
 def test_feet_kept_planted_are_no_slide_risk_after_an_effector_that_is_not(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.footskate_data import footskate
+    from spacewarp_addon.scene.diagnostics.skate_risks import footskate
 
     rig = _import(bpy, "cmu_12_03_walk.bvh")
     bpy.context.scene.frame_start, bpy.context.scene.frame_end = 2, 121
@@ -419,8 +423,8 @@ def _drift(bpy, lattice, shift=0.3):
 def test_paws_still_in_the_source_stay_still_under_an_animated_lattice(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.capture import capture
-    from spacewarp_addon.scene.controls import ControlRef
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.capture.samples import capture
 
     rig = _quadruped(bpy)
     _walk(bpy, rig)
@@ -450,9 +454,9 @@ def test_paws_still_in_the_source_stay_still_under_an_animated_lattice(empty_sce
 
 def _foot_slides(bpy, lattice, rig, frames):
     """Per contact of each planted foot: the foot's mean speed (units a frame)."""
-    from spacewarp_addon.scene.capture import capture
-    from spacewarp_addon.scene.controls import ControlRef
-    from spacewarp_addon.scene.plants import plant_setup_of, stored_contacts
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.capture.samples import capture
+    from spacewarp_addon.scene.feet.plants import plant_setup_of, stored_contacts
 
     legs = plant_setup_of(lattice).legs
     world = capture(bpy.context, [ControlRef(rig.name, leg.foot) for leg in legs], frames)
@@ -475,8 +479,8 @@ def test_a_contact_planting_would_make_worse_keeps_the_plain_warp_and_says_so(em
 
     from scenes import scale_lattice
 
-    from spacewarp_addon.scene.lattice_object import kernel_lattice
-    from spacewarp_addon.scene.plants import add_contact, plant_setup_of, stored_contacts
+    from spacewarp_addon.scene.feet.plants import add_contact, plant_setup_of, stored_contacts
+    from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
     from spacewarp_addon.scene.session import warp_of
 
     rig = _import(bpy, "cmu_12_03_walk.bvh")
@@ -509,7 +513,7 @@ def test_a_contact_planting_would_make_worse_keeps_the_plain_warp_and_says_so(em
     assert report.out_of_reach  # the stretched strides: reported, planted as near as they reach
     assert "kept on the plain warp at frames" in lattice.spacewarp.report
     # The panel's rows: the feet found, the contacts per foot, the one kept plain.
-    from spacewarp_addon.scene.plants import feet_rows
+    from spacewarp_addon.scene.feet.plants import feet_rows
 
     rows = [text for text, _ in feet_rows(lattice)]
     assert rows[0] == f"{rig.name}: feet LeftFoot, RightFoot", rows
@@ -573,8 +577,8 @@ def test_the_batch_names_the_feet_and_their_contacts_or_says_none_were_found(tmp
 
 def _knees(bpy, rig, legs, frames):
     """(legs, F - 1) frame-to-frame change of each leg's knee angle (degrees)."""
-    from spacewarp_addon.scene.capture import capture
-    from spacewarp_addon.scene.controls import ControlRef
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.capture.samples import capture
 
     refs = [ControlRef(rig.name, b) for leg in legs for b in (leg.thigh, leg.shin, leg.foot)]
     joints = capture(bpy.context, refs, frames).world_matrices()[..., :3, 3]
@@ -596,8 +600,8 @@ def test_a_stretched_kick_turns_the_knee_no_faster_than_the_source(empty_scene):
 
     from scenes import scale_lattice
 
-    from spacewarp_addon.scene.lattice_object import kernel_lattice
-    from spacewarp_addon.scene.plants import plant_setup_of
+    from spacewarp_addon.scene.feet.plants import plant_setup_of
+    from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
 
     rig = _import(bpy, "cmu_10_01_soccer_kick.bvh")
     scene = bpy.context.scene

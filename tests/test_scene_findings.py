@@ -8,7 +8,7 @@ import pytest
 from scenes import keyed_empty
 
 from spacewarp_addon.kernel.preset import Preset
-from spacewarp_addon.scene.lattice_object import kernel_lattice
+from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
 
 pytestmark = pytest.mark.blender
 
@@ -65,7 +65,7 @@ def test_a_keyed_lattice_saved_as_a_preset_keeps_its_key_times(empty_scene, tmp_
 def test_a_preset_of_more_keys_than_its_limit_is_thinned_and_says_how_far(empty_scene, monkeypatch):
     import bpy
 
-    import spacewarp_addon.scene.presets as presets
+    import spacewarp_addon.scene.lattice.presets as presets
 
     lattice = _prop_lattice(bpy, frames=30)
     _key_lattice(lattice, [(f, 0.1 * np.sin(f)) for f in range(1, 31)])
@@ -98,7 +98,7 @@ def test_bake_does_not_write_fcurves_locked_in_the_graph_editor(empty_scene, cap
 
     from scenes import bend_lattice, fcurve_snapshot
 
-    from spacewarp_addon.scene.simplify import object_fcurves
+    from spacewarp_addon.scene.bake.simplify import object_fcurves
 
     lattice = _prop_lattice(bpy)
     prop = bpy.data.objects["Prop"]

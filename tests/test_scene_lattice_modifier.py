@@ -4,7 +4,11 @@ import numpy as np
 import pytest
 
 from spacewarp_addon.kernel import deform
-from spacewarp_addon.scene.lattice_object import KERNEL_TO_BLENDER, kernel_lattice, write_points
+from spacewarp_addon.scene.lattice.lattice_object import (
+    KERNEL_TO_BLENDER,
+    kernel_lattice,
+    write_points,
+)
 
 pytestmark = pytest.mark.blender
 

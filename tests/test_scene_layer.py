@@ -8,8 +8,8 @@ import pytest
 from conftest import PanelRecorder
 from scenes import RIGIFY_CONTROLS, bend_lattice, build_spacewarp, keyed_empty
 
-from spacewarp_addon.scene.actions import read_keys
-from spacewarp_addon.scene.lattice_object import kernel_lattice
+from spacewarp_addon.scene.blender.actions import read_keys
+from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
 
 pytestmark = pytest.mark.blender
 
@@ -40,7 +40,7 @@ def _pose(rig) -> dict:
 
 def _keys(action) -> dict:
     """{(slot, data_path, index): every key attribute} of an action, bit for bit."""
-    from spacewarp_addon.scene import compat
+    from spacewarp_addon.scene.blender import compat
 
     out = {}
     for slot in action.slots:
@@ -99,7 +99,7 @@ def test_layer_bake_plays_the_action_bake_at_one_and_the_source_at_zero(rigify_w
     assert np.abs(half - source).max() > 1e-3 and np.abs(half - layered).max() > 1e-3
     # IK feet blend their planted positions: during a contact a half-faded
     # foot moves no more than the source and the warped foot do on average.
-    from spacewarp_addon.scene.plants import stored_contacts
+    from spacewarp_addon.scene.feet.plants import stored_contacts
 
     contacts = stored_contacts(lattice.spacewarp)
     assert contacts
@@ -135,7 +135,7 @@ KICK = Path(__file__).resolve().parent / "data" / "cmu_10_01_soccer_kick.bvh"
 def test_a_mocap_layer_with_planted_feet_plays_the_action_bake(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.plants import plant_setup_of
+    from spacewarp_addon.scene.feet.plants import plant_setup_of
 
     bpy.ops.import_anim.bvh(filepath=str(KICK), update_scene_fps=True)
     rig = bpy.context.active_object
@@ -260,7 +260,7 @@ def test_several_lattices_each_get_a_track_in_bake_order(rigify_walk):
 def test_apply_layer_merges_into_the_source_with_its_keys_and_revert_gives_it_back(rigify_walk):
     import bpy
 
-    from spacewarp_addon.scene.actions import channelbag
+    from spacewarp_addon.scene.blender.actions import channelbag
 
     rig = rigify_walk
     adt = rig.animation_data
@@ -335,7 +335,7 @@ def test_the_batch_writes_the_layer_and_reports_its_tracks(tmp_path, addon):
 
 
 def _layer_fcurves(ob) -> list:
-    from spacewarp_addon.scene import compat
+    from spacewarp_addon.scene.blender import compat
 
     strip = ob.animation_data.nla_tracks["Spacewarp"].strips[0]
     return list(compat.channelbag_for_slot(strip.action, strip.action_slot).fcurves)
@@ -352,8 +352,8 @@ def _object_world(bpy, ob, frames) -> np.ndarray:
 def test_a_prop_layer_fades_keys_cancels_and_refuses_what_it_cannot_layer(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.bake import BakeSettings
-    from spacewarp_addon.scene.lattice_object import write_points
+    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.lattice.lattice_object import write_points
     from spacewarp_addon.scene.session import start_bake
 
     scene = empty_scene
@@ -429,7 +429,7 @@ def test_a_layer_bake_failing_on_its_second_object_leaves_both_as_they_were(
 
     from scenes import chain_armature
 
-    from spacewarp_addon.scene.actions import channelbag
+    from spacewarp_addon.scene.blender.actions import channelbag
 
     scene = empty_scene
     scene.frame_start, scene.frame_end = 1, 40
@@ -444,7 +444,7 @@ def test_a_layer_bake_failing_on_its_second_object_leaves_both_as_they_were(
     }
     actions = set(bpy.data.actions)
 
-    layer_module = sys.modules[addon.__name__ + ".scene.layer"]
+    layer_module = sys.modules[addon.__name__ + ".scene.bake.layer"]
     original = layer_module.finish
     calls = []
 
@@ -469,7 +469,7 @@ def test_a_layer_bake_failing_on_its_second_object_leaves_both_as_they_were(
 def test_an_all_frames_layer_is_the_working_copy_turned_into_the_change(rigify_walk):
     import bpy
 
-    from spacewarp_addon.scene import compat
+    from spacewarp_addon.scene.blender import compat
 
     rig = rigify_walk
     adt = rig.animation_data
@@ -521,8 +521,8 @@ def test_apply_layer_under_or_over_another_keeps_the_stack_and_revert_gives_the_
 ):
     import bpy
 
-    from spacewarp_addon.scene.bake import BakeSettings
-    from spacewarp_addon.scene.layer import apply_layer
+    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.bake.layer import apply_layer
 
     rig = rigify_walk
     adt = rig.animation_data
@@ -595,7 +595,7 @@ def test_simplify_baked_channels_reduces_the_layers_keys_and_leaves_the_source(r
 def test_a_base_track_only_where_it_holds_something_over_the_source(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.lattice_object import write_points
+    from spacewarp_addon.scene.lattice.lattice_object import write_points
 
     scene = empty_scene
     scene.frame_start, scene.frame_end = 1, 20
@@ -677,8 +677,8 @@ def test_the_batch_refuses_variations_as_layers_saying_why(tmp_path):
 def test_an_all_frames_layer_over_a_noise_modifier_plays_the_action_bake(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.actions import channelbag
-    from spacewarp_addon.scene.lattice_object import write_points
+    from spacewarp_addon.scene.blender.actions import channelbag
+    from spacewarp_addon.scene.lattice.lattice_object import write_points
 
     scene = empty_scene
     scene.frame_start, scene.frame_end = 1, 20

@@ -47,7 +47,7 @@ def _played(bpy, ob, frames) -> np.ndarray:
 
 
 def _layer_strip(ob, lattice):
-    from spacewarp_addon.scene.layer import find_layer
+    from spacewarp_addon.scene.bake.layer import find_layer
 
     return find_layer(ob, lattice).strips[0]
 
@@ -84,8 +84,7 @@ def test_a_second_layer_is_its_own_warp_whatever_the_first_ones_influence(empty_
 def test_a_lattice_built_over_a_layer_captures_the_source(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.capture import SampleSet
-    from spacewarp_addon.scene.lattice_object import SAMPLES_KEY
+    from spacewarp_addon.scene.capture.samples import SAMPLES_KEY, SampleSet
 
     ctl, first, _ = _two_lattice_scene(bpy)
     before = SampleSet.from_idprop(first[SAMPLES_KEY]).world_matrices()
@@ -109,7 +108,7 @@ def _names(ob) -> list:
 def test_a_re_bake_keeps_the_names_and_the_animators_track_name(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.layer import find_layer
+    from spacewarp_addon.scene.bake.layer import find_layer
 
     ctl, first, second = _two_lattice_scene(bpy)
     assert bpy.ops.spacewarp.bake(lattice=first.name, target="LAYER") == {"FINISHED"}

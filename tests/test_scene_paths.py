@@ -23,8 +23,8 @@ TURNS = {"quarter turn": 90.0, "S-curve": 0.0, "half turn": 180.0}
 
 
 def _positions(bpy, label, frames):
-    from spacewarp_addon.scene.capture import capture
-    from spacewarp_addon.scene.controls import ControlRef
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.capture.samples import capture
 
     return capture(bpy.context, [ControlRef.parse(label)], frames).world_matrices()[:, 0]
 
@@ -109,8 +109,8 @@ def test_a_walk_follows_a_path_through_the_operator(empty_scene, kind):
     import bpy
 
     from spacewarp_addon.kernel import deform
-    from spacewarp_addon.scene.lattice_object import kernel_lattice, warp_options
-    from spacewarp_addon.scene.pins import Pin, solve_lattice, store_pins, stored_pins
+    from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, warp_options
+    from spacewarp_addon.scene.lattice.pins import Pin, solve_lattice, store_pins, stored_pins
 
     source, path = _load_walk(bpy, kind)
     _curve_object(bpy, "Path", path)
@@ -209,7 +209,7 @@ def test_the_batch_pins_with_nothing_else_given_and_a_miss_writes_nothing(addon,
 def test_pin_and_contact_operators_work_from_the_rig(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.plants import stored_contacts
+    from spacewarp_addon.scene.feet.plants import stored_contacts
 
     bpy.ops.import_anim.bvh(filepath=str(WALK))
     rig = bpy.context.active_object
@@ -240,7 +240,7 @@ def test_pin_and_contact_operators_work_from_the_rig(empty_scene):
 def test_a_bevelled_curve_is_followed_along_its_centre_line(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.pins import curve_points
+    from spacewarp_addon.scene.lattice.pins import curve_points
 
     path = _arc(np.zeros(3), np.array([1.0, 0.0, 0.0]), 61.6, np.pi / 2)
     tube = _curve_object(bpy, "Tube", path, bevel=2.0)
@@ -258,8 +258,8 @@ def test_a_bevelled_curve_is_followed_along_its_centre_line(empty_scene):
 def test_check_lattice_finds_no_fold_where_the_solve_says_none(empty_scene, capfd):
     import bpy
 
-    from spacewarp_addon.scene.lattice_object import kernel_lattice
-    from spacewarp_addon.scene.pins import solve_lattice
+    from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
+    from spacewarp_addon.scene.lattice.pins import solve_lattice
 
     bpy.ops.import_anim.bvh(filepath=str(WALK))
     bpy.context.scene.frame_start, bpy.context.scene.frame_end = 2, 121
@@ -290,7 +290,11 @@ def test_check_lattice_reads_the_lattice_as_the_warp_does(empty_scene, capfd):
     from scenes import keyed_empty
 
     from spacewarp_addon.kernel import cell_stretch
-    from spacewarp_addon.scene.lattice_object import kernel_lattice, warp_options, write_points
+    from spacewarp_addon.scene.lattice.lattice_object import (
+        kernel_lattice,
+        warp_options,
+        write_points,
+    )
 
     keyed_empty(bpy, "Prop", [(1, (0, 0, 0), (0, 0, 0)), (20, (3, 3, 3), (0, 0, 0))])
     bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 20

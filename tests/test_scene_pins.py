@@ -25,8 +25,8 @@ def _walk(bpy, frames=(2, 201), **options):
 
 
 def _positions(bpy, label, frames):
-    from spacewarp_addon.scene.capture import capture
-    from spacewarp_addon.scene.controls import ControlRef
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.capture.samples import capture
 
     return capture(bpy.context, [ControlRef.parse(label)], frames).world_matrices()[:, 0, :3, 3]
 
@@ -34,7 +34,7 @@ def _positions(bpy, label, frames):
 def test_a_pinned_root_ends_where_it_is_pinned(empty_scene, tmp_path):
     import bpy
 
-    from spacewarp_addon.scene.pins import stored_pins
+    from spacewarp_addon.scene.lattice.pins import stored_pins
 
     rig, lattice = _walk(bpy, plants=False)
     scene = bpy.context.scene
@@ -98,7 +98,7 @@ def test_a_moved_rigify_control_pins_where_it_was_moved(rigify_steps):
 def test_pins_one_still_lattice_cannot_meet_key_the_lattice(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.pins import stored_pins
+    from spacewarp_addon.scene.lattice.pins import stored_pins
 
     # A prop that stands at one place from frame 10 to 40, and moves elsewhere.
     keys = [(1, (0, 0, 0), (0, 0, 0)), (10, (1, 0, 0), (0, 0, 0)), (40, (1, 0, 0), (0, 0, 0)),
@@ -117,7 +117,7 @@ def test_pins_one_still_lattice_cannot_meet_key_the_lattice(empty_scene):
     # One still lattice: the same point cannot go both ways; each miss reported.
     settings.still_lattice = True
     assert bpy.ops.spacewarp.solve_pins() == {"FINISHED"}
-    from spacewarp_addon.scene.pins import solve_lattice
+    from spacewarp_addon.scene.lattice.pins import solve_lattice
 
     still = solve_lattice(bpy.context, lattice)
     np.testing.assert_allclose(still.residuals, [0.3, 0.3], atol=1e-3)
@@ -152,7 +152,7 @@ def _quarter_circle(source, points=40):
 def test_a_straight_walk_follows_a_curve(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.pins import stored_pins
+    from spacewarp_addon.scene.lattice.pins import stored_pins
 
     rig, lattice = _walk(bpy, (2, 301), resolution=(4, 8, 4), plants=False)
     hips = f"{rig.name}:Hips"
@@ -262,8 +262,8 @@ def test_a_preset_keeps_its_pins_in_box_fractions_across_clips(empty_scene, tmp_
     import bpy
 
     from spacewarp_addon.kernel.preset import Preset, PresetError
-    from spacewarp_addon.scene.lattice_object import kernel_lattice
-    from spacewarp_addon.scene.pins import stored_pins
+    from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
+    from spacewarp_addon.scene.lattice.pins import stored_pins
 
     keyed_empty(bpy, "Small", [(1, (0, 0, 0), (0, 0, 0)), (40, (2, 1, 0.5), (0, 0, 0))])
     bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 40
@@ -301,7 +301,7 @@ def test_a_preset_keeps_its_pins_in_box_fractions_across_clips(empty_scene, tmp_
     document = json.loads(open(path).read())
     document["pins"][0]["control"] = 3
     with pytest.raises(PresetError, match="index 3, but the lattice has 1 controls"):
-        from spacewarp_addon.scene.presets import apply_preset
+        from spacewarp_addon.scene.lattice.presets import apply_preset
 
         apply_preset(big, Preset.from_dict(document))
     for field, value, message in (
@@ -319,7 +319,7 @@ def test_a_preset_keeps_its_pins_in_box_fractions_across_clips(empty_scene, tmp_
 def test_with_the_preview_on_pins_solve_as_they_are_made_and_edited(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.lattice_object import kernel_lattice
+    from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
 
     keyed_empty(bpy, "Prop", [(1, (0, 0, 0), (0, 0, 0)), (40, (2, 1, 0.5), (0, 0, 0))])
     bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 40
@@ -346,8 +346,8 @@ def test_with_the_preview_on_pins_solve_as_they_are_made_and_edited(empty_scene)
 def test_with_the_preview_on_a_moved_control_is_pinned_not_keyed(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.controls import ControlRef
-    from spacewarp_addon.scene.pins import stored_pins
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.lattice.pins import stored_pins
 
     prop = keyed_empty(bpy, "Prop", [(1, (0, 0, 0), (0, 0, 0)), (40, (2, 1, 0.5), (0, 0, 0))])
     bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 40
@@ -379,7 +379,7 @@ def test_with_the_preview_on_a_moved_control_is_pinned_not_keyed(empty_scene):
 def test_feet_stay_planted_along_a_followed_path(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.plants import plant_setup_of, stored_contacts
+    from spacewarp_addon.scene.feet.plants import plant_setup_of, stored_contacts
 
     rig, lattice = _walk(bpy, (2, 301), resolution=(4, 8, 4))
     hips = f"{rig.name}:Hips"
@@ -388,7 +388,7 @@ def test_feet_stay_planted_along_a_followed_path(empty_scene):
     path = _quarter_circle(source) * [1.0, 1.0, 0.0] + [0.0, 0.0, source[0, 2]]
     feet = [leg.label for leg in plant_setup_of(lattice).legs]
     before = {foot: _positions(bpy, foot, frames) for foot in feet}
-    from spacewarp_addon.scene.pins import follow_path
+    from spacewarp_addon.scene.lattice.pins import follow_path
 
     report = follow_path(bpy.context, lattice, path)
     assert report.met

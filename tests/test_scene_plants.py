@@ -27,13 +27,13 @@ def _build(bpy, controls, **options):
 
 
 def _world(bpy, refs, frames):
-    from spacewarp_addon.scene.capture import capture
+    from spacewarp_addon.scene.capture.samples import capture
 
     return capture(bpy.context, refs, frames).world_matrices()
 
 
 def _contact_mask(lattice, foot, frames):
-    from spacewarp_addon.scene.plants import stored_contacts
+    from spacewarp_addon.scene.feet.plants import stored_contacts
 
     mask = np.zeros(len(frames), dtype=bool)
     for c in stored_contacts(lattice.spacewarp):
@@ -49,8 +49,8 @@ def _slide(positions, mask):
 
 
 def _leg_refs(lattice):
-    from spacewarp_addon.scene.controls import ControlRef
-    from spacewarp_addon.scene.plants import plant_setup_of
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.feet.plants import plant_setup_of
 
     legs = plant_setup_of(lattice).legs
     refs = [ControlRef(leg.armature, b) for leg in legs for b in (leg.thigh, leg.shin, leg.foot)]
@@ -60,7 +60,7 @@ def _leg_refs(lattice):
 def test_feet_are_found_from_the_skeleton_and_their_contacts_from_the_motion(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.plants import plant_setup_of, stored_contacts
+    from spacewarp_addon.scene.feet.plants import plant_setup_of, stored_contacts
 
     rig = _import(bpy, WALK, (2, 301))
     lattice = _build(bpy, [f"{rig.name}:Hips"])
@@ -107,7 +107,7 @@ def test_feet_are_found_from_the_skeleton_and_their_contacts_from_the_motion(emp
 def test_fk_feet_stay_planted_under_a_stretch(empty_scene, clip, frames):
     import bpy
 
-    from spacewarp_addon.scene.lattice_object import kernel_lattice
+    from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
     from spacewarp_addon.scene.session import warp_of
 
     rig = _import(bpy, clip, frames)
@@ -169,7 +169,7 @@ def _knee_angles(hip, knee, ankle):
 
 
 def _height(rig):
-    from spacewarp_addon.scene.feet import character_height
+    from spacewarp_addon.scene.feet.legs import character_height
 
     return character_height(rig)
 
@@ -177,7 +177,7 @@ def _height(rig):
 def test_an_undeformed_lattice_with_feet_planted_changes_nothing(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.controls import ControlRef
+    from spacewarp_addon.scene.blender.controls import ControlRef
 
     rig = _import(bpy, WALK, (2, 121))
     lattice = _build(bpy, [f"{rig.name}:Hips"])
@@ -203,8 +203,8 @@ def test_an_undeformed_lattice_with_feet_planted_changes_nothing(empty_scene):
 def test_ik_feet_stay_planted_under_an_animated_lattice(rigify_steps):
     import bpy
 
-    from spacewarp_addon.scene.controls import ControlRef
-    from spacewarp_addon.scene.plants import plant_setup_of
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.feet.plants import plant_setup_of
 
     rig = rigify_steps
     scene = bpy.context.scene
@@ -266,7 +266,7 @@ def test_rigify_legs_stretched_beyond_reach_are_warned_and_still_feet_are_not(ri
     import bpy
 
     from spacewarp_addon.kernel.overlay import BEYOND
-    from spacewarp_addon.scene.footskate_data import footskate
+    from spacewarp_addon.scene.diagnostics.skate_risks import footskate
 
     rig = rigify_steps
     names = ("torso", "foot_ik.L", "foot_ik.R", "hand_ik.L", "hand_ik.R")
@@ -294,7 +294,7 @@ def test_feet_are_found_whatever_the_bones_are_called(empty_scene):
 
     import addon_utils
 
-    from spacewarp_addon.scene.feet import find_legs
+    from spacewarp_addon.scene.feet.legs import find_legs
 
     # Rigify's metarig (ORG-style names, a heel bone beside the toe).
     addon_utils.enable("rigify", default_set=True)

@@ -34,7 +34,7 @@ def _path(positions):
 def test_a_contact_kept_on_the_plain_warp_ends_as_plants_off_leaves_it(empty_scene, tmp_path):
     import bpy
 
-    from spacewarp_addon.scene.plants import plant_setup_of
+    from spacewarp_addon.scene.feet.plants import plant_setup_of
 
     reports, feet = {}, {}
     for plants in ("on", "off"):
@@ -86,7 +86,7 @@ def test_the_summary_says_no_contact_was_held_when_none_was(empty_scene, tmp_pat
 
     import bpy
 
-    from spacewarp_addon.scene.plants import PlantReport, plant_setup_of
+    from spacewarp_addon.scene.feet.plants import PlantReport, plant_setup_of
 
     sys.path.insert(0, str(ROOT / "scripts"))
     import spacewarp_batch

@@ -15,7 +15,7 @@ from scenes import (
 )
 
 from spacewarp_addon.kernel import warp_matrices
-from spacewarp_addon.scene.lattice_object import kernel_lattice
+from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
 
 pytestmark = pytest.mark.blender
 
@@ -97,7 +97,7 @@ def test_undo_with_preview_on_returns_to_a_consistent_state(empty_scene):
 def test_saving_with_preview_on_saves_the_source_and_reopening_resumes(empty_scene, tmp_path):
     import bpy
 
-    from spacewarp_addon.scene.capture import capture
+    from spacewarp_addon.scene.capture.samples import capture
 
     _, _, lattice = _scene(bpy)
     samples = source_samples(lattice)
@@ -140,8 +140,8 @@ def test_warning_geometry_and_warnings_of_a_stretched_warp(empty_scene):
 
     from spacewarp_addon.kernel import StretchThresholds
     from spacewarp_addon.kernel.overlay import BEYOND, DEFAULT_COLORS
-    from spacewarp_addon.scene.lattice_object import write_points
-    from spacewarp_addon.scene.overlay_data import warning_geometry, warnings
+    from spacewarp_addon.scene.diagnostics.overlay import warning_geometry, warnings
+    from spacewarp_addon.scene.lattice.lattice_object import write_points
 
     _, _, lattice = _scene(bpy)
     samples = source_samples(lattice)
@@ -181,7 +181,7 @@ def test_select_control_selects_the_bone_or_object(empty_scene):
     rig, prop, _ = _scene(bpy)
     assert bpy.ops.spacewarp.select_control(control="Prop") == {"FINISHED"}
     assert prop.select_get()
-    from spacewarp_addon.scene import compat
+    from spacewarp_addon.scene.blender import compat
 
     compat.set_bone_selected(rig.pose.bones["bone1"], False)
     assert bpy.ops.spacewarp.select_control(control="Rig:bone1") == {"FINISHED"}
@@ -253,8 +253,8 @@ def test_ik_over_reach_is_warned(empty_scene):
     import bpy
 
     from spacewarp_addon.kernel import StretchThresholds
-    from spacewarp_addon.scene.lattice_object import write_points
-    from spacewarp_addon.scene.overlay_data import warning_geometry, warnings
+    from spacewarp_addon.scene.diagnostics.overlay import warning_geometry, warnings
+    from spacewarp_addon.scene.lattice.lattice_object import write_points
 
     bpy.context.scene.frame_end = 40
     _leg(bpy, np.random.default_rng(80))
@@ -279,8 +279,8 @@ def test_fk_feet_sliding_under_a_warped_root_are_warned_unless_planted(empty_sce
     from conftest import ROOT
 
     from spacewarp_addon.kernel import StretchThresholds
-    from spacewarp_addon.scene.lattice_object import write_points
-    from spacewarp_addon.scene.overlay_data import warnings
+    from spacewarp_addon.scene.diagnostics.overlay import warnings
+    from spacewarp_addon.scene.lattice.lattice_object import write_points
 
     bpy.ops.import_anim.bvh(filepath=str(ROOT / "tests" / "data" / "cmu_12_03_walk.bvh"))
     rig = bpy.context.active_object
@@ -324,7 +324,7 @@ def test_disabling_the_addon_with_preview_on_leaves_the_source(empty_scene, addo
 def test_preview_sets_unlocked_components_and_keeps_locked_ones(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.warp import Solver
+    from spacewarp_addon.scene.solve.warp import Solver
 
     rig, _, lattice = _scene(bpy)
     pb = rig.pose.bones["bone1"]
@@ -349,7 +349,7 @@ def test_warped_paths_follow_the_lattices_outside_mode(empty_scene):
     import bpy
 
     from spacewarp_addon.kernel import StretchThresholds
-    from spacewarp_addon.scene.overlay_data import warning_geometry
+    from spacewarp_addon.scene.diagnostics.overlay import warning_geometry
     from spacewarp_addon.scene.session import warp_of
 
     _, _, lattice = _scene(bpy)
@@ -372,8 +372,8 @@ def test_warped_paths_follow_the_lattices_outside_mode(empty_scene):
 def test_channel_writes_set_bones_in_bulk_keep_masked_components_and_see_moves(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.channel_writes import ChannelWrites
-    from spacewarp_addon.scene.controls import ControlRef
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.preview._channel_writes import ChannelWrites
 
     rig = chain_armature(bpy, "Rig", np.random.default_rng(3))
     prop = keyed_empty(bpy, "Prop", [(1, (0, 0, 0), (0, 0, 0))])

@@ -15,7 +15,7 @@ WALK_CONTROLS = ("torso", "foot_ik.L", "foot_ik.R")
 
 
 def _key_counts(rig) -> dict:
-    from spacewarp_addon.scene.actions import channelbag
+    from spacewarp_addon.scene.blender.actions import channelbag
 
     bag = channelbag(rig, create=False)
     return {(fc.data_path, fc.array_index): len(fc.keyframe_points) for fc in bag.fcurves}
@@ -73,7 +73,7 @@ def test_bake_revert_bake_is_the_first_bake(request, scene, mode, simplify):
 
 
 def _rest(lattice):
-    from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
+    from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, write_points
 
     rest = kernel_lattice(lattice)
     write_points(lattice, rest.with_points(rest.rest_points))
@@ -216,7 +216,7 @@ def test_a_scene_range_shorter_than_its_action(rigify_walk):
 
     from scenes import assert_bake_matches_warp, scale_lattice
 
-    from spacewarp_addon.scene.actions import channelbag, key_values
+    from spacewarp_addon.scene.blender.actions import channelbag, key_values
 
     rig = rigify_walk
     bpy.context.scene.frame_end = 20  # the walk is keyed to frame 43
@@ -300,8 +300,8 @@ def _evaluated_points(bpy, ob, frames) -> np.ndarray:
 def test_a_keyed_preset_keys_the_lattice_as_key_by_key_insertion_did(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
-    from spacewarp_addon.scene.presets import apply_preset
+    from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, write_points
+    from spacewarp_addon.scene.lattice.presets import apply_preset
 
     bulk, reference = _two_lattices(bpy)
     preset = _keyed_preset(np.random.default_rng(9), 7)
@@ -323,7 +323,7 @@ def test_preset_keys_that_blender_would_merge_are_refused(empty_scene):
     import bpy
 
     from spacewarp_addon.kernel.preset import PresetError
-    from spacewarp_addon.scene.presets import apply_preset
+    from spacewarp_addon.scene.lattice.presets import apply_preset
 
     lattice, _ = _two_lattices(bpy, end=8)
     before = _evaluated_points(bpy, lattice, [1])
@@ -350,7 +350,7 @@ def test_a_bake_that_changes_nothing_says_why(empty_scene):
 
     from scenes import keyed_empty
 
-    from spacewarp_addon.scene.bake import BakeSettings
+    from spacewarp_addon.scene.bake.action import BakeSettings
     from spacewarp_addon.scene.session import bake
 
     keyed_empty(bpy, "prop", [(1, (0, 0, 0), (0, 0, 0)), (20, (2, 1, 1), (0.5, 0.2, 1.0))])
@@ -378,7 +378,7 @@ def test_a_bake_that_changes_nothing_says_why(empty_scene):
 def test_revert_leaves_a_bone_the_bake_does_not_touch_as_the_user_posed_it(rigify_walk):
     import bpy
 
-    from spacewarp_addon.scene.actions import animated_bones
+    from spacewarp_addon.scene.blender.actions import animated_bones
 
     rig = rigify_walk
     lattice = build_spacewarp(bpy, WALK_CONTROLS)
@@ -395,8 +395,12 @@ def test_revert_leaves_a_bone_the_bake_does_not_touch_as_the_user_posed_it(rigif
 
 
 def test_flat_and_tiny_controls_are_told_apart_from_scaled_ones():
-    from spacewarp_addon.scene.capture import ObjectSamples, SampleSet, unwarpable_controls
-    from spacewarp_addon.scene.controls import ControlRef
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.capture.samples import (
+        ObjectSamples,
+        SampleSet,
+        unwarpable_controls,
+    )
 
     scales = {
         "fbx": (0.01, 0.01, 0.01),  # an FBX armature's usual object scale: fine
@@ -446,10 +450,10 @@ def _walk_baked_at_scale(bpy, scale: float):
     """The CMU walk (frames 1..40) at object ``scale`` under the demo preset, baked:
     {(data path, index): (K, 2) keys} and the report."""
     from spacewarp_addon.kernel.preset import Preset
-    from spacewarp_addon.scene.actions import channelbag, key_values
-    from spacewarp_addon.scene.bake import BakeSettings
-    from spacewarp_addon.scene.controls import ControlRef
-    from spacewarp_addon.scene.presets import apply_preset
+    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.blender.actions import channelbag, key_values
+    from spacewarp_addon.scene.blender.controls import ControlRef
+    from spacewarp_addon.scene.lattice.presets import apply_preset
     from spacewarp_addon.scene.session import LatticeOptions, bake, build_lattice
 
     bpy.ops.wm.read_homefile(use_empty=True)

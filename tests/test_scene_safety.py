@@ -16,7 +16,7 @@ from scenes import (
     keyed_empty,
 )
 
-from spacewarp_addon.scene.keyfit import ChannelFit
+from spacewarp_addon.scene.bake._keyfit import ChannelFit
 
 pytestmark = pytest.mark.blender
 
@@ -125,7 +125,7 @@ def test_bake_right_after_build_in_pose_mode_finds_the_lattice(rigify_walk):
     rig = rigify_walk
     bpy.context.view_layer.objects.active = rig
     bpy.ops.object.mode_set(mode="POSE")
-    from spacewarp_addon.scene import compat
+    from spacewarp_addon.scene.blender import compat
 
     for pb in rig.pose.bones:
         compat.set_bone_selected(pb, pb.name in ("torso", "foot_ik.L"))

@@ -19,7 +19,7 @@ SOCCER_KEYS = 296
 
 
 def _clip_curves(bpy, frames=60):
-    from spacewarp_addon.scene.actions import channelbag, key_values
+    from spacewarp_addon.scene.blender.actions import channelbag, key_values
 
     bpy.ops.import_anim.bvh(filepath=str(SOCCER))
     rig = bpy.context.active_object
@@ -39,8 +39,8 @@ def test_simplify_on_a_real_clip_adds_no_turning_point(empty_scene):
     import bpy
 
     from spacewarp_addon.kernel.curves import TURN_SHARE
-    from spacewarp_addon.scene.actions import key_values, sample
-    from spacewarp_addon.scene.simplify import sample_frames, simplify_fcurve
+    from spacewarp_addon.scene.bake.simplify import sample_frames, simplify_fcurve
+    from spacewarp_addon.scene.blender.actions import key_values, sample
 
     tolerance = 0.01
     curves = _clip_curves(bpy)
@@ -61,8 +61,8 @@ def test_simplify_on_a_real_clip_adds_no_turning_point(empty_scene):
 
 
 def _flat_curve(bpy, values, frames):
-    from spacewarp_addon.scene import compat
-    from spacewarp_addon.scene.actions import channelbag, rewrite_range
+    from spacewarp_addon.scene.blender import compat
+    from spacewarp_addon.scene.blender.actions import channelbag, rewrite_range
 
     ob = bpy.data.objects.new("probe", None)
     bpy.context.scene.collection.objects.link(ob)
@@ -75,7 +75,7 @@ def _flat_curve(bpy, values, frames):
 def test_a_constant_curve_that_holds_its_ends_is_one_key(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.simplify import simplify_fcurve
+    from spacewarp_addon.scene.bake.simplify import simplify_fcurve
 
     frames = np.arange(1, 41)
     wobble = 2.0 + 0.003 * np.sin(frames)  # within 0.01 of its middle

@@ -11,7 +11,7 @@ pytestmark = pytest.mark.blender
 
 
 def _action_keys(bpy, action):
-    from spacewarp_addon.scene import compat
+    from spacewarp_addon.scene.blender import compat
 
     bag = compat.channelbag_for_slot(action, action.slots[0])
     out = {}

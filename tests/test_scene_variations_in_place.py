@@ -9,8 +9,8 @@ pytestmark = pytest.mark.blender
 
 
 def _keys(action) -> dict:
-    from spacewarp_addon.scene import compat
-    from spacewarp_addon.scene.actions import read_keys
+    from spacewarp_addon.scene.blender import compat
+    from spacewarp_addon.scene.blender.actions import read_keys
 
     bag = compat.channelbag_for_slot(action, action.slots[0])
     return {(fc.data_path, fc.array_index): read_keys(fc) for fc in bag.fcurves}
@@ -24,7 +24,7 @@ def _assert_same(a: dict, b: dict) -> None:
 
 
 def _variations(bpy, lattice, tag):
-    from spacewarp_addon.scene.bake import BakeSettings
+    from spacewarp_addon.scene.bake.action import BakeSettings
     from spacewarp_addon.scene.variations import make_variations
 
     made = make_variations(bpy.context, lattice, 2, seed=3, amount=0.05, settings=BakeSettings())
@@ -39,8 +39,9 @@ def test_variations_from_sources_in_place_equal_those_restored_first(empty_scene
 
     from scenes import bend_lattice, build_spacewarp, chain_armature
 
-    from spacewarp_addon.scene import session, sources, variations
-    from spacewarp_addon.scene.bake import BakeSettings
+    from spacewarp_addon.scene import session, variations
+    from spacewarp_addon.scene.bake import sources
+    from spacewarp_addon.scene.bake.action import BakeSettings
 
     rig = chain_armature(bpy, "rig", np.random.default_rng(4), keys=(1, 9, 17, 25))
     bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 25

@@ -14,8 +14,8 @@ from scenes import (
     source_samples,
 )
 
-from spacewarp_addon.scene import compat
-from spacewarp_addon.scene.lattice_object import kernel_lattice, write_points
+from spacewarp_addon.scene.blender import compat
+from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, write_points
 
 pytestmark = pytest.mark.blender
 
@@ -81,7 +81,7 @@ def test_channels_only_solve_and_its_measured_changes_agree_with_the_full_one(ri
     import bpy
 
     from spacewarp_addon.kernel import warp_matrices
-    from spacewarp_addon.scene.warp import ChangeSize, Solver, changed_masks
+    from spacewarp_addon.scene.solve.warp import ChangeSize, Solver, changed_masks
 
     controls = [f"rig:{name}" for name in (*RIGIFY_CONTROLS, *RIGIFY_FK_ARM)]
     lattice = _build(bpy, controls)

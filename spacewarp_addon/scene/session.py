@@ -11,9 +11,8 @@ import numpy as np
 
 from ..kernel import Lattice, polar_rotation
 from ..kernel.preset import PresetError, check_point_count, check_resolution
-from . import layer, preview
-from .actions import NonFiniteKeys
-from .bake import (
+from .bake import layer
+from .bake.action import (
     BakeReport,
     BakeSettings,
     bake_steps,
@@ -21,12 +20,19 @@ from .bake import (
     controls_at_risk,
     run_steps,
 )
-from .between_frames import keyed_on_every_frame, warp_between
-from .capture import SMALLEST_SCALE, SampleSet, capture_with_paths, unwarpable_controls
-from .controls import ControlError, ControlRef, ordered
-from .footskate_data import RISKS_KEY, describe, extra_bones
-from .lattice_object import BLENDER_TO_KERNEL, SAMPLES_KEY, create_lattice_object, warp_options
-from .plants import (
+from .bake.simplify import remember_written
+from .bake.sources import ActionSnapshot, ensure_sources, forget_sources, restore_sources
+from .blender.actions import NonFiniteKeys
+from .blender.controls import ControlError, ControlRef, ordered
+from .capture.samples import (
+    SAMPLES_KEY,
+    SMALLEST_SCALE,
+    SampleSet,
+    capture_with_paths,
+    unwarpable_controls,
+)
+from .diagnostics.skate_risks import RISKS_KEY, describe, extra_bones
+from .feet.plants import (
     PLANTS_KEY,
     PlantSetup,
     detect_contacts,
@@ -40,9 +46,15 @@ from .plants import (
     stored_contacts,
     with_leg_controls,
 )
-from .simplify import remember_written
-from .sources import ActionSnapshot, ensure_sources, forget_sources, restore_sources
-from .warp import KEEP_AXIS, WarpSolution, lattices_at, solve, warp_targets
+from .lattice.lattice_object import (
+    BLENDER_TO_KERNEL,
+    create_lattice_object,
+    lattices_at,
+    warp_options,
+)
+from .preview import live as preview
+from .solve.between_frames import keyed_on_every_frame, warp_between
+from .solve.warp import KEEP_AXIS, WarpSolution, solve, warp_targets
 
 #: The key under which a Spacewarp lattice keeps how its source was captured (JSON).
 CAPTURED_KEY = "_spacewarp_captured"

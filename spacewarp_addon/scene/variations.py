@@ -13,12 +13,12 @@ import numpy as np
 
 from ..kernel import StretchThresholds
 from ..kernel.variations import draw_variation
-from .bake import BakeReport, BakeSettings
-from .capture import SampleSet
-from .controls import ControlRef
-from .lattice_object import SAMPLES_KEY, kernel_lattice, warp_options, write_points
+from .bake.action import BakeReport, BakeSettings
+from .bake.sources import ensure_sources, forget_sources, restore_poses, sources_in_place
+from .blender.controls import ControlRef
+from .capture.samples import SAMPLES_KEY, SampleSet
+from .lattice.lattice_object import kernel_lattice, warp_options, write_points
 from .session import SpacewarpError, bake
-from .sources import ensure_sources, forget_sources, restore_poses, sources_in_place
 
 
 @dataclass

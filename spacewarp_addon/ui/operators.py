@@ -17,17 +17,20 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..kernel import cell_stretch
 from ..kernel.preset import Preset, PresetError
-from ..scene.bake import BakeSettings
-from ..scene.controls import ControlError, ControlRef, selected_controls
-from ..scene.lattice_object import (
+from ..scene.bake.action import BakeSettings
+from ..scene.bake.layer import apply_layer, lattice_layers, layer_fcurves
+from ..scene.bake.simplify import baked_fcurves, object_fcurves, simplify_fcurves
+from ..scene.bake.sources import SOURCE_SUFFIX
+from ..scene.blender.controls import ControlError, ControlRef, selected_controls
+from ..scene.feet.plants import add_contact, plant_setup_of, redetect_contacts, remove_contact
+from ..scene.lattice.lattice_object import (
     is_spacewarp_lattice,
     kernel_lattice,
     lattice_of_selection,
     select_points_of_cells,
     warp_options,
 )
-from ..scene.layer import apply_layer, lattice_layers, layer_fcurves
-from ..scene.pins import (
+from ..scene.lattice.pins import (
     PinError,
     add_pin,
     curve_points,
@@ -36,18 +39,8 @@ from ..scene.pins import (
     solve_lattice,
     solve_live,
 )
-from ..scene.plants import add_contact, plant_setup_of, redetect_contacts, remove_contact
-from ..scene.presets import apply_preset, keyed_preset
-from ..scene.session import (
-    LatticeOptions,
-    SpacewarpError,
-    bake,
-    build_lattice,
-    revert,
-    start_bake,
-)
-from ..scene.simplify import baked_fcurves, object_fcurves, simplify_fcurves
-from ..scene.sources import SOURCE_SUFFIX
+from ..scene.lattice.presets import apply_preset, keyed_preset
+from ..scene.session import LatticeOptions, SpacewarpError, bake, build_lattice, revert, start_bake
 from .properties import (
     INTERPOLATION_ITEMS,
     ORIENTATION_ITEMS,

@@ -4,8 +4,8 @@ registered in background mode, where ``gpu`` is unavailable."""
 
 import bpy
 
-from ..scene.lattice_object import is_spacewarp_lattice
-from ..scene.overlay_data import warning_geometry
+from ..scene.diagnostics.overlay import warning_geometry
+from ..scene.lattice.lattice_object import is_spacewarp_lattice
 from .properties import overlay_colors, stretch_thresholds
 
 _handle = None

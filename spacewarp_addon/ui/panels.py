@@ -2,10 +2,11 @@
 
 import bpy
 
-from ..scene.lattice_object import SAMPLES_KEY, is_spacewarp_lattice
-from ..scene.layer import lattice_layers, slide_note
-from ..scene.overlay_data import warnings
-from ..scene.plants import feet_rows
+from ..scene.bake.layer import lattice_layers, slide_note
+from ..scene.capture.samples import SAMPLES_KEY
+from ..scene.diagnostics.overlay import warnings
+from ..scene.feet.plants import feet_rows
+from ..scene.lattice.lattice_object import is_spacewarp_lattice
 from .properties import stretch_thresholds
 
 

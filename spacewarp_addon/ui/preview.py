@@ -4,9 +4,10 @@ edits, saving and loading."""
 import bpy
 from bpy.app.handlers import persistent
 
-from ..scene import frames, preview
-from ..scene.lattice_object import is_spacewarp_lattice
-from ..scene.pins import PinError, pin_where_it_is, solve_live
+from ..scene.blender import frames
+from ..scene.lattice.lattice_object import is_spacewarp_lattice
+from ..scene.lattice.pins import PinError, pin_where_it_is, solve_live
+from ..scene.preview import live as preview
 
 
 def _lattice_ids(name):

@@ -15,7 +15,7 @@ from bpy.props import (
 
 from ..kernel import StretchThresholds
 from ..kernel.overlay import DEFAULT_COLORS
-from ..scene.pins import solve_live
+from ..scene.lattice.pins import solve_live
 
 #: The add-on's root package ("spacewarp_addon", or "bl_ext.<repo>.spacewarp" installed).
 ADDON_PACKAGE = __package__.rpartition(".")[0]

@@ -10,10 +10,10 @@ import bpy
 
 import numpy as np
 
-from ..kernel.channels import channel_tolerance
-from ..kernel.curves import HermiteCurve, fit, max_error, refine_spans, simplify
-from .actions import channelbag, is_cyclic, key_values, rewrite_range, sample
-from .controls import ControlRef
+from ...kernel.channels import channel_tolerance
+from ...kernel.curves import HermiteCurve, fit, max_error, refine_spans, simplify
+from ..blender.actions import channelbag, is_cyclic, key_values, rewrite_range, sample
+from ..blender.controls import ControlRef
 
 #: Samples per frame where the error is checked (every frame and quarter frame).
 SAMPLES_PER_FRAME = 4

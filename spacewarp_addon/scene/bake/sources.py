@@ -4,15 +4,9 @@ from __future__ import annotations
 
 import bpy
 
-from . import compat
-from .actions import copy_cycles, read_keys, same_keys, write_keys
-from .pose_values import (
-    control_names,
-    pose_from_text,
-    pose_to_text,
-    put_back_pose,
-    unkeyed_pose,
-)
+from ..blender import compat
+from ..blender.actions import copy_cycles, read_keys, same_keys, write_keys
+from .pose_values import control_names, pose_from_text, pose_to_text, put_back_pose, unkeyed_pose
 
 SOURCE_SUFFIX = ".spacewarp_source"
 

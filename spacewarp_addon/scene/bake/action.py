@@ -11,15 +11,15 @@ import bpy
 
 import numpy as np
 
-from ..kernel.channels import (
+from ...kernel.channels import (
     DEFAULT_LOCATION_TOLERANCE,
     DEFAULT_ROTATION_TOLERANCE,
     channel_tolerance,
     rotation_matrices,
 )
-from ..kernel.rotation import rotation_angle
-from . import compat
-from .actions import (
+from ...kernel.rotation import rotation_angle
+from ..blender import compat
+from ..blender.actions import (
     NonFiniteKeys,
     channelbag,
     copy_cycles,
@@ -28,13 +28,13 @@ from .actions import (
     repeats_plainly,
     write_keys,
 )
-from .affine_keys import affine_fits
-from .capture import SampleSet, capture, dependency_bones
-from .controls import ControlRef, bones_by_armature, editable_problem, object_controls
-from .curve_errors import curve_errors
-from .followers import check_frames, missed, predicted_followers
-from .keyfit import ChannelFit, keep_keys, new_channel, write_every_frame
-from .warp import ControlSolution, WarpSolution, solve
+from ..blender.controls import ControlRef, bones_by_armature, editable_problem, object_controls
+from ..capture.samples import SampleSet, capture, dependency_bones
+from ..solve.warp import ControlSolution, WarpSolution, solve
+from ._affine_keys import affine_fits
+from ._curve_errors import curve_errors
+from ._followers import check_frames, missed, predicted_followers
+from ._keyfit import ChannelFit, keep_keys, new_channel, write_every_frame
 
 #: Correction passes for controls whose parents move through constraints.
 MAX_PASSES = 3

@@ -7,8 +7,8 @@ import json
 
 import bpy
 
-from .actions import channelbag
-from .controls import TRANSFORM_CHANNELS
+from ..blender.actions import channelbag
+from ..blender.controls import TRANSFORM_CHANNELS
 
 
 def _transform_owners(ob, names=None):

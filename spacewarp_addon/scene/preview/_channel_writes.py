@@ -17,7 +17,7 @@ import bpy
 
 import numpy as np
 
-from .controls import ControlRef
+from ..blender.controls import ControlRef
 
 #: Components per transform channel.
 CHANNEL_WIDTH = {

@@ -23,7 +23,7 @@ import bpy
 
 import numpy as np
 
-from ..kernel.channels import (
+from ...kernel.channels import (
     BoneGroup,
     BoneRest,
     Channels,
@@ -32,12 +32,12 @@ from ..kernel.channels import (
     rotation_matrices,
     rotation_path,
 )
-from ..kernel.fcurve_eval import CYCLE_MODES, EASINGS, EXTRAPOLATIONS, INTERPOLATIONS, Curves
-from ..kernel.fcurve_eval import evaluate as evaluate_curves
-from ..kernel.rotation import affine_inverse
-from .actions import path_bone
-from .compat import channelbag_for_slot
-from .controls import bone_rests
+from ...kernel.fcurve_eval import CYCLE_MODES, EASINGS, EXTRAPOLATIONS, INTERPOLATIONS, Curves
+from ...kernel.fcurve_eval import evaluate as evaluate_curves
+from ...kernel.rotation import affine_inverse
+from ..blender.actions import path_bone
+from ..blender.compat import channelbag_for_slot
+from ..blender.controls import bone_rests
 
 #: The transform channels a bone's F-curves may animate, and their widths.
 TRANSFORMS = {

@@ -21,8 +21,8 @@ import bpy
 
 import numpy as np
 
-from ..kernel import Lattice
-from ..kernel.paths import (
+from ...kernel import Lattice
+from ...kernel.paths import (
     BentLattice,
     PathError,
     PathMap,
@@ -31,14 +31,14 @@ from ..kernel.paths import (
     points_along,
     travel_lattice,
 )
-from ..kernel.pins import Pins, PinSolution, solve_pins
-from ..kernel.rotation import matrix_to_quaternion, quaternion_to_matrix
-from ..kernel.stretch import cell_folds
-from .capture import SampleSet
-from .compat import channelbag_for_slot
-from .controls import ControlRef
-from .lattice_object import SAMPLES_KEY, kernel_lattice, warp_options, write_points
-from .plants import plant_setup_of
+from ...kernel.pins import Pins, PinSolution, solve_pins
+from ...kernel.rotation import matrix_to_quaternion, quaternion_to_matrix
+from ...kernel.stretch import cell_folds
+from ..blender.compat import channelbag_for_slot
+from ..blender.controls import ControlRef
+from ..capture.samples import SAMPLES_KEY, SampleSet
+from ..feet.plants import plant_setup_of
+from .lattice_object import kernel_lattice, warp_options, write_points
 
 #: Pins closer to their targets than this (scene units) are met exactly: only
 #: misses beyond it key the lattice where pins conflict.

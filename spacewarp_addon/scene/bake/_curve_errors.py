@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..kernel.channels import compose_basis
-from ..kernel.rotation import affine_inverse, rotation_angle
-from .actions import evaluate
+from ...kernel.channels import compose_basis
+from ...kernel.rotation import affine_inverse, rotation_angle
+from ..blender.actions import evaluate
 
 
 def played_channels(solution, fits, fcurves: dict, frames, use_fitted: bool = True):

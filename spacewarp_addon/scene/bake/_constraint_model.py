@@ -28,7 +28,7 @@ import bpy
 
 import numpy as np
 
-from ..kernel.channels import (
+from ...kernel.channels import (
     BoneRest,
     Channels,
     basis_to_pose,
@@ -37,10 +37,10 @@ from ..kernel.channels import (
     pose_to_basis,
     rotation_path,
 )
-from ..kernel.constraints import blend, copy_rotation, copy_scale
-from ..kernel.rotation import affine_inverse
-from .actions import channelbag, driven_paths
-from .controls import TRANSFORM_CHANNELS
+from ...kernel.constraints import blend, copy_rotation, copy_scale
+from ...kernel.rotation import affine_inverse
+from ..blender.actions import channelbag, driven_paths
+from ..blender.controls import TRANSFORM_CHANNELS
 
 
 class Unmodeled(ValueError):

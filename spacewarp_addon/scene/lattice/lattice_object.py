@@ -6,8 +6,9 @@ import bpy
 
 import numpy as np
 
-from ..kernel import Lattice
-from ..kernel.lattice import rest_grid
+from ...kernel import Lattice
+from ...kernel.lattice import rest_grid
+from ..blender.frames import evaluating_only, set_frame
 
 #: Blender's lattice interpolation enum items to kernel names.
 BLENDER_TO_KERNEL = {
@@ -99,10 +100,6 @@ def write_points(lattice_object, lattice: Lattice) -> None:
     data.update_tag()
 
 
-#: The key under which a Spacewarp lattice object keeps its captured source motion.
-SAMPLES_KEY = "_spacewarp_samples"
-
-
 def create_lattice_object(collection, lattice: Lattice, name: str = "Spacewarp"):
     """A new Blender lattice object with the kernel lattice's box, resolution,
     points and (for Blender's types) interpolation, linked into ``collection``."""
@@ -189,3 +186,17 @@ def is_animated(lattice_object) -> bool:
             len(lattice_object.modifiers) > 0,
         )
     )
+
+
+def lattices_at(context, lattice_object, frames, **options) -> list[Lattice]:
+    """The kernel lattice as Blender evaluates it at each of ``frames``; a single
+    one when the lattice is not animated."""
+    if not is_animated(lattice_object):
+        return [kernel_lattice(lattice_object, context.evaluated_depsgraph_get(), **options)]
+    scene = context.scene
+    out = []
+    with evaluating_only(scene, [lattice_object]):
+        for frame in frames:
+            set_frame(scene, frame)
+            out.append(kernel_lattice(lattice_object, context.evaluated_depsgraph_get(), **options))
+    return out

@@ -22,7 +22,7 @@ import bpy
 
 import numpy as np
 
-from ..kernel.contacts import (
+from ...kernel.contacts import (
     BLEND_FRAMES,
     blended,
     default_thresholds,
@@ -32,11 +32,11 @@ from ..kernel.contacts import (
     merged,
     standing_parts,
 )
-from ..kernel.limb_ik import leg_reach, needed_lowering, smooth_lowering, solve_leg
-from ..kernel.rotation import affine_inverse
-from .capture import SampleSet
-from .controls import ControlRef, bones_by_armature, ordered, split_object_name
-from .feet import (
+from ...kernel.limb_ik import leg_reach, needed_lowering, smooth_lowering, solve_leg
+from ...kernel.rotation import affine_inverse
+from ..blender.controls import ControlRef, bones_by_armature, ordered, split_object_name
+from ..capture.samples import SampleSet
+from .legs import (
     IKFoot,
     Leg,
     character_height,
@@ -234,7 +234,7 @@ def contact_parts(lattice_object, contacts: list[Contact], fps: float | None = N
     """{contact: "heel", "toe", "heel and toe" or "control"}: what of the foot
     stands during each contact in the source motion (an edited contact where
     neither does: "")."""
-    from .lattice_object import SAMPLES_KEY
+    from ..capture.samples import SAMPLES_KEY
 
     samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
     setup = plant_setup_of(lattice_object)
@@ -601,7 +601,7 @@ def stored_contacts(settings) -> list[Contact]:
 def redetect_contacts(context, lattice_object) -> list[Contact]:
     """Detect the contacts again from the captured source motion and store them
     (the animator's edits are replaced)."""
-    from .lattice_object import SAMPLES_KEY
+    from ..capture.samples import SAMPLES_KEY
 
     samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
     contacts = detect_contacts(samples, plant_setup_of(lattice_object), scene_fps(context.scene))

@@ -8,12 +8,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..kernel import cell_stretch, deform, point_stretch
-from ..kernel.overlay import DEFAULT_COLORS, OverlayGeometry, lattice_cells, motion_paths, severity
-from .capture import SampleSet
-from .footskate_data import footskate, footskate_warnings, risk_geometry
-from .lattice_object import SAMPLES_KEY, kernel_lattice, warp_options
-from .plants import plant_setup_of
+from ...kernel import cell_stretch, deform, point_stretch
+from ...kernel.overlay import (
+    DEFAULT_COLORS,
+    OverlayGeometry,
+    lattice_cells,
+    motion_paths,
+    severity,
+)
+from ..capture.samples import SAMPLES_KEY, SampleSet
+from ..diagnostics.skate_risks import footskate, footskate_warnings, risk_geometry
+from ..feet.plants import plant_setup_of
+from ..lattice.lattice_object import kernel_lattice, warp_options
 
 #: The kinds of warning, in the order the panel lists them.
 WARNING_KINDS = ("stretch", "shrink", "fold", "outside", "overreach", "slide")

@@ -7,12 +7,11 @@ import bpy
 
 import numpy as np
 
-from ..kernel.preset import MAX_KEYS, Preset, PresetError, PresetPin, thinned_keys
-from . import compat
-from .actions import enum_value
-from .lattice_object import is_animated, kernel_lattice, write_points
+from ...kernel.preset import MAX_KEYS, Preset, PresetError, PresetPin, thinned_keys
+from ..blender import compat
+from ..blender.actions import enum_value
+from .lattice_object import is_animated, kernel_lattice, lattices_at, write_points
 from .pins import Pin, solve_lattice, store_pins, stored_pins
-from .warp import lattices_at
 
 #: Blender keeps one key per this many frames (BEZT_BINARYSEARCH_THRESH):
 #: closer keys would merge.

@@ -14,15 +14,21 @@ import bpy
 
 import numpy as np
 
-from ..kernel import MatrixWarp
-from .actions import channelbag
-from .capture import SampleSet
-from .channel_writes import ChannelWrites
-from .controls import TRANSFORM_CHANNELS
-from .frames import suspended
-from .lattice_object import SAMPLES_KEY, is_animated, kernel_lattice, point_array, warp_options
-from .plants import plant_setup_of, planted_targets, stored_contacts
-from .warp import KEEP_AXIS, Solver, changed_masks, lattices_at, warp_targets
+from ...kernel import MatrixWarp
+from ..blender.actions import channelbag
+from ..blender.controls import TRANSFORM_CHANNELS
+from ..blender.frames import suspended
+from ..capture.samples import SAMPLES_KEY, SampleSet
+from ..feet.plants import plant_setup_of, planted_targets, stored_contacts
+from ..lattice.lattice_object import (
+    is_animated,
+    kernel_lattice,
+    lattices_at,
+    point_array,
+    warp_options,
+)
+from ..solve.warp import KEEP_AXIS, Solver, changed_masks, warp_targets
+from ._channel_writes import ChannelWrites
 
 
 def _lattice_key(lattice) -> bytes:

@@ -14,10 +14,13 @@ import bpy
 
 import numpy as np
 
-from . import fcurve_capture
-from .actions import path_bone
-from .controls import ControlRef, bones_by_armature, object_controls
-from .frames import evaluating_only, set_frame, suspended
+from ..blender.actions import path_bone
+from ..blender.controls import ControlRef, bones_by_armature, object_controls
+from ..blender.frames import evaluating_only, set_frame, suspended
+from . import fcurves as fcurve_capture
+
+#: The key under which a Spacewarp lattice object keeps its captured source motion.
+SAMPLES_KEY = "_spacewarp_samples"
 
 #: The transform channels captured per bone or object, and their widths.
 CHANNELS = {

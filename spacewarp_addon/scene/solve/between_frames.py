@@ -16,10 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .capture import capture
-from .controls import ControlRef
-from .lattice_object import is_animated, warp_options
-from .warp import KEEP_AXIS, ControlSolution, lattices_at, solve, warp_targets
+from ..blender.controls import ControlRef
+from ..capture.samples import capture
+from ..lattice.lattice_object import is_animated, lattices_at, warp_options
+from .warp import KEEP_AXIS, ControlSolution, solve, warp_targets
 
 #: Where between two frames the curves are measured.
 QUARTERS = (0.25, 0.5, 0.75)

@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..kernel.curves import evaluate as evaluate_spline
-from ..kernel.curves import finite_difference_slopes, fit, refine_spans, simplify
-from .actions import (
+from ...kernel.curves import evaluate as evaluate_spline
+from ...kernel.curves import finite_difference_slopes, fit, refine_spans, simplify
+from ..blender.actions import (
     enum_name,
     enum_value,
     evaluate,

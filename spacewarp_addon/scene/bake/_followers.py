@@ -22,11 +22,11 @@ import bpy
 
 import numpy as np
 
-from ..kernel.rotation import affine_inverse, rotation_angle
-from .capture import ArmatureSamples, SampleSet, bones_with_ancestors
-from .constraint_model import ChainModel, Unmodeled
-from .controls import ControlRef
-from .warp import ControlSolution
+from ...kernel.rotation import affine_inverse, rotation_angle
+from ..blender.controls import ControlRef
+from ..capture.samples import ArmatureSamples, SampleSet, bones_with_ancestors
+from ..solve.warp import ControlSolution
+from ._constraint_model import ChainModel, Unmodeled
 
 #: A parent counts as moving rigidly with a control when its pose in that
 #: control's space stays within this (matrix entries, scene units) over the source.

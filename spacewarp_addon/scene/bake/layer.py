@@ -44,20 +44,13 @@ import bpy
 
 import numpy as np
 
-from ..kernel.piecewise import Piecewise, as_keys, union_knots
-from . import compat
-from .actions import (
-    copy_cycles,
-    enum_value,
-    evaluate,
-    is_cyclic,
-    read_keys,
-    write_keys,
-)
-from .bake import BakeReport, BakeSettings, bake_steps
-from .controls import TRANSFORM_CHANNELS
-from .keyfit import keep_keys, new_channel, write_every_frame
-from .plants import plant_setup_of
+from ...kernel.piecewise import Piecewise, as_keys, union_knots
+from ..blender import compat
+from ..blender.actions import copy_cycles, enum_value, evaluate, is_cyclic, read_keys, write_keys
+from ..blender.controls import TRANSFORM_CHANNELS
+from ..feet.plants import plant_setup_of
+from ._keyfit import keep_keys, new_channel, write_every_frame
+from .action import BakeReport, BakeSettings, bake_steps
 from .sources import ensure_sources
 
 #: On a layer action: the Spacewarp lattice object whose warp it holds.

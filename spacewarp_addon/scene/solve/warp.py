@@ -16,8 +16,8 @@ import bpy
 
 import numpy as np
 
-from ..kernel import Lattice, warp_matrices
-from ..kernel.channels import (
+from ...kernel import Lattice, warp_matrices
+from ...kernel.channels import (
     FLOAT32_EPSILON,
     UNCHANGED_SHARE,
     BoneGroup,
@@ -37,13 +37,11 @@ from ..kernel.channels import (
     split_basis,
     with_offsets,
 )
-from ..kernel.rotation import EULER_ORDERS, affine_inverse, rotation_angle
-from . import compat
-from .actions import driven_paths
-from .capture import ArmatureSamples, SampleSet
-from .controls import ControlRef, bone_rests
-from .frames import evaluating_only, set_frame
-from .lattice_object import is_animated, kernel_lattice
+from ...kernel.rotation import EULER_ORDERS, affine_inverse, rotation_angle
+from ..blender import compat
+from ..blender.actions import driven_paths
+from ..blender.controls import ControlRef, bone_rests
+from ..capture.samples import ArmatureSamples, SampleSet
 
 
 @dataclass(frozen=True)
@@ -175,20 +173,6 @@ class WarpSolution:
 #: Axis whose deformed direction orthogonalization keeps, per ``orthogonalize``
 #: setting (None: the nearest rotation).
 KEEP_AXIS = {"POLAR": None, "KEEP_X": 0, "KEEP_Y": 1, "KEEP_Z": 2}
-
-
-def lattices_at(context, lattice_object, frames, **options) -> list[Lattice]:
-    """The kernel lattice as Blender evaluates it at each of ``frames``; a single
-    one when the lattice is not animated."""
-    if not is_animated(lattice_object):
-        return [kernel_lattice(lattice_object, context.evaluated_depsgraph_get(), **options)]
-    scene = context.scene
-    out = []
-    with evaluating_only(scene, [lattice_object]):
-        for frame in frames:
-            set_frame(scene, frame)
-            out.append(kernel_lattice(lattice_object, context.evaluated_depsgraph_get(), **options))
-    return out
 
 
 def warp_targets(lattices: list[Lattice], world: np.ndarray, keep_axis=None):

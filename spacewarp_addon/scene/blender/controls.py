@@ -9,8 +9,8 @@ import bpy
 
 import numpy as np
 
-from ..kernel.channels import BoneRest
-from ..kernel.messages import shown
+from ...kernel.channels import BoneRest
+from ...kernel.messages import shown
 from . import compat
 from .actions import animated_bones, animation_sources, channelbag
 

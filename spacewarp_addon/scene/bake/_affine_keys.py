@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .actions import cycles_modifier, evaluate, is_cyclic, repeats_plainly, write_keys
+from ..blender.actions import cycles_modifier, evaluate, is_cyclic, repeats_plainly, write_keys
 from .simplify import sample_frames
 
 #: Relative size of what a channel map may miss and still count as exact:

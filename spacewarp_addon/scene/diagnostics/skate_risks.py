@@ -10,15 +10,15 @@ import bpy
 
 import numpy as np
 
-from ..kernel import deform, warp_matrices
-from ..kernel.footskate import plants, reach_ratio, reach_severity, slide_severity, slide_speed
-from ..kernel.overlay import DEFAULT_COLORS, OverlayGeometry
-from ..kernel.rotation import affine_inverse
-from .capture import SampleSet
-from .controls import bones_by_armature
-from .feet import FOOT_HEIGHT, character_height, constrained, control_above, ik_chains
-from .lattice_object import SAMPLES_KEY, kernel_lattice, warp_options
-from .plants import plant_setup_of
+from ...kernel import deform, warp_matrices
+from ...kernel.footskate import plants, reach_ratio, reach_severity, slide_severity, slide_speed
+from ...kernel.overlay import DEFAULT_COLORS, OverlayGeometry
+from ...kernel.rotation import affine_inverse
+from ..blender.controls import bones_by_armature
+from ..capture.samples import SAMPLES_KEY, SampleSet
+from ..feet.legs import FOOT_HEIGHT, character_height, constrained, control_above, ik_chains
+from ..feet.plants import plant_setup_of
+from ..lattice.lattice_object import kernel_lattice, warp_options
 
 RISKS_KEY = "_spacewarp_risks"
 
