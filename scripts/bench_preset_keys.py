@@ -1,5 +1,5 @@
 """Applying a keyed warp preset: the bulk keying (``keyframe_points.add`` and
-``foreach_set``, scene/presets.py) against inserting the keys one point at a
+``foreach_set``, scene/lattice/presets.py) against inserting the keys one point at a
 time as it was done before (``LatticePoint.keyframe_insert``), on the same
 lattice, in the same process. Prints keys per second of each and their ratio.
 

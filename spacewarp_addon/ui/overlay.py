@@ -1,5 +1,5 @@
 """Drawing the warnings in the 3D View with the ``gpu`` module. Only the upload
-and draw happen here; the geometry comes from scene/overlay_data.py. Nothing is
+and draw happen here; the geometry comes from scene/diagnostics/overlay.py. Nothing is
 registered in background mode, where ``gpu`` is unavailable."""
 
 import bpy
