@@ -42,7 +42,7 @@ from scenes import rigify_basic_human
 from timing import median_time
 
 from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, warp_options, write_points
-from spacewarp_addon.scene.preview.live import live as preview_state
+from spacewarp_addon.scene.preview import live as preview_state
 from spacewarp_addon.scene.solve.warp import warp_targets
 
 SKIP = ("ORG-", "DEF-", "MCH-", "VIS_")

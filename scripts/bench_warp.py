@@ -42,7 +42,7 @@ from spacewarp_addon.scene import session
 from spacewarp_addon.scene.bake.action import BakeSettings
 from spacewarp_addon.scene.blender import compat
 from spacewarp_addon.scene.blender.controls import ControlRef
-from spacewarp_addon.scene.capture.samples import samples as capture_module
+from spacewarp_addon.scene.capture import samples as capture_module
 from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, write_points
 
 #: The world-space controls the paper warps: body, IK feet and hands.

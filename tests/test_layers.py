@@ -243,3 +243,58 @@ def test_tests_are_named_and_marked_by_layer(path):
         if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("test_"):
             private = [a.name for a in node.names if a.name.startswith("_")]
             assert not private, f"{path.name} imports {private} from {node.module}"
+
+
+def _names_a_module(dotted: str) -> bool:
+    path = ROOT.joinpath(*dotted.split("."))
+    return path.with_suffix(".py").is_file() or (path / "__init__.py").is_file()
+
+
+def _top_level_names(dotted: str) -> set[str]:
+    """The names a module (or a package's ``__init__``) defines or imports at its top."""
+    path = ROOT.joinpath(*dotted.split("."))
+    path = path.with_suffix(".py") if path.with_suffix(".py").is_file() else path / "__init__.py"
+    names = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, ast.FunctionDef | ast.ClassDef):
+            names.add(node.name)
+        elif isinstance(node, ast.Assign | ast.AnnAssign):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            for target in targets:
+                elements = target.elts if isinstance(target, ast.Tuple) else [target]
+                names |= {e.id for e in elements if isinstance(e, ast.Name)}
+        elif isinstance(node, ast.Import | ast.ImportFrom):
+            names |= {(a.asname or a.name).split(".")[0] for a in node.names}
+    return names
+
+
+@pytest.mark.parametrize("folder", ["scripts", "tests"])
+def test_scripts_and_tests_import_what_the_package_has(folder):
+    """Every ``spacewarp_addon`` import of a script or test (lazy ones too)
+    names a module, and ``from <module> import name`` a submodule or a name the
+    module defines."""
+    wrong = []
+    for path in (ROOT / folder).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                modules = [a.name for a in node.names if a.name.startswith("spacewarp_addon")]
+                wrong += [f"{path.name}: import {m}" for m in modules if not _names_a_module(m)]
+            elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith(
+                "spacewarp_addon"
+            ):
+                if not _names_a_module(node.module):
+                    wrong.append(f"{path.name}: from {node.module}")
+                    continue
+                defined = _top_level_names(node.module)
+                for alias in node.names:
+                    if alias.name not in defined and not _names_a_module(
+                        f"{node.module}.{alias.name}"
+                    ):
+                        wrong.append(f"{path.name}: from {node.module} import {alias.name}")
+    assert wrong == []
+
+
+def test_every_scene_subpackage_says_what_it_holds():
+    for init in (PACKAGE / "scene").glob("*/__init__.py"):
+        doc = ast.get_docstring(ast.parse(init.read_text()))
+        assert doc and len(doc.split()) >= 8, f"{init.parent.name}/__init__.py needs a docstring"

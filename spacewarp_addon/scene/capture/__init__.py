@@ -1,0 +1,3 @@
+"""The controls' motion as Blender plays it: SampleSet, world matrices (F, C, 4,
+4) over the range, kept on the lattice object (samples); read from the F-curves
+where they decide it (fcurves), else frame by frame."""
