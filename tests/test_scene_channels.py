@@ -7,6 +7,7 @@ from spacewarp_addon.kernel.channels import (
     INHERIT_SCALE_MODES,
     ROTATION_MODES,
     BoneRest,
+    ChainTargets,
     Channels,
     basis_to_pose,
     compose_basis,
@@ -174,7 +175,7 @@ def test_solve_chain_hits_targets_and_carries_children():
         old[:, i] = basis_to_pose(t, basis[:, i])
     target = old[:, 1].copy()
     target[:, :3, 3] += [0.5, -0.2, 0.1]
-    new_pose, new_basis = solve_chain(rests, old, {1: target})
+    new_pose, new_basis = solve_chain(rests, old, ChainTargets.of({1: target}))
     np.testing.assert_allclose(new_pose[:, 1], target, atol=1e-12)
     np.testing.assert_array_equal(new_pose[:, 0], old[:, 0])  # the parent does not move
     assert np.isnan(new_basis[:, 0]).all()  # ... so its basis is not even computed
@@ -246,7 +247,7 @@ def test_one_batch_of_siblings_with_every_inherit_setting_reproduces_blender(emp
     # And back: the chain solve moves the hub and every sibling keeps its channels.
     target = blender[0].copy()
     target[:3, 3] += (0.3, -0.1, 0.2)
-    new_pose, new_basis = solve_chain(rests, blender[None], {0: target[None]})
+    new_pose, new_basis = solve_chain(rests, blender[None], ChainTargets.of({0: target[None]}))
     np.testing.assert_allclose(new_basis[0, siblings], basis[siblings], atol=2e-5)
     moved = group.transforms(new_pose, 1)
     np.testing.assert_allclose(
@@ -286,7 +287,7 @@ def test_targets_below_fully_inheriting_followers_reproduce_blender(empty_scene)
         )
         target[:, :3, 3] += rng.normal(scale=0.3, size=3)
         targets[b] = target
-    new_pose, new_basis = solve_chain(rests, old, targets)
+    new_pose, new_basis = solve_chain(rests, old, ChainTargets.of(targets))
     old_basis = compose_basis(Channels(loc, quat, scale, "QUATERNION"))
     for b in (2, 3, 5, 6):
         np.testing.assert_allclose(new_basis[0, b], old_basis[b], atol=2e-5)
@@ -304,7 +305,7 @@ def test_targets_below_fully_inheriting_followers_reproduce_blender(empty_scene)
         np.testing.assert_allclose(evaluated[b], targets[b][0], atol=5e-5)
     # Asked for no poses, the chain gives the targeted bones the same bases (b4
     # and b7 read the riders b3 and b6, which still move) and riders no bases.
-    _, lean = solve_chain(rests, old, targets, poses_of=frozenset())
+    _, lean = solve_chain(rests, old, ChainTargets.of(targets), poses_of=frozenset())
     np.testing.assert_array_equal(lean[:, targeted], new_basis[:, targeted])
     assert np.isnan(lean[:, [2, 3, 6]]).all()
     np.testing.assert_array_equal(lean[:, 5], new_basis[:, 5])  # a batch's follower

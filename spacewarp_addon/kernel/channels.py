@@ -16,7 +16,9 @@ non-uniform scale under rotation.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, fields, replace
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -300,18 +302,59 @@ class _Riders:
     anchors: np.ndarray
 
 
+#: Where ``_levels`` says after which batch a bone's pose is known: for a bone
+#: the chain does not move (it keeps its captured pose, no batch reads it).
+_UNMOVED = -2
+#: ... for a bone whose pose is known before the first batch (it reaches its
+#: target exactly); riders of such a bone move before the first batch too.
+_BEFORE_BATCHES = -1
+
+
 @dataclass(frozen=True)
 class _ChainPlan:
-    """The batches of ``solve_chain``, per batch (-1: before the first) the
-    riders whose anchors' poses it gives, and the bones it gives no basis."""
+    """The batches of ``solve_chain``, per batch number (``_BEFORE_BATCHES``:
+    before the first) the riders whose anchors' poses it gives, and the bones
+    it gives no basis."""
 
     levels: list[_Level]
     riders: dict[int, _Riders]
     no_basis: np.ndarray  # unmoved bones; where only some poses are asked for, riders too
 
 
+class _BatchKey(NamedTuple):
+    """Which batch a moved bone joins: its depth below the first moved
+    ancestor, and whether its parent does not move (a still batch)."""
+
+    depth: int
+    still: bool
+
+
 def _rides(bone: BoneRest) -> bool:
     return bone.inherit_rotation and bone.inherit_scale == "FULL" and bone.local_location
+
+
+def _batches(bones: list[BoneRest], targeted: set, exact: frozenset):
+    """(known, batch, anchor): per bone (B,) the depth after which its pose is
+    known (``_UNMOVED``, ``_BEFORE_BATCHES`` or a depth); the ``_BatchKey`` of
+    every bone a batch solves; each rider's anchor."""
+    # A bone's pose is known after its batch, or before any for a targeted bone
+    # that reaches its target exactly: its children need not wait for it.
+    known = np.full(len(bones), _UNMOVED)
+    batch: dict[int, _BatchKey] = {}
+    anchor: dict[int, int] = {}  # rider -> its anchor
+    for index, bone in enumerate(bones):
+        p = bone.parent
+        parent_known = known[p] if p >= 0 else _UNMOVED
+        if index not in targeted and parent_known == _UNMOVED:
+            continue
+        if index not in targeted and _rides(bone):
+            known[index] = parent_known
+            anchor[index] = anchor.get(p, p)
+            continue
+        depth = parent_known + 1 if parent_known >= 0 else 0
+        batch[index] = _BatchKey(depth, parent_known == _UNMOVED)
+        known[index] = _BEFORE_BATCHES if index in exact else depth
+    return known, batch, anchor
 
 
 def _levels(
@@ -321,26 +364,10 @@ def _levels(
     bones ``order`` (in the order of the stacked targets); poses are kept for
     the bones ``poses_of`` (None: all) and those the chain reads."""
     targeted = set(order)
-    # A bone's pose is known after its batch, or before any for a targeted bone
-    # that reaches its target exactly: its children need not wait for it.
-    known = np.full(len(bones), -2)  # batch after which the pose is known; -2: not moved
-    batch = {}
-    anchor = {}  # rider -> its anchor
-    for index, bone in enumerate(bones):
-        p = bone.parent
-        parent_known = known[p] if p >= 0 else -2
-        if index not in targeted and parent_known == -2:
-            continue
-        if index not in targeted and _rides(bone):
-            known[index] = parent_known
-            anchor[index] = anchor.get(p, p)
-            continue
-        level = parent_known + 1 if parent_known >= 0 else 0
-        batch[index] = (level, parent_known == -2)
-        known[index] = -1 if index in exact else level
+    known, batch, anchor = _batches(bones, targeted, exact)
     # The poses to keep: those the batches read (their parents'), and those
     # asked for; a rider's pose needs its anchor's. Unasked, riders get no bases.
-    no_basis = known == -2
+    no_basis = known == _UNMOVED
     if poses_of is not None:
         no_basis[list(anchor)] = True
     needed = {bones[i].parent for i in batch}
@@ -348,14 +375,14 @@ def _levels(
     anchor = {r: a for r, a in anchor.items() if r in needed}
     needed |= set(anchor.values())
     column = {b: c for c, b in enumerate(order)}
+    keys = sorted(set(batch.values()), key=lambda k: (k.depth, not k.still))
     plan = []
-    keys = sorted(set(batch.values()), key=lambda k: (k[0], not k[1]))
     for key in keys:
         members = [i for i, k in batch.items() if k == key]
         plan.append(
             _Level(
                 BoneGroup.of(bones, members),
-                key[1],
+                key.still,
                 np.array([i in targeted for i in members], dtype=bool),
                 np.array([column[i] for i in members if i in targeted], dtype=int),
                 np.array(
@@ -364,101 +391,160 @@ def _levels(
             )
         )
     # Riders move after the batch that gives their anchor's pose.
-    number = {i: keys.index(k) if known[i] >= 0 else -1 for i, k in batch.items()}
-    riders: dict = {}
+    number = {i: keys.index(k) if known[i] >= 0 else _BEFORE_BATCHES for i, k in batch.items()}
+    return _ChainPlan(plan, _riders_by_batch(anchor, number), np.flatnonzero(no_basis))
+
+
+def _riders_by_batch(anchor: dict[int, int], number: dict[int, int]) -> dict[int, _Riders]:
+    """The riders (rider -> anchor) by the number of the batch that gives
+    their anchor's pose (``number``: bone -> batch number)."""
+    pairs_by_batch: dict[int, list] = {}
     for rider, a in anchor.items():
-        riders.setdefault(number[a], []).append((rider, a))
-    return _ChainPlan(
-        plan,
-        {
-            n: _Riders(np.array([r for r, _ in pairs]), np.array([a for _, a in pairs]))
-            for n, pairs in riders.items()
-        },
-        np.flatnonzero(no_basis),
-    )
+        pairs_by_batch.setdefault(number[a], []).append((rider, a))
+    return {
+        n: _Riders(np.array([r for r, _ in pairs]), np.array([a for _, a in pairs]))
+        for n, pairs in pairs_by_batch.items()
+    }
+
+
+class ChainTargets(NamedTuple):
+    """New poses for some bones of a chain, armature space.
+
+    Attributes:
+        bones: (k,) bone indices, in the order of ``poses``.
+        poses: (F, k, 4, 4) their new poses; None where ``bones`` is empty.
+    """
+
+    bones: tuple[int, ...]
+    poses: np.ndarray | None
+
+    @classmethod
+    def of(cls, by_bone: dict[int, np.ndarray]) -> ChainTargets:
+        """The targets of a dict {bone index: (F, 4, 4) new pose}."""
+        order = tuple(by_bone)
+        return cls(order, np.stack([by_bone[b] for b in order], axis=1) if order else None)
+
+    @classmethod
+    def stacked(cls, bones, poses: np.ndarray) -> ChainTargets:
+        """The targets of bone indices (k,) and their poses (F, k, 4, 4)."""
+        return cls(tuple(int(b) for b in bones), poses)
+
+
+#: ``settle(bones, bases)``: the bases (F, n, 4, 4) that targeted bones
+#: ``bones`` (n,) can have, from the ones they need to reach their targets.
+Settle = Callable[[list, np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Settling:
+    """How targeted bones that may not reach their targets settle in the chain.
+
+    Attributes:
+        settle: turns the bases that targeted bones need into the ones they can
+            have (locked channels); their children then follow the settled poses.
+        bones: the targeted bones ``settle`` may change (None: all of them); the
+            others reach their targets, so their children need not wait for them.
+    """
+
+    settle: Settle
+    bones: frozenset | None = None
+
+    def exact(self, targeted: tuple) -> frozenset:
+        """The bones of ``targeted`` that reach their targets exactly."""
+        return frozenset(targeted) - (frozenset(targeted) if self.bones is None else self.bones)
+
+
+class _PlanKey(NamedTuple):
+    """What a ``_ChainPlan`` is made for: the targeted bones in the order of
+    the stacked targets, those that reach them exactly, the poses asked for."""
+
+    order: tuple
+    exact: frozenset
+    poses_of: frozenset | None
+
+
+@dataclass
+class _Captured:
+    """What one plan keeps that depends on the captured poses only, by batch
+    number: the still batches' parent transforms (with the inverses of their
+    targeted members'), the bases of batch members that only follow their
+    parents, the riders' poses in their anchors'; the riders' own bases
+    (members, (F, r, 4, 4)) where all poses are asked for."""
+
+    transforms: dict[int, tuple] = field(default_factory=dict)
+    followers: dict[int, np.ndarray] = field(default_factory=dict)
+    carried: dict[int, np.ndarray] = field(default_factory=dict)
+    rider_bases: tuple | None = None
+
+
+class ChainCache:
+    """What ``solve_chain`` keeps between calls for one armature's bones (the
+    same ``bones`` list) and one captured pose (the same ``old_pose``): a
+    caller that changes either makes a new cache.
+
+    Key: the plan, ``_PlanKey`` (targeted bones in order, those reached
+    exactly, the poses asked for). Per plan it keeps the batches themselves and
+    what depends on the captured poses only (``_Captured``). Eviction: none;
+    a caller asks for a handful of plans (the warp solver: two per armature,
+    with and without the achieved poses), each the size of the captured pose.
+    """
+
+    def __init__(self):
+        self._plans: dict[_PlanKey, tuple[_ChainPlan, _Captured]] = {}
+
+    def __len__(self) -> int:
+        return len(self._plans)
+
+    def plan(self, bones: list[BoneRest], key: _PlanKey) -> tuple[_ChainPlan, _Captured]:
+        """The plan of ``key`` for ``bones`` and what it keeps, made on first use."""
+        entry = self._plans.get(key)
+        if entry is None:
+            entry = self._plans[key] = (_levels(bones, *key), _Captured())
+        return entry
 
 
 def solve_chain(
     bones: list[BoneRest],
     old_pose: np.ndarray,
-    targets: dict[int, np.ndarray],
-    settle=None,
-    cache: dict | None = None,
-    settled: frozenset | None = None,
+    targets: ChainTargets,
+    settling: Settling | None = None,
+    cache: ChainCache | None = None,
     poses_of: frozenset | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """New pose and basis matrices of an armature's bones when some get new poses.
 
     ``bones`` lists the bones parents first (offsets from ``with_offsets``);
-    ``old_pose`` (F, B, 4, 4) is their captured pose, armature space;
-    ``targets`` maps bone index to its new (F, 4, 4) pose, or is a pair (bone
-    indices (k,), poses (F, k, 4, 4)). Bones without a target keep their own
-    basis and follow their (possibly moved) parents. ``settle(indices,
-    bases)`` may turn the bases (F, n, 4, 4) that targeted bones need into the
-    ones they can have (locked channels); their children then follow the
-    settled poses. ``settled`` names the targeted bones ``settle`` may change
-    (default: all of them); the others reach their targets, so their children
-    need not wait for them. Bones are solved in batches, all bones whose
-    parents' poses are known in one go, whatever their inherit settings.
-    ``cache`` (a dict kept by the caller for the same bones) keeps that plan,
-    the parent transforms of bones whose parents do not move and the bases of
-    bones that only follow their parents, between calls with the same frames
-    and old poses. Returns new poses and bases, both (F, B, 4, 4); the basis is
-    NaN for bones that neither move nor hang below one that does. With
-    ``poses_of`` (bone indices) only those bones' new poses, and the ones the
-    chain itself reads, are computed (the others keep their old poses), and
-    bones that only ride on their parents get no basis (NaN).
+    ``old_pose`` (F, B, 4, 4) is their captured pose, armature space. Bones
+    without a target keep their own basis and follow their (possibly moved)
+    parents. With ``settling``, targeted bones may settle for the bases they
+    can have (see ``Settling``); without, all reach their targets. Bones are
+    solved in batches, all bones whose parents' poses are known in one go,
+    whatever their inherit settings. ``cache`` keeps the batches and what
+    depends on the captured poses only between calls (see ``ChainCache``).
+    Returns new poses and bases, both (F, B, 4, 4); the basis is NaN for bones
+    that neither move nor hang below one that does. With ``poses_of`` (bone
+    indices) only those bones' new poses, and the ones the chain itself reads,
+    are computed (the others keep their old poses), and bones that only ride
+    on their parents get no basis (NaN).
     """
-    frames = old_pose.shape[0]
-    if isinstance(targets, dict):
-        order = tuple(targets)
-        stacked = np.stack([targets[b] for b in order], axis=1) if order else None
-    else:
-        order, stacked = tuple(int(b) for b in targets[0]), targets[1]
-    if settle is None:
-        settled = frozenset()
-    exact = frozenset(order) - (frozenset(order) if settled is None else settled)
+    order, stacked = targets
+    exact = frozenset(order) if settling is None else settling.exact(order)
+    cache = ChainCache() if cache is None else cache
+    plan, captured = cache.plan(bones, _PlanKey(order, exact, poses_of))
     new_pose = old_pose.copy()
-    cache = {} if cache is None else cache
-    plan_key = (order, exact, poses_of)
-    plan = cache.get(plan_key)
-    if plan is None:
-        plan = cache[plan_key] = _levels(bones, order, exact, poses_of)
     basis = np.empty_like(old_pose)  # every moved bone's is set below
     basis[:, plan.no_basis] = np.nan
     if exact:
         columns = [c for c, b in enumerate(order) if b in exact]
         new_pose[:, [order[c] for c in columns]] = stacked[:, columns]
-    _move_riders(plan, -1, new_pose, old_pose, cache, plan_key)
+    settle = None if settling is None else settling.settle
+    _move_riders(plan, _BEFORE_BATCHES, new_pose, old_pose, captured)
     for number, level in enumerate(plan.levels):
-        group, targeted = level.group, level.targeted
-        members = list(group.members)
-        if level.still:
-            # Parents that do not move: the same parent transform at every solve.
-            key = (plan_key, "transform", number)
-            if key not in cache:
-                transform = group.transforms(old_pose, frames)
-                inverses = _inverses(_take(transform, targeted)) if len(level.columns) else None
-                cache[key] = (transform, inverses)
-            new_t, inverses = cache[key]
-        else:
-            new_t = group.transforms(new_pose, frames)
-            inverses = None
-        if targeted.all():
-            group_basis = pose_to_basis(new_t, stacked[:, level.columns], inverses)
-            if settle is not None:
-                group_basis = settle(members, group_basis)
-        else:
-            group_basis = np.empty((frames, len(members), 4, 4))
-            if len(level.columns):
-                chosen = [i for i, t in zip(members, targeted, strict=True) if t]
-                sub = _take(new_t, targeted)
-                wanted = pose_to_basis(sub, stacked[:, level.columns], inverses)
-                group_basis[:, targeted] = wanted if settle is None else settle(chosen, wanted)
-            key = (plan_key, "followers", number)
-            if key not in cache:
-                cache[key] = _follower_bases(group, targeted, old_pose)
-            group_basis[:, ~targeted] = cache[key]
+        new_t, inverses = _level_transform(level, number, old_pose, new_pose, captured)
+        group_basis = _level_bases(
+            level, number, new_t, inverses, stacked, settle, old_pose, captured
+        )
+        members = list(level.group.members)
         basis[:, members] = group_basis
         if len(level.moving) == len(members):
             new_pose[:, members] = basis_to_pose(new_t, group_basis)
@@ -466,28 +552,61 @@ def solve_chain(
             chosen = [members[j] for j in level.moving]
             moving_t = _take(new_t, level.moving)
             new_pose[:, chosen] = basis_to_pose(moving_t, group_basis[:, level.moving])
-        _move_riders(plan, number, new_pose, old_pose, cache, plan_key)
+        _move_riders(plan, number, new_pose, old_pose, captured)
     if plan.riders and poses_of is None:  # all poses asked for: riders get bases too
-        key = (plan_key, "rider bases")
-        if key not in cache:
+        if captured.rider_bases is None:
             members = np.concatenate([r.members for r in plan.riders.values()])
-            cache[key] = (members, _follower_bases(BoneGroup.of(bones, members), None, old_pose))
-        members, bases = cache[key]
+            bases = _follower_bases(BoneGroup.of(bones, members), None, old_pose)
+            captured.rider_bases = (members, bases)
+        members, bases = captured.rider_bases
         basis[:, members] = bases
     return new_pose, basis
 
 
-def _move_riders(plan: _ChainPlan, number: int, new_pose, old_pose, cache, plan_key) -> None:
+def _level_transform(level: _Level, number: int, old_pose, new_pose, captured: _Captured):
+    """The parent transforms of batch ``number``'s members below their parents'
+    new poses, and the inverses of its targeted members' (None: not known)."""
+    group = level.group
+    frames = old_pose.shape[0]
+    if not level.still:
+        return group.transforms(new_pose, frames), None
+    # Parents that do not move: the same parent transform at every solve.
+    if number not in captured.transforms:
+        transform = group.transforms(old_pose, frames)
+        inverses = _inverses(_take(transform, level.targeted)) if len(level.columns) else None
+        captured.transforms[number] = (transform, inverses)
+    return captured.transforms[number]
+
+
+def _level_bases(level: _Level, number, new_t, inverses, stacked, settle, old_pose, captured):
+    """The bases (F, n, 4, 4) of batch ``number``'s members: the targeted ones'
+    to reach their targets (settled), the others' captured ones."""
+    members, targeted = list(level.group.members), level.targeted
+    if targeted.all():
+        group_basis = pose_to_basis(new_t, stacked[:, level.columns], inverses)
+        return group_basis if settle is None else settle(members, group_basis)
+    group_basis = np.empty((old_pose.shape[0], len(members), 4, 4))
+    if len(level.columns):
+        chosen = [i for i, t in zip(members, targeted, strict=True) if t]
+        sub = _take(new_t, targeted)
+        wanted = pose_to_basis(sub, stacked[:, level.columns], inverses)
+        group_basis[:, targeted] = wanted if settle is None else settle(chosen, wanted)
+    if number not in captured.followers:
+        captured.followers[number] = _follower_bases(level.group, targeted, old_pose)
+    group_basis[:, ~targeted] = captured.followers[number]
+    return group_basis
+
+
+def _move_riders(plan: _ChainPlan, number: int, new_pose, old_pose, captured: _Captured) -> None:
     """Give the riders of batch ``number`` their poses (in ``new_pose``)."""
     riders = plan.riders.get(number)
     if riders is None:
         return
-    key = (plan_key, "riders", number)
-    carried = cache.get(key)
+    carried = captured.carried.get(number)
     if carried is None:
         # (F, r, 4, 4) each rider's captured pose in its anchor's.
         carried = affine_inverse(old_pose[:, riders.anchors]) @ old_pose[:, riders.members]
-        cache[key] = carried
+        captured.carried[number] = carried
     new_pose[:, riders.members] = new_pose[:, riders.anchors] @ carried
 
 

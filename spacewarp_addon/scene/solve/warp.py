@@ -10,7 +10,9 @@ connected channels as they were.
 from __future__ import annotations
 
 import functools
+from collections import OrderedDict
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import bpy
 
@@ -22,7 +24,10 @@ from ...kernel.channels import (
     UNCHANGED_SHARE,
     BoneGroup,
     BoneRest,
+    ChainCache,
+    ChainTargets,
     Channels,
+    Settling,
     basis_to_pose,
     compose_basis,
     decompose_basis,
@@ -315,7 +320,6 @@ class _ArmaturePlan:
     controls: dict[int, ControlChannels]
     base: dict[int, Channels]
     inverse_world: np.ndarray
-    chain_cache: dict = field(default_factory=dict)
 
     @functools.cached_property
     def bones(self) -> list[int]:
@@ -365,9 +369,8 @@ def _armature_plan(samples: SampleSet, arm: ArmatureSamples) -> _ArmaturePlan:
         if ref.is_bone and ref.object_name == arm.name
     }
     # Baseline: the captured poses through the same conversion.
-    _, base_basis = solve_chain(
-        rests, arm.pose, {b: arm.pose[:, b] for b in controls}, poses_of=frozenset()
-    )
+    targets = ChainTargets.of({b: arm.pose[:, b] for b in controls})
+    _, base_basis = solve_chain(rests, arm.pose, targets, poses_of=frozenset())
     base = {}
     for mode in {c.rotation_mode for c in controls.values()}:
         bones = [b for b, c in controls.items() if c.rotation_mode == mode]
@@ -377,6 +380,162 @@ def _armature_plan(samples: SampleSet, arm: ArmatureSamples) -> _ArmaturePlan:
     return _ArmaturePlan(arm, rests, controls, base, affine_inverse(arm.world))
 
 
+class _ModeGroup(NamedTuple):
+    """The controls of one rotation mode among a list of bones.
+
+    Attributes:
+        mode: their rotation mode. columns: (k,) their places in the list.
+        bones: (k,) their bone indices.
+    """
+
+    mode: str
+    columns: np.ndarray
+    bones: tuple
+
+
+@dataclass(frozen=True)
+class _Stacked:
+    """A group of controls of one rotation mode side by side, from the capture.
+
+    Attributes:
+        original, base: captured channels and baselines (F, n, width).
+        masks: channel path -> (n, width) bool, which components may be keyed.
+        free: whether every component of every one may be keyed.
+    """
+
+    original: Channels
+    base: Channels
+    masks: dict[str, np.ndarray]
+    free: bool
+
+
+@dataclass(frozen=True)
+class _StackedAtFrames:
+    """A ``_Stacked`` group at the frames of a solve: captured channels,
+    their components and largest magnitudes (``captured_components``), baselines."""
+
+    original: Channels
+    captured: tuple[np.ndarray, np.ndarray]
+    base: Channels
+
+
+class _Record(NamedTuple):
+    """One control of an armature plan at the frames of a solve: its bone, its
+    column in the targets, its ``ControlChannels`` and captured channels there."""
+
+    bone: int
+    column: int
+    control: ControlChannels
+    original: Channels
+
+
+class _Settled(NamedTuple):
+    """A control's channels (F, width) to key, and how far they move."""
+
+    channels: Channels
+    change_size: ChangeSize
+
+
+@dataclass
+class _AtFrames:
+    """What a ``Solver`` keeps of its solves at one set of frames.
+
+    Attributes:
+        chains: armature name -> its chain solve's cache at these frames.
+        groups: (armature name, bones) -> the group at these frames.
+        records: armature name -> its plan's controls at these frames.
+    """
+
+    chains: dict[str, ChainCache] = field(default_factory=dict)
+    groups: dict[tuple, _StackedAtFrames] = field(default_factory=dict)
+    records: dict[str, list[_Record]] = field(default_factory=dict)
+
+
+#: Sets of frames whose solves a ``Solver`` keeps what it prepared for: a live
+#: preview alternates between the frame being edited and the whole range, and
+#: steps from frame to frame.
+FRAMES_KEPT = 4
+
+
+class _SolverCache:
+    """What a ``Solver`` keeps between solves, one per solver.
+
+    Keys and eviction:
+        stacked, modes: by (armature name, bones tuple), the groups of controls
+            as the capture gives them and their split by rotation mode. They
+            depend on the capture only and are kept for the solver's life (a
+            plan's batches make a fixed, small set of groups).
+        ``at(frames_key)``: by frames key (``"all"`` or the tuple of frame
+            indices), what depends on the frames too (``_AtFrames``). The
+            ``frames_kept`` keys used last are kept; using another drops the
+            one used longest ago.
+    """
+
+    def __init__(self, frames_kept: int = FRAMES_KEPT):
+        if frames_kept < 1:
+            raise ValueError("a solver cache keeps at least one set of frames")
+        self.stacked: dict[tuple, _Stacked] = {}
+        self.modes: dict[tuple, list[_ModeGroup]] = {}
+        self._frames: OrderedDict[object, _AtFrames] = OrderedDict()
+        self._frames_kept = frames_kept
+
+    def at(self, frames_key) -> _AtFrames:
+        """What is kept for the solves at ``frames_key``, made on first use."""
+        entry = self._frames.get(frames_key)
+        if entry is not None:
+            self._frames.move_to_end(frames_key)
+            return entry
+        entry = self._frames[frames_key] = _AtFrames()
+        while len(self._frames) > self._frames_kept:
+            self._frames.popitem(last=False)
+        return entry
+
+    @property
+    def frames_keys(self) -> list:
+        """The frames keys kept, the one used longest ago first."""
+        return list(self._frames)
+
+
+class _ConvertedPart(NamedTuple):
+    """One rotation mode's share of a ``_Converted``: its controls, their
+    channels (F, k, width) to key and how far they move (each attribute (k, components))."""
+
+    group: _ModeGroup
+    channels: Channels
+    change_size: ChangeSize
+
+
+@dataclass(frozen=True)
+class _Converted:
+    """Channels of n bones from their wanted bases (F, n, 4, 4), by rotation mode."""
+
+    parts: list[_ConvertedPart]
+    shape: tuple
+    dtype: np.dtype
+
+    def by_bone(self) -> dict[int, _Settled]:
+        """Bone index -> its channels and change size."""
+        out = {}
+        for part in self.parts:
+            size = part.change_size
+            for j, b in enumerate(part.group.bones):
+                out[b] = _Settled(part.channels[:, j], ChangeSize(size.change[j], size.value[j]))
+        return out
+
+    def bases(self, composed: np.ndarray | None = None) -> np.ndarray:
+        """The bases (F, n, 4, 4) the channels give (locked components kept),
+        of the bones where ``composed`` (n,) is True (default all; the others unset)."""
+        result = np.empty(self.shape, dtype=self.dtype)
+        for part in self.parts:
+            cols = part.group.columns
+            needed = None if composed is None else composed[cols]
+            if needed is None or needed.all():
+                result[:, cols] = compose_basis(part.channels)
+            elif needed.any():
+                result[:, cols[needed]] = compose_basis(part.channels[:, needed])
+        return result
+
+
 class Solver:
     """Turns target world matrices of a sample set's controls into channels.
 
@@ -384,7 +543,8 @@ class Solver:
     baseline conversion of the captured poses) is prepared once, so solving for
     new targets (a lattice edit, one frame of a live preview) costs only the
     chain through the warped poses, solved a hierarchy level at a time for all
-    controls of a level at once.
+    controls of a level at once. What it keeps between solves is in one
+    ``_SolverCache``.
     """
 
     def __init__(self, samples: SampleSet):
@@ -397,168 +557,154 @@ class Solver:
             name: [self.column[plan.controls[b].ref] for b in plan.bones]
             for name, plan in self.armatures.items()
         }
-        self._groups = {}
-        # Originals sliced at the frames of the latest solve: a live preview
-        # solves the same frame again at every edit.
-        self._slices_frames = None
-        self._slices = {}
+        self._cache = _SolverCache()
 
-    def _group(self, plan: _ArmaturePlan, bones: tuple):
-        """Stacked originals and baselines (F, n, width) and writable masks of a
-        group of controls of one rotation mode, built once per group."""
+    def _stacked(self, plan: _ArmaturePlan, bones: tuple) -> _Stacked:
+        """A group of controls of one rotation mode side by side, built once per group."""
         key = (plan.samples.name, bones)
-        cached = self._groups.get(key)
+        cached = self._cache.stacked.get(key)
         if cached is None:
             controls = [plan.controls[b] for b in bones]
             masks = {
                 path: np.stack([c.writable[path] for c in controls])
                 for path in controls[0].writable
             }
-            cached = (
+            cached = self._cache.stacked[key] = _Stacked(
                 Channels.stack([c.original for c in controls]),
                 Channels.stack([plan.base[b] for b in bones]),
                 masks,
                 all(c.free for c in controls),
             )
-            self._groups[key] = cached
         return cached
 
-    def _at_frames(self, key, frames_key, make):
-        """``make()``, kept under ``key`` while the solves are at the same frames."""
-        if frames_key != self._slices_frames:
-            self._slices_frames, self._slices = frames_key, {}
-        value = self._slices.get(key)
-        if value is None:
-            value = self._slices[key] = make()
-        return value
+    def _stacked_at(self, plan: _ArmaturePlan, bones: tuple, frames, frames_key):
+        """``_stacked`` at ``frames``, kept while solves at those frames are kept."""
+        at = self._cache.at(frames_key)
+        key = (plan.samples.name, bones)
+        cached = at.groups.get(key)
+        if cached is None:
+            stacked = self._stacked(plan, bones)
+            original = stacked.original[frames]
+            cached = at.groups[key] = _StackedAtFrames(
+                original, captured_components(original), stacked.base[frames]
+            )
+        return cached
 
-    def _slice(self, key, channels: Channels, frames, frames_key) -> Channels:
-        """``channels`` at ``frames``, kept while the solves are at the same frames."""
-        return self._at_frames(key, frames_key, lambda: channels[frames])
-
-    def _modes(self, plan: _ArmaturePlan, bones: tuple) -> list:
-        """[(rotation mode, columns (k,), bones)] of ``bones``, once per tuple."""
-        key = ("modes", plan.samples.name, bones)
-        cached = self._groups.get(key)
+    def _modes(self, plan: _ArmaturePlan, bones: tuple) -> list[_ModeGroup]:
+        """The rotation mode groups of ``bones``, once per tuple."""
+        key = (plan.samples.name, bones)
+        cached = self._cache.modes.get(key)
         if cached is None:
             by_mode: dict = {}
             for j, b in enumerate(bones):
                 by_mode.setdefault(plan.controls[b].rotation_mode, []).append(j)
-            cached = self._groups[key] = [
-                (mode, np.array(cols), tuple(bones[j] for j in cols))
+            cached = self._cache.modes[key] = [
+                _ModeGroup(mode, np.array(cols), tuple(bones[j] for j in cols))
                 for mode, cols in by_mode.items()
             ]
         return cached
 
-    def _convert(self, plan, bones, wanted, frames, frames_key, out, composed=None):
-        """Channels of ``bones`` from their wanted bases (F, n, 4, 4), into ``out``
-        as (channels, ChangeSize) per bone;
-        returns the bases those channels give (locked components kept), of the
-        bones where ``composed`` (n,) is True (default all; the others unset)."""
-        result = np.empty_like(wanted)
+    def _convert(self, plan: _ArmaturePlan, bones, wanted, frames, frames_key) -> _Converted:
+        """Channels of ``bones`` (n,) from their wanted bases (F, n, 4, 4), the
+        captured ones moved by the change and locked components kept."""
         location, rotation, scale = split_basis(wanted)
-        for mode, cols, group in self._modes(plan, tuple(bones)):
-            original, base, masks, free = self._group(plan, group)
-            name = plan.samples.name
-            original = self._slice(("original", name, group), original, frames, frames_key)
-            captured = self._at_frames(
-                ("components", name, group),
-                frames_key,
-                functools.partial(captured_components, original),
-            )
-            base = self._slice(("base", name, group), base, frames, frames_key)
+        parts = []
+        for group in self._modes(plan, tuple(bones)):
+            mode, cols = group.mode, group.columns
+            stacked = self._stacked_at(plan, group.bones, frames, frames_key)
+            original = stacked.original
             # Euler: each frame on the animator's own branch first.
             reference = original.rotation if mode in EULER_ORDERS else original.rotation[0]
             values = rotation_channels(rotation[:, cols], mode, reference)
             new = Channels(location[:, cols], values, scale[:, cols], mode)
-            final = shifted_onto(original, new, base)
-            if not free:
-                final = keep_unwritable(final, original, masks)
-            needed = None if composed is None else composed[cols]
-            if needed is None or needed.all():
-                result[:, cols] = compose_basis(final)
-            elif needed.any():
-                result[:, cols[needed]] = compose_basis(final[:, needed])
+            final = shifted_onto(original, new, stacked.base)
+            if not self._stacked(plan, group.bones).free:
+                final = keep_unwritable(final, original, self._stacked(plan, group.bones).masks)
             # What the warp changes, measured here on the stacked group.
-            size = ChangeSize.of(final, *captured)
-            for j, b in enumerate(group):
-                out[b] = (final[:, j], ChangeSize(size.change[j], size.value[j]))
-        return result
+            parts.append(_ConvertedPart(group, final, ChangeSize.of(final, *stacked.captured)))
+        return _Converted(parts, wanted.shape, wanted.dtype)
 
-    def _solve_armature(
-        self, plan: _ArmaturePlan, targets, frames, frames_key, achieved: bool
-    ) -> dict:
-        arm = plan.samples
-        bones = plan.bones
-        columns = self._columns[arm.name]
-        local = plan.inverse_world[frames][:, None] @ targets[:, columns]
-        settled = {}
+    def _settle(self, plan: _ArmaturePlan, frames, frames_key, settled: dict):
+        """The chain's ``settle``: only bones whose locked channels change their
+        pose *and* that others hang below are settled within the chain (their
+        children follow the settled pose); all others are converted at once
+        after it. Their channels go into ``settled`` (bone -> ``_Settled``)."""
 
         def settle(indices, wanted):
-            # Only bones whose locked channels change their pose *and* that
-            # others hang below are settled within the chain (their children
-            # follow the settled pose); all others are converted at once after it.
             limited = [j for j, b in enumerate(indices) if b in plan.settle_in_chain]
             if not limited:
                 return wanted
             result = wanted.copy()
             chosen = [indices[j] for j in limited]
-            result[:, limited] = self._convert(
-                plan, chosen, wanted[:, limited], frames, frames_key, settled
-            )
+            converted = self._convert(plan, chosen, wanted[:, limited], frames, frames_key)
+            result[:, limited] = converted.bases()
+            settled.update(converted.by_bone())
             return result
 
-        chain_cache = plan.chain_cache.setdefault(frames_key, {})
-        new_pose, wanted = solve_chain(
+        return settle
+
+    def _chain(self, plan: _ArmaturePlan, targets, frames, frames_key, achieved, settled):
+        """New poses and wanted bases (F, B, 4, 4) of the plan's bones through
+        the chain, for the controls' targets (F, C, 4, 4)."""
+        arm = plan.samples
+        local = plan.inverse_world[frames][:, None] @ targets[:, self._columns[arm.name]]
+        chains = self._cache.at(frames_key).chains
+        if arm.name not in chains:
+            chains[arm.name] = ChainCache()
+        return solve_chain(
             plan.rests,
             arm.pose[frames],
-            (bones, local),
-            settle,
-            chain_cache,
-            settled=plan.settle_in_chain,
+            ChainTargets.stacked(plan.bones, local),
+            Settling(self._settle(plan, frames, frames_key, settled), plan.settle_in_chain),
+            chains[arm.name],
             poses_of=plan.posed if achieved else frozenset(),
         )
+
+    def _solve_armature(
+        self, plan: _ArmaturePlan, targets, frames, frames_key, achieved: bool
+    ) -> dict:
+        settled: dict[int, _Settled] = {}
+        new_pose, wanted = self._chain(plan, targets, frames, frames_key, achieved, settled)
         after = plan.after
         if after:
-            # Only where the poses are asked for do locked bones need their bases.
-            locked = plan.locked_after if achieved else np.zeros(len(after), dtype=bool)
-            bases = self._convert(
-                plan, after, wanted[:, after], frames, frames_key, settled, locked
-            )
-            # Locked bones settled after the chain: their poses from their settled bases.
-            if locked.any():
+            converted = self._convert(plan, after, wanted[:, after], frames, frames_key)
+            settled.update(converted.by_bone())
+            # Only where the poses are asked for do locked bones need their bases:
+            # their poses from their settled bases.
+            if achieved and plan.locked_after.any():
+                bases = converted.bases(plan.locked_after)
                 transform = plan.locked_group.transforms(new_pose, new_pose.shape[0])
                 new_pose[:, list(plan.locked_group.members)] = basis_to_pose(
-                    transform, bases[:, locked]
+                    transform, bases[:, plan.locked_after]
                 )
-        posed_world = arm.world[frames][:, None] @ new_pose[:, bones] if achieved else None
+        arm = plan.samples
+        posed_world = arm.world[frames][:, None] @ new_pose[:, plan.bones] if achieved else None
         out = {}
-        for j, (b, c, control, original) in enumerate(self._records(plan, frames, frames_key)):
-            channels, change_size = settled[b]
+        for j, record in enumerate(self._records(plan, frames, frames_key)):
+            control = record.control
+            channels, change_size = settled[record.bone]
             out[control.ref] = ControlSolution(
                 control.ref,
                 channels,
-                original,
+                record.original,
                 control.writable,
-                targets[:, c],
+                targets[:, record.column],
                 None if posed_world is None else posed_world[:, j],
                 list(control.notes),
                 change_size,
             )
         return out
 
-    def _records(self, plan: _ArmaturePlan, frames, frames_key) -> list:
-        """[(bone, column, ControlChannels, original channels at ``frames``)] of
-        the plan's controls, kept while the solves are at the same frames."""
-
-        def make():
-            columns = self._columns[plan.samples.name]
-            return [
-                (b, c, plan.controls[b], plan.controls[b].original[frames])
-                for b, c in zip(plan.bones, columns, strict=True)
+    def _records(self, plan: _ArmaturePlan, frames, frames_key) -> list[_Record]:
+        """The plan's controls at ``frames``, kept while solves at those frames are kept."""
+        records = self._cache.at(frames_key).records
+        name = plan.samples.name
+        if name not in records:
+            records[name] = [
+                _Record(b, c, plan.controls[b], plan.controls[b].original[frames])
+                for b, c in zip(plan.bones, self._columns[name], strict=True)
             ]
-
-        return self._at_frames(("records", plan.samples.name), frames_key, make)
+        return records[name]
 
     def solve(self, targets: np.ndarray, frames=None, achieved=True) -> list[ControlSolution]:
         """Channels for targets (F', C, 4, 4) at ``frames`` (indices into the sample
