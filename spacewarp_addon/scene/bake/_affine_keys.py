@@ -15,6 +15,7 @@ the source curves mapped the same way at every quarter frame.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,10 +102,11 @@ def affine_fits(solution, components, curves, originals, frames, tolerance, make
         matrix, shift = found
         sources = _source_curves(group, old.shape[1], curves, originals, first, last)
         values_at = {k: evaluate(s.fcurve, checks) for k, s in sources.items() if s.usable}
+        mapping = GroupMap(
+            group, matrix, shift, old, sources, values_at, checks, tolerance, make_fit
+        )
         for i in mine:
-            fit = _write_mapped(
-                group, i, matrix[i], shift[i], old, sources, values_at, checks, tolerance, make_fit
-            )
+            fit = _write_mapped(mapping, i)
             if fit is not None:
                 written[(group, i)] = fit
     return written
@@ -126,14 +128,42 @@ def _source_curves(group, width, curves, originals, first, last) -> dict[int, So
     return out
 
 
-def _write_mapped(group, i, row, shift, old, sources, values_at, checks, tolerance, make_fit):
-    """Component i's curve as the map ``row`` . sources + ``shift`` of the source
-    curves, written and checked; None (nothing changed) where it cannot be."""
+@dataclass(frozen=True)
+class GroupMap:
+    """One channel group's affine map, and what writing its components needs.
+
+    Attributes:
+        group: the channel path (a key of ``GROUPS``).
+        matrix: (k, k) M and shift: (k,) d of ``new = M old + d`` per frame.
+        old: (F, k) the source channels the map was read from.
+        sources: component -> its ``SourceCurve``.
+        values_at: component -> (S,) its usable source curve at ``checks``.
+        checks: (S,) the frames and quarter frames written curves are checked at.
+        tolerance: ``tolerance(channel, index)``, the bake's.
+        make_fit: ``make_fit(channel, index, keys, error)`` records one.
+    """
+
+    group: str
+    matrix: np.ndarray
+    shift: np.ndarray
+    old: np.ndarray
+    sources: dict[int, SourceCurve]
+    values_at: dict[int, np.ndarray]
+    checks: np.ndarray
+    tolerance: Callable[[str, int], float]
+    make_fit: Callable
+
+
+def _write_mapped(mapping: GroupMap, i: int):
+    """Component i's curve as row i of the map applied to the source curves
+    (plus its shift), written and checked; None (nothing changed) where it cannot be."""
+    group, row, old, sources = mapping.group, mapping.matrix[i], mapping.old, mapping.sources
+    values_at, checks, tolerance = mapping.values_at, mapping.checks, mapping.tolerance
     own = sources.get(i, UNKEYED)
     if not own.usable:
         return None
     fcurve, keys = own.fcurve, own.keys
-    constant = shift
+    constant = mapping.shift[i]
     mixed = []
     for k, weight in enumerate(row):
         if abs(weight) <= 1e-12 and k != i:
@@ -177,4 +207,4 @@ def _write_mapped(group, i, row, shift, old, sources, values_at, checks, toleran
             cycles.mode_before, cycles.mode_after = modes
         write_keys(fcurve, keys)
         return None
-    return make_fit(group, i, len(keys["interpolation"]), error)
+    return mapping.make_fit(group, i, len(keys["interpolation"]), error)

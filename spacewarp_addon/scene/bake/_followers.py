@@ -18,6 +18,8 @@ Spaces: armature (pose matrices). Shapes: (F, 4, 4) per bone.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import bpy
 
 import numpy as np
@@ -49,9 +51,17 @@ def _rigid_leader(arm: ArmatureSamples, parent: str, leaders: list[str]):
     return found
 
 
+class _Prediction(NamedTuple):
+    """The risky controls of one armature whose parents are predicted, and
+    the parents' predicted poses (F, 4, 4), armature space, by bone name."""
+
+    chosen: list[ControlRef]
+    parents: dict[str, np.ndarray]
+
+
 def predicted_followers(
     samples: SampleSet, solutions: dict, risky: list[ControlRef], tolerance: float
-):
+) -> tuple[SampleSet | None, list[ControlRef]]:
     """A sample set (as a correction capture would give) of the risky bone
     controls whose parents are predicted, and those controls; (None, []) when
     none is. ``solutions`` are the first solve's, by control."""
@@ -67,63 +77,79 @@ def predicted_followers(
         ]
         if not mine or not leaders:
             continue
-        inverse_world = affine_inverse(arm.world)
-        chosen, parents = [], {}
-        model = None
-        for ref in mine:
-            bone = ob.data.bones[ref.bone_name]
-            if bone.parent is None or bone.parent.name not in arm.bones:
-                continue
-            # A risky control below another risky one: only the full pass knows.
-            if any(p.name in {r.bone_name for r in mine} for p in bone.parent_recursive):
-                continue
-            # The constraints on the way, modeled as Blender evaluates them;
-            # where they are not, a parent the source shows moving rigidly
-            # with one warped control.
-            if model is None:
-                new_poses = {
-                    leader: inverse_world @ solutions[ControlRef(name, leader)].achieved
-                    for leader in leaders
-                }
-                model = ChainModel(ob, arm, new_poses)
-            try:
-                parents[bone.parent.name] = model.pose(bone.parent.name)
-                chosen.append(ref)
-                continue
-            except Unmodeled:
-                pass
-            candidates = _rigid_leader(arm, bone.parent.name, leaders)
-            if not candidates:
-                continue
-            moved = [
-                inverse_world @ solutions[ControlRef(name, leader)].achieved @ offset
-                for leader, offset in candidates
-            ]
-            # Several leaders the source cannot tell apart must agree after the warp.
-            if any(np.abs(m[:, :3, 3] - moved[0][:, :3, 3]).max() > tolerance for m in moved):
-                continue
-            chosen.append(ref)
-            parents[bone.parent.name] = moved[0]
-        if not chosen:
+        prediction = _predicted_parents(ob, arm, mine, leaders, solutions, tolerance)
+        if not prediction.chosen:
             continue
-        bones = bones_with_ancestors(ob, [r.bone_name for r in chosen])
-        columns = [arm.bones.index(b) for b in bones]
-        pose = arm.pose[:, columns].copy()
-        for ref in chosen:
-            parent = ob.data.bones[ref.bone_name].parent.name
-            moved = parents[parent]
-            # The follower on its source channels below the moved parent: the
-            # pose a capture would show before its correction.
-            here, above = bones.index(ref.bone_name), bones.index(parent)
-            pose[:, here] = moved @ affine_inverse(pose[:, above]) @ pose[:, here]
-        for parent, moved in parents.items():
-            pose[:, bones.index(parent)] = moved
-        channels = {k: v[:, columns].copy() for k, v in arm.channels.items()}
-        armatures[name] = ArmatureSamples(name, bones, arm.world, pose, channels)
-        predicted += chosen
+        armatures[name] = _follower_samples(ob, arm, prediction)
+        predicted += prediction.chosen
     if not predicted:
         return None, []
     return SampleSet(samples.frames, predicted, armatures), predicted
+
+
+def _predicted_parents(ob, arm: ArmatureSamples, mine, leaders, solutions, tolerance):
+    """The ``_Prediction`` of the risky controls ``mine`` of one armature,
+    whose warped controls are ``leaders`` (bone names)."""
+    name = ob.name
+    inverse_world = affine_inverse(arm.world)
+    chosen, parents = [], {}
+    model = new_poses = None
+    for ref in mine:
+        bone = ob.data.bones[ref.bone_name]
+        if bone.parent is None or bone.parent.name not in arm.bones:
+            continue
+        # A risky control below another risky one: only the full pass knows.
+        if any(p.name in {r.bone_name for r in mine} for p in bone.parent_recursive):
+            continue
+        if model is None:
+            new_poses = {
+                leader: inverse_world @ solutions[ControlRef(name, leader)].achieved
+                for leader in leaders
+            }
+            model = ChainModel(ob, arm, new_poses)
+        moved = _parent_pose(model, arm, bone.parent.name, new_poses, tolerance)
+        if moved is not None:
+            chosen.append(ref)
+            parents[bone.parent.name] = moved
+    return _Prediction(chosen, parents)
+
+
+def _parent_pose(model: ChainModel, arm: ArmatureSamples, parent: str, new_poses, tolerance):
+    """The warped pose (F, 4, 4) of ``parent``: the constraints on the way,
+    modeled as Blender evaluates them; where they are not, the pose of the
+    warped control the source shows it moving rigidly with (``new_poses``:
+    the warped controls' poses by bone name). None where neither tells."""
+    try:
+        return model.pose(parent)
+    except Unmodeled:
+        pass
+    candidates = _rigid_leader(arm, parent, list(new_poses))
+    if not candidates:
+        return None
+    moved = [new_poses[leader] @ offset for leader, offset in candidates]
+    # Several leaders the source cannot tell apart must agree after the warp.
+    if any(np.abs(m[:, :3, 3] - moved[0][:, :3, 3]).max() > tolerance for m in moved):
+        return None
+    return moved[0]
+
+
+def _follower_samples(ob, arm: ArmatureSamples, prediction: _Prediction) -> ArmatureSamples:
+    """The samples of the predicted controls and their ancestors below their
+    parents' predicted poses."""
+    bones = bones_with_ancestors(ob, [r.bone_name for r in prediction.chosen])
+    columns = [arm.bones.index(b) for b in bones]
+    pose = arm.pose[:, columns].copy()
+    for ref in prediction.chosen:
+        parent = ob.data.bones[ref.bone_name].parent.name
+        moved = prediction.parents[parent]
+        # The follower on its source channels below the moved parent: the
+        # pose a capture would show before its correction.
+        here, above = bones.index(ref.bone_name), bones.index(parent)
+        pose[:, here] = moved @ affine_inverse(pose[:, above]) @ pose[:, here]
+    for parent, moved in prediction.parents.items():
+        pose[:, bones.index(parent)] = moved
+    channels = {k: v[:, columns].copy() for k, v in arm.channels.items()}
+    return ArmatureSamples(arm.name, bones, arm.world, pose, channels)
 
 
 def check_frames(frames: np.ndarray) -> np.ndarray:

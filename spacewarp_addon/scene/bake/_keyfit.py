@@ -219,6 +219,50 @@ def new_channel(fcurve, frames, targets, tolerance, path, index, between=None) -
     return ChannelFit(path, index, 0, keys, error, "new", values[::stride])
 
 
+@dataclass(frozen=True)
+class _KeptKeys:
+    """One Keep Keys fit of a curve: its keys as they were and what they must meet.
+
+    Attributes:
+        fcurve: the curve. original: its keys as read before the fit.
+        inside: (K,) which keys are inside the range; key_frames (k,) their
+            frames, values (k,) the targets there.
+        samples, wanted, stride: where the curve is measured and against what
+            (``fit_samples``); every ``stride``-th sample is a frame.
+        tolerance: the largest error allowed. cyclic: its keys make a cycle.
+        path, index: the channel component. before: its key count before.
+    """
+
+    fcurve: object
+    original: dict
+    inside: np.ndarray
+    key_frames: np.ndarray
+    values: np.ndarray
+    samples: np.ndarray
+    wanted: np.ndarray
+    stride: int
+    tolerance: float
+    cyclic: bool
+    path: str
+    index: int
+    before: int
+
+    def measured(self) -> tuple[float, np.ndarray]:
+        """The curve's largest error and what it plays at the samples."""
+        return measured(self.fcurve, self.samples, self.wanted)
+
+    def restored(self) -> tuple[float, np.ndarray]:
+        """``measured`` after the original handle types are put back where they hold."""
+        return _restore_handle_types(
+            self.fcurve, self.original, self.samples, self.wanted, self.tolerance
+        )
+
+    def result(self, keys: int, error: float, played: np.ndarray, method: str) -> ChannelFit:
+        return ChannelFit(
+            self.path, self.index, self.before, keys, error, method, played[:: self.stride]
+        )
+
+
 def keep_keys(
     fcurve, frames, targets, tolerance, fallback, path, index, between=None
 ) -> ChannelFit:
@@ -239,52 +283,78 @@ def keep_keys(
         # A plain cycle stays one: its first and last keys agree (a cycle with
         # offset keeps its own ends: the offset is their difference).
         values[0] = values[-1] = (values[0] + values[-1]) / 2.0
-
-    # 1. The keys' own values at their frames, their own handles.
-    write_keys(fcurve, _set_inside(original, inside, values))
-    error, played = measured(fcurve, samples, wanted)
-    if error <= tolerance:
-        return ChannelFit(path, index, before, before, error, "values", played[::stride])
-    if _keyed_on_every_frame(key_frames, frames):
-        # Mocap: a key on every frame holds all the motion there is; between
-        # frames it plays as the source's own keys did (the half-frame
-        # reference is only a cubic through the same samples).
-        at_frames = float(np.abs(played[::stride] - targets).max())
-        if at_frames <= tolerance:
-            return ChannelFit(path, index, before, before, at_frames, "values", played[::stride])
-
-    # 2. Least-squares handles (Bezier keys only), values kept.
-    bezier = enum_value("interpolation", "BEZIER")
-    if (original["interpolation"][inside] == bezier).all() and len(key_frames) > 1:
-        span = (samples >= key_frames[0]) & (samples <= key_frames[-1])
-        curve = fit(key_frames, samples[span], wanted[span], values=values, periodic=cyclic)
-        write_keys(fcurve, _set_inside(original, inside, values, curve.handles()))
-        error, played = measured(fcurve, samples, wanted)
-        if error <= tolerance:
-            if _restores(path):
-                error, played = _restore_handle_types(fcurve, original, samples, wanted, tolerance)
-            return ChannelFit(path, index, before, before, error, "handles", played[::stride])
-
+    kept = _KeptKeys(
+        fcurve, original, inside, key_frames, values, samples, wanted, stride, tolerance,
+        cyclic, path, index, before,
+    )  # fmt: skip
+    result = _kept_values(kept, frames, targets) or _kept_handles(kept)
+    if result is not None:
+        return result
     # 3. The fallback the user chose.
     write_keys(fcurve, original)
     if fallback == "REFINE":
-        knots = np.unique(np.concatenate([[first, last], key_frames]))
-        # A cycle's ends share their slope where that stays within tolerance; else
-        # they share their value only.
-        for periodic in (True, False) if cyclic else (False,):
-            curve = refine_spans(
-                knots, samples, wanted, tolerance * 0.9, candidates=frames, periodic=periodic
-            )
-            write_curve(fcurve, curve, first, last)
-            error, played = measured(fcurve, samples, wanted)
-            if error <= tolerance and _restores(path):
-                error, played = _restore_handle_types(fcurve, original, samples, wanted, tolerance)
-            if error <= tolerance:
-                keys = len(fcurve.keyframe_points)
-                return ChannelFit(path, index, before, keys, error, "refine", played[::stride])
-            write_keys(fcurve, original)
+        result = _refined(kept, frames, first, last)
+        if result is not None:
+            return result
     rewrite_range(fcurve, frames, targets, first, last)
     simplify_fcurve(fcurve, tolerance * 0.9, first, last)
-    error, played = measured(fcurve, samples, wanted)
-    keys = len(fcurve.keyframe_points)
-    return ChannelFit(path, index, before, keys, error, "channel", played[::stride])
+    error, played = kept.measured()
+    return kept.result(len(fcurve.keyframe_points), error, played, "channel")
+
+
+def _kept_values(kept: _KeptKeys, frames, targets) -> ChannelFit | None:
+    """1. The keys' own values at their frames, their own handles; None where
+    that misses."""
+    write_keys(kept.fcurve, _set_inside(kept.original, kept.inside, kept.values))
+    error, played = kept.measured()
+    if error <= kept.tolerance:
+        return kept.result(kept.before, error, played, "values")
+    if _keyed_on_every_frame(kept.key_frames, frames):
+        # Mocap: a key on every frame holds all the motion there is; between
+        # frames it plays as the source's own keys did (the half-frame
+        # reference is only a cubic through the same samples).
+        at_frames = float(np.abs(played[:: kept.stride] - targets).max())
+        if at_frames <= kept.tolerance:
+            return kept.result(kept.before, at_frames, played, "values")
+    return None
+
+
+def _kept_handles(kept: _KeptKeys) -> ChannelFit | None:
+    """2. Least-squares handles (Bezier keys only), values kept; None where
+    that misses (or the keys are not all Bezier)."""
+    bezier = enum_value("interpolation", "BEZIER")
+    if not (kept.original["interpolation"][kept.inside] == bezier).all():
+        return None
+    if len(kept.key_frames) <= 1:
+        return None
+    samples, wanted, key_frames = kept.samples, kept.wanted, kept.key_frames
+    span = (samples >= key_frames[0]) & (samples <= key_frames[-1])
+    curve = fit(key_frames, samples[span], wanted[span], values=kept.values, periodic=kept.cyclic)
+    write_keys(kept.fcurve, _set_inside(kept.original, kept.inside, kept.values, curve.handles()))
+    error, played = kept.measured()
+    if error > kept.tolerance:
+        return None
+    if _restores(kept.path):
+        error, played = kept.restored()
+    return kept.result(kept.before, error, played, "handles")
+
+
+def _refined(kept: _KeptKeys, frames, first: float, last: float) -> ChannelFit | None:
+    """3. REFINE: the fewest extra keys where the error is largest; None (the
+    original keys back) where that misses."""
+    fcurve, tolerance = kept.fcurve, kept.tolerance
+    knots = np.unique(np.concatenate([[first, last], kept.key_frames]))
+    # A cycle's ends share their slope where that stays within tolerance; else
+    # they share their value only.
+    for periodic in (True, False) if kept.cyclic else (False,):
+        curve = refine_spans(
+            knots, kept.samples, kept.wanted, tolerance * 0.9, candidates=frames, periodic=periodic
+        )
+        write_curve(fcurve, curve, first, last)
+        error, played = kept.measured()
+        if error <= tolerance and _restores(kept.path):
+            error, played = kept.restored()
+        if error <= tolerance:
+            return kept.result(len(fcurve.keyframe_points), error, played, "refine")
+        write_keys(fcurve, kept.original)
+    return None

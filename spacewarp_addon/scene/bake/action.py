@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import bpy
 
@@ -30,7 +31,7 @@ from ..blender.actions import (
 )
 from ..blender.controls import ControlRef, bones_by_armature, editable_problem, object_controls
 from ..capture.samples import SampleSet, capture, dependency_bones
-from ..solve.warp import ControlSolution, WarpSolution, solve
+from ..solve.warp import ChangedComponent, ControlSolution, WarpSolution, solve
 from ._affine_keys import affine_fits
 from ._curve_errors import curve_errors
 from ._followers import check_frames, missed, predicted_followers
@@ -319,6 +320,70 @@ def write_solutions(
     return {s.ref.label: _write_solution(s, frames, settings, between) for s in solutions}
 
 
+class OriginalKeys(NamedTuple):
+    """One channel component's keys as they were before the bake wrote any
+    (read for Keep Keys only: it puts them back or fits from them; else None),
+    and whether it had keys."""
+
+    keys: dict | None
+    existed: bool
+
+
+@dataclass(frozen=True)
+class ComponentCurves:
+    """The F-curves of one control's changed components, as the bake found them.
+
+    Attributes:
+        bag: the control's channelbag.
+        originals: (channel, index) -> its ``OriginalKeys``.
+        fcurves: (channel, index) -> its F-curve (made where missing).
+    """
+
+    bag: object
+    originals: dict[tuple[str, int], OriginalKeys]
+    fcurves: dict[tuple[str, int], object]
+
+
+#: The rotation refit halves the components' tolerance until the whole rotation
+#: is within its own. Below this share of the bake's tolerance (the fourth
+#: halving, 1/16) keeping the keys has stopped paying: that try rewrites the
+#: components from every frame (the channel fallback, which follows the
+#: targets closely) and is the last, so a rotation that cannot be met costs
+#: four refits, not an endless loop.
+LAST_REFIT_SHARE = 0.1
+
+
+@dataclass(frozen=True)
+class _ComponentFitter:
+    """Fits one control's changed components into their F-curves (see ``_fit_component``)."""
+
+    solution: ControlSolution
+    frames: np.ndarray
+    settings: BakeSettings
+    between: object  # a BetweenFrames or None
+    curves: ComponentCurves
+
+    def fit(self, component: ChangedComponent, shrink=1.0, settings=None) -> ChannelFit:
+        """The fit of ``component`` at ``shrink`` times the bake's tolerance,
+        with ``settings``' mode and fallback (default the bake's)."""
+        name, index, values = component
+        tolerance = shrink * self.settings.tolerance(name, index)
+        existed = self.curves.originals[(name, index)].existed
+        inner = _between_values(self.between, self.solution, name, index)
+        fcurve = self.curves.fcurves[(name, index)]
+        return _fit_component(
+            fcurve,
+            existed,
+            self.frames,
+            values,
+            tolerance,
+            settings or self.settings,
+            name,
+            index,
+            inner,
+        )
+
+
 def _write_solution(solution: ControlSolution, frames, settings: BakeSettings, between) -> list:
     """The ``ChannelFit`` of every channel component of one control the warp
     changes; NonFiniteKeys (nothing written) where the warp is not a number."""
@@ -331,61 +396,63 @@ def _write_solution(solution: ControlSolution, frames, settings: BakeSettings, b
     if not components:
         return []
     ref = solution.ref
-    bag, originals, curves = _component_curves(ref, components, settings)
-    rotation_path = solution.channels.rotation_path
-
-    def fit(name, index, values, shrink=1.0, fit_settings=settings):
-        tolerance = shrink * settings.tolerance(name, index)
-        existed = originals[(name, index)][1]
-        inner = _between_values(between, solution, name, index)
-        fcurve = curves[(name, index)]
-        return _fit_component(
-            fcurve, existed, frames, values, tolerance, fit_settings, name, index, inner
-        )
-
-    exact = {}
+    curves = _component_curves(ref, components, settings)
+    fitter = _ComponentFitter(solution, frames, settings, between, curves)
+    exact = _exact_fits(solution, components, curves, frames, settings)
+    others = [c for c in components if c.key not in exact]
+    unrolled = _unroll_broken_cycles(curves.fcurves, curves.originals, others, settings)
+    results = {c.key: exact.get(c.key) or fitter.fit(c) for c in components}
+    rotation = [
+        c for c in components if c.channel == solution.channels.rotation_path and c.key not in exact
+    ]
     if settings.mode == "KEEP_KEYS":
-        sources = _group_sources(bag, ref, solution, curves, originals)
-        exact = affine_fits(
-            solution,
-            components,
-            {**sources[0], **curves},
-            {**sources[1], **originals},
-            frames,
-            settings.tolerance,
-            lambda name, index, keys, error: ChannelFit(name, index, keys, keys, error, "affine"),
-        )
-    others = [c for c in components if (c[0], c[1]) not in exact]
-    unrolled = _unroll_broken_cycles(curves, originals, others, settings)
-    results = {
-        (name, index): exact.get((name, index)) or fit(name, index, values)
-        for name, index, values in components
-    }
-    # Components within tolerance can still make a rotation that is not: refit
-    # them tighter, from the original keys, until the whole rotation is.
-    rotation = [(n, i, v) for n, i, v in components if n == rotation_path and (n, i) not in exact]
-    shrink = 1.0
-    while rotation and settings.mode == "KEEP_KEYS":
-        rotation_curves = {(n, i): curves[(n, i)] for n, i, _ in rotation}
-        if _rotation_error(solution, rotation_curves, frames) <= settings.rotation_tolerance:
-            break
-        shrink /= 2.0
-        fallback = settings if shrink > 0.1 else BakeSettings("KEEP_KEYS", "CHANNEL")
-        for name, index, values in rotation:
-            write_keys(curves[(name, index)], originals[(name, index)][0])
-            results[(name, index)] = fit(name, index, values, shrink, fallback)
-        if shrink <= 0.1:
-            break
-    added = _cycle_new_channels(ref, curves, originals, components, settings)
+        _refit_rotation(fitter, rotation, results)
+    added = _cycle_new_channels(ref, curves.fcurves, curves.originals, components, settings)
     for key, note in {**unrolled, **added}.items():
         results[key] = dataclasses.replace(results[key], note=note)
     return list(results.values())
 
 
-def _component_curves(ref, components, settings: BakeSettings):
-    """(channelbag, originals, curves) of one control's changed components:
-    (name, index) -> (its keys as they were (Keep Keys only: it puts them back or
-    fits from them), whether it had keys) and -> its F-curve, made where missing."""
+def _exact_fits(solution, components, curves: ComponentCurves, frames, settings) -> dict:
+    """{(channel, index): ChannelFit} of the components an affine warp maps
+    exactly, written (Keep Keys only; none otherwise)."""
+    if settings.mode != "KEEP_KEYS":
+        return {}
+    sources = _group_sources(curves.bag, solution.ref, solution, curves.fcurves)
+    return affine_fits(
+        solution,
+        components,
+        {**sources.fcurves, **curves.fcurves},
+        {**sources.originals, **curves.originals},
+        frames,
+        settings.tolerance,
+        lambda name, index, keys, error: ChannelFit(name, index, keys, keys, error, "affine"),
+    )
+
+
+def _refit_rotation(fitter: _ComponentFitter, rotation: list, results: dict) -> None:
+    """Components within tolerance can still make a rotation that is not: refit
+    the ``rotation`` components (into ``results``) tighter, from their original
+    keys, until the whole rotation is."""
+    solution, settings, curves = fitter.solution, fitter.settings, fitter.curves
+    shrink = 1.0
+    while rotation:
+        rotation_curves = {c.key: curves.fcurves[c.key] for c in rotation}
+        error = _rotation_error(solution, rotation_curves, fitter.frames)
+        if error <= settings.rotation_tolerance:
+            break
+        shrink /= 2.0
+        last = shrink <= LAST_REFIT_SHARE
+        fallback = BakeSettings("KEEP_KEYS", "CHANNEL") if last else settings
+        for component in rotation:
+            write_keys(curves.fcurves[component.key], curves.originals[component.key].keys)
+            results[component.key] = fitter.fit(component, shrink, fallback)
+        if last:
+            break
+
+
+def _component_curves(ref, components, settings: BakeSettings) -> ComponentCurves:
+    """The ``ComponentCurves`` of one control's changed components."""
     bag = channelbag(ref.object(), create=True)
     originals, curves = {}, {}
     for name, index, _ in components:
@@ -394,9 +461,9 @@ def _component_curves(ref, components, settings: BakeSettings):
         existed = fcurve is not None and len(fcurve.keyframe_points) > 0
         fcurve = fcurve or compat.ensure_fcurve(bag, path, index, ref.group_name)
         keys = read_keys(fcurve) if settings.mode == "KEEP_KEYS" else None
-        originals[(name, index)] = (keys, existed)
+        originals[(name, index)] = OriginalKeys(keys, existed)
         curves[(name, index)] = fcurve
-    return bag, originals, curves
+    return ComponentCurves(bag, originals, curves)
 
 
 def _unroll_broken_cycles(curves, originals, components, settings) -> dict:
@@ -406,7 +473,7 @@ def _unroll_broken_cycles(curves, originals, components, settings) -> dict:
     notes = {}
     for name, index, values in components:
         fcurve = curves[(name, index)]
-        if not originals[(name, index)][1] or not repeats_plainly(fcurve):
+        if not originals[(name, index)].existed or not repeats_plainly(fcurve):
             continue
         if abs(values[-1] - values[0]) > settings.tolerance(name, index):
             for modifier in [m for m in fcurve.modifiers if m.type == "CYCLES"]:
@@ -426,7 +493,7 @@ def _cycle_new_channels(ref, curves, originals, components, settings) -> dict:
     if template is None:
         return notes
     for name, index, values in components:
-        if originals[(name, index)][1]:
+        if originals[(name, index)].existed:
             continue
         if abs(values[-1] - values[0]) <= settings.tolerance(name, index):
             copy_cycles(template, curves[(name, index)])
@@ -434,10 +501,18 @@ def _cycle_new_channels(ref, curves, originals, components, settings) -> dict:
     return notes
 
 
-def _group_sources(bag, ref, solution, curves, originals):
-    """({(channel, index): F-curve}, {(channel, index): (keys, had keys)}) of the
-    components of the channels an affine map can mix that the warp leaves alone
-    (the sources of the others), as they are before any write."""
+class GroupSources(NamedTuple):
+    """The components of the channels an affine map can mix that the warp
+    leaves alone (the sources of the others), as they are before any write:
+    (channel, index) -> F-curve, and -> its ``OriginalKeys``."""
+
+    fcurves: dict[tuple[str, int], object]
+    originals: dict[tuple[str, int], OriginalKeys]
+
+
+def _group_sources(bag, ref, solution, curves) -> GroupSources:
+    """The ``GroupSources`` of one control: the keyed components not in
+    ``curves`` (the changed ones) of its location and quaternion channels."""
     found, keys = {}, {}
     widths = {"location": 3, "rotation_quaternion": 4}
     for name, width in widths.items():
@@ -449,8 +524,8 @@ def _group_sources(bag, ref, solution, curves, originals):
             fcurve = bag.fcurves.find(ref.data_path_prefix + name, index=index)
             if fcurve is not None and len(fcurve.keyframe_points):
                 found[(name, index)] = fcurve
-                keys[(name, index)] = (read_keys(fcurve), True)
-    return found, keys
+                keys[(name, index)] = OriginalKeys(read_keys(fcurve), True)
+    return GroupSources(found, keys)
 
 
 def _constraint_targets(owner, con) -> list[tuple]:

@@ -80,6 +80,20 @@ def captured_components(original: Channels) -> tuple[np.ndarray, np.ndarray]:
     return components, np.abs(components).max(axis=0)
 
 
+class ChangedComponent(NamedTuple):
+    """One channel component the warp changes: its channel path, its index,
+    its new values (F,)."""
+
+    channel: str
+    index: int
+    values: np.ndarray
+
+    @property
+    def key(self) -> tuple[str, int]:
+        """(channel path, index), as the bake's F-curve tables key it."""
+        return (self.channel, self.index)
+
+
 @dataclass
 class ControlSolution:
     """The warped channels of one control over F frames.
@@ -117,9 +131,9 @@ class ControlSolution:
         """(F,) degrees between achieved and target orientations."""
         return rotation_angle(self.achieved, self.target)
 
-    def changed_components(self, tolerance=default_tolerance) -> list[tuple[str, int, np.ndarray]]:
-        """(channel path, index, values (F,)) of every writable component the
-        warp changes, channel by channel (location, rotation, scale).
+    def changed_components(self, tolerance=default_tolerance) -> list[ChangedComponent]:
+        """Every writable component the warp changes, channel by channel
+        (location, rotation, scale).
 
         A change counts when it exceeds ``UNCHANGED_SHARE`` of the component's
         tolerance (``tolerance(channel, index)``, the bake's) and the float32
@@ -127,7 +141,7 @@ class ControlSolution:
         names = tuple(self.channels.component_names())
         moved = changed_masks([self], tolerance)[0]
         values = self.channels.components()
-        return [(*names[k], values[:, k]) for k in np.flatnonzero(moved)]
+        return [ChangedComponent(*names[k], values[:, k]) for k in np.flatnonzero(moved)]
 
 
 def changed_masks(solutions: list[ControlSolution], tolerance=default_tolerance) -> list:
