@@ -16,7 +16,7 @@ non-uniform scale under rotation.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import NamedTuple
 
@@ -134,7 +134,7 @@ class BoneGroup:
     full_local: np.ndarray
 
     @classmethod
-    def of(cls, bones: list[BoneRest], members) -> BoneGroup:
+    def of(cls, bones: list[BoneRest], members: Sequence[int]) -> BoneGroup:
         """The group of ``members`` (indices into ``bones``, offsets precomputed)."""
         chosen = [bones[i] for i in members]
         parents = np.array([b.parent for b in chosen], dtype=int)
@@ -230,7 +230,7 @@ class BoneGroup:
             loc[:, loose, :3, :3] = parent_pose[:, loose, :3, :3]
         return ParentTransform(rotscale, loc, post_scale)
 
-    def subset(self, mask) -> BoneGroup:
+    def subset(self, mask: np.ndarray) -> BoneGroup:
         """The members where ``mask`` (n,) is True."""
         return BoneGroup(
             tuple(m for m, k in zip(self.members, mask, strict=True) if k),
@@ -255,7 +255,9 @@ def _inverses(transform: ParentTransform):
     return rotscale, loc
 
 
-def pose_to_basis(transform: ParentTransform, pose: np.ndarray, inverses=None) -> np.ndarray:
+def pose_to_basis(
+    transform: ParentTransform, pose: np.ndarray, inverses: tuple | None = None
+) -> np.ndarray:
     """Bone-local ``matrix_basis`` (..., 4, 4) that gives pose matrices (..., 4, 4);
     ``inverses`` may give ``_inverses(transform)`` computed before."""
     inverse_rotscale, inverse_loc = inverses or _inverses(transform)
@@ -425,7 +427,7 @@ class ChainTargets(NamedTuple):
         return cls(order, np.stack([by_bone[b] for b in order], axis=1) if order else None)
 
     @classmethod
-    def stacked(cls, bones, poses: np.ndarray) -> ChainTargets:
+    def stacked(cls, bones: Sequence[int], poses: np.ndarray) -> ChainTargets:
         """The targets of bone indices (k,) and their poses (F, k, 4, 4)."""
         return cls(tuple(int(b) for b in bones), poses)
 
@@ -841,7 +843,7 @@ def decompose_many(basis: np.ndarray, rotation_mode: str, reference: np.ndarray)
     )
 
 
-def split_basis(basis: np.ndarray):
+def split_basis(basis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Location (F, n, 3), rotation matrices (F, n, 3, 3) and scale (F, n, 3) of
     bases (F, n, 4, 4), as Blender's ``mat4_to_loc_rot_size`` (a mirrored basis
     takes a negative scale; sheared rotations their nearest rotation)."""
@@ -869,7 +871,9 @@ def split_basis(basis: np.ndarray):
     return location, rotation.reshape(f, n, 3, 3), scale.T.reshape(f, n, 3)
 
 
-def rotation_channels(rotation: np.ndarray, rotation_mode: str, reference) -> np.ndarray:
+def rotation_channels(
+    rotation: np.ndarray, rotation_mode: str, reference: np.ndarray
+) -> np.ndarray:
     """Rotation channels (F, n, width) of rotation matrices (F, n, 3, 3),
     continuous over the frames from ``reference`` (see ``decompose_many``)."""
     reference = np.asarray(reference, dtype=float)

@@ -30,7 +30,9 @@ EXACT = 2e-6
 GROUPS = {"location": True, "rotation_quaternion": False}
 
 
-def channel_map(original: np.ndarray, new: np.ndarray, offset: bool):
+def channel_map(
+    original: np.ndarray, new: np.ndarray, offset: bool
+) -> tuple[np.ndarray, np.ndarray] | None:
     """(M (k, k), d (k,)) with new = original @ M.T + d at every frame, for
     channels (F, k); None where no such map reproduces ``new`` exactly."""
     f = len(original)

@@ -67,7 +67,7 @@ class ChannelFit:
         )
 
 
-def half_frame_samples(frames: np.ndarray, targets: np.ndarray):
+def half_frame_samples(frames: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Sample frames at every frame and half frame of the range, and the targets
     there (a cubic through the per-frame targets between frames)."""
     samples = np.linspace(frames[0], frames[-1], 2 * len(frames) - 1)
@@ -75,7 +75,9 @@ def half_frame_samples(frames: np.ndarray, targets: np.ndarray):
     return samples, evaluate_spline(frames, targets, slopes, samples)
 
 
-def fit_samples(frames: np.ndarray, targets: np.ndarray, between=None):
+def fit_samples(
+    frames: np.ndarray, targets: np.ndarray, between: tuple | None = None
+) -> tuple[np.ndarray, np.ndarray, int]:
     """(sample frames (S,), targets there (S,), stride of the whole frames in
     them) a channel is fitted and measured at: with ``between`` (frames (k (F -
     1),) between each two of ``frames``, targets evaluated there) those and

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 from collections import OrderedDict
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -47,6 +48,9 @@ from ..blender import compat
 from ..blender.actions import driven_paths
 from ..blender.controls import ControlRef, bone_rests
 from ..capture.samples import ArmatureSamples, SampleSet
+
+#: ``tolerance(channel path, index)``: a channel component's value tolerance.
+Tolerance = Callable[[str, int], float]
 
 
 @dataclass(frozen=True)
@@ -131,7 +135,9 @@ class ControlSolution:
         """(F,) degrees between achieved and target orientations."""
         return rotation_angle(self.achieved, self.target)
 
-    def changed_components(self, tolerance=default_tolerance) -> list[ChangedComponent]:
+    def changed_components(
+        self, tolerance: Tolerance = default_tolerance
+    ) -> list[ChangedComponent]:
         """Every writable component the warp changes, channel by channel
         (location, rotation, scale).
 
@@ -144,7 +150,9 @@ class ControlSolution:
         return [ChangedComponent(*names[k], values[:, k]) for k in np.flatnonzero(moved)]
 
 
-def changed_masks(solutions: list[ControlSolution], tolerance=default_tolerance) -> list:
+def changed_masks(
+    solutions: list[ControlSolution], tolerance: Tolerance = default_tolerance
+) -> list[np.ndarray]:
     """Per solution, (components,) bool: which writable components the warp
     changes (see ``ControlSolution.changed_components``), compared for all
     solutions of one rotation mode at once."""
@@ -194,7 +202,9 @@ class WarpSolution:
 KEEP_AXIS = {"POLAR": None, "KEEP_X": 0, "KEEP_Y": 1, "KEEP_Z": 2}
 
 
-def warp_targets(lattices: list[Lattice], world: np.ndarray, keep_axis=None):
+def warp_targets(
+    lattices: list[Lattice], world: np.ndarray, keep_axis: int | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Warped world matrices (F, C, 4, 4), fold mask and outside distance (F, C)."""
     f, c = world.shape[:2]
     if len(lattices) == 1:
@@ -243,7 +253,7 @@ def _locks(owner, rotation_mode: str, connected: bool, driven: set, prefix: str)
     return writable
 
 
-def locked_fcurve_paths(ob) -> set[tuple[str, int]]:
+def locked_fcurve_paths(ob: bpy.types.Object) -> set[tuple[str, int]]:
     """(data_path, index) of the F-curves of ``ob``'s active action and slot that
     are locked in the Graph Editor (``FCurve.lock``): never written, like locked
     transform channels."""
@@ -493,7 +503,7 @@ class _SolverCache:
         self._frames: OrderedDict[object, _AtFrames] = OrderedDict()
         self._frames_kept = frames_kept
 
-    def at(self, frames_key) -> _AtFrames:
+    def at(self, frames_key: Hashable) -> _AtFrames:
         """What is kept for the solves at ``frames_key``, made on first use."""
         entry = self._frames.get(frames_key)
         if entry is not None:
@@ -625,6 +635,7 @@ class Solver:
         parts = []
         for group in self._modes(plan, tuple(bones)):
             mode, cols = group.mode, group.columns
+            whole = self._stacked(plan, group.bones)
             stacked = self._stacked_at(plan, group.bones, frames, frames_key)
             original = stacked.original
             # Euler: each frame on the animator's own branch first.
@@ -632,8 +643,8 @@ class Solver:
             values = rotation_channels(rotation[:, cols], mode, reference)
             new = Channels(location[:, cols], values, scale[:, cols], mode)
             final = shifted_onto(original, new, stacked.base)
-            if not self._stacked(plan, group.bones).free:
-                final = keep_unwritable(final, original, self._stacked(plan, group.bones).masks)
+            if not whole.free:
+                final = keep_unwritable(final, original, whole.masks)
             # What the warp changes, measured here on the stacked group.
             parts.append(_ConvertedPart(group, final, ChangeSize.of(final, *stacked.captured)))
         return _Converted(parts, wanted.shape, wanted.dtype)
@@ -720,7 +731,9 @@ class Solver:
             ]
         return records[name]
 
-    def solve(self, targets: np.ndarray, frames=None, achieved=True) -> list[ControlSolution]:
+    def solve(
+        self, targets: np.ndarray, frames: Sequence[int] | None = None, achieved: bool = True
+    ) -> list[ControlSolution]:
         """Channels for targets (F', C, 4, 4) at ``frames`` (indices into the sample
         frames, default all of them); with ``achieved`` False the bones' achieved
         world matrices are left out (a live preview sets the channels and
