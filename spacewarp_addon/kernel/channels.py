@@ -488,7 +488,8 @@ class ChainCache:
     exactly, the poses asked for). Per plan it keeps the batches themselves and
     what depends on the captured poses only (``_Captured``). Eviction: none;
     a caller asks for a handful of plans (the warp solver: two per armature,
-    with and without the achieved poses), each the size of the captured pose.
+    with and without the achieved poses), each the size of the captured pose,
+    and drops the whole cache with the frames it was for.
     """
 
     def __init__(self):
