@@ -40,11 +40,11 @@ def _pose(rig) -> dict:
 
 def _keys(action) -> dict:
     """{(slot, data_path, index): every key attribute} of an action, bit for bit."""
-    from spacewarp_addon.scene.blender import compat
+    from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
     out = {}
     for slot in action.slots:
-        bag = compat.channelbag_for_slot(action, slot)
+        bag = action_get_channelbag_for_slot(action, slot)
         for fc in bag.fcurves if bag else ():
             keys = read_keys(fc)
             out[(slot.identifier, fc.data_path, fc.array_index)] = {
@@ -335,10 +335,10 @@ def test_the_batch_writes_the_layer_and_reports_its_tracks(tmp_path, addon):
 
 
 def _layer_fcurves(ob) -> list:
-    from spacewarp_addon.scene.blender import compat
+    from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
     strip = ob.animation_data.nla_tracks["Spacewarp"].strips[0]
-    return list(compat.channelbag_for_slot(strip.action, strip.action_slot).fcurves)
+    return list(action_get_channelbag_for_slot(strip.action, strip.action_slot).fcurves)
 
 
 def _object_world(bpy, ob, frames) -> np.ndarray:
@@ -469,7 +469,7 @@ def test_a_layer_bake_failing_on_its_second_object_leaves_both_as_they_were(
 def test_an_all_frames_layer_is_the_working_copy_turned_into_the_change(rigify_walk):
     import bpy
 
-    from spacewarp_addon.scene.blender import compat
+    from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
     rig = rigify_walk
     adt = rig.animation_data
@@ -496,7 +496,7 @@ def test_an_all_frames_layer_is_the_working_copy_turned_into_the_change(rigify_w
         t.strips[0].action for t in adt.nla_tracks if t.name.endswith("Base")
     }
     # Only the channels the warp changed, each keyed on every frame of the range.
-    bag = compat.channelbag_for_slot(change, strip.action_slot)
+    bag = action_get_channelbag_for_slot(change, strip.action_slot)
     assert len(bag.fcurves)
     assert all(any(f'"{b}"' in fc.data_path for b in bones) for fc in bag.fcurves)
     for fc in bag.fcurves:

@@ -11,9 +11,9 @@ pytestmark = pytest.mark.blender
 
 
 def _action_keys(bpy, action):
-    from spacewarp_addon.scene.blender import compat
+    from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
-    bag = compat.channelbag_for_slot(action, action.slots[0])
+    bag = action_get_channelbag_for_slot(action, action.slots[0])
     out = {}
     for fc in bag.fcurves:
         keys = np.empty(2 * len(fc.keyframe_points), np.float32)

@@ -9,10 +9,11 @@ pytestmark = pytest.mark.blender
 
 
 def _keys(action) -> dict:
-    from spacewarp_addon.scene.blender import compat
+    from bpy_extras.anim_utils import action_get_channelbag_for_slot
+
     from spacewarp_addon.scene.blender.actions import read_keys
 
-    bag = compat.channelbag_for_slot(action, action.slots[0])
+    bag = action_get_channelbag_for_slot(action, action.slots[0])
     return {(fc.data_path, fc.array_index): read_keys(fc) for fc in bag.fcurves}
 
 

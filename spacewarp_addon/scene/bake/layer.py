@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import bpy
 
 import numpy as np
+from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
 from ...kernel.piecewise import Piecewise, as_keys, union_knots
 from ..blender import compat
@@ -237,7 +238,7 @@ def _strip_influence(strip, samples) -> np.ndarray:
 
 
 def _bag(action, slot):
-    return compat.channelbag_for_slot(action, slot)
+    return action_get_channelbag_for_slot(action, slot)
 
 
 def _curve(bag, data_path, index):

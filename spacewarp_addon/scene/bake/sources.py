@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import bpy
 
+from bpy_extras.anim_utils import action_get_channelbag_for_slot
+
 from ..blender import compat
 from ..blender.actions import copy_cycles, read_keys, same_keys, write_keys
 from .pose_values import control_names, pose_from_text, pose_to_text, put_back_pose, unkeyed_pose
@@ -15,7 +17,7 @@ def _channelbags(action):
     """{slot identifier: channelbag} of an action's first layer and strip."""
     out = {}
     for slot in action.slots:
-        bag = compat.channelbag_for_slot(action, slot)
+        bag = action_get_channelbag_for_slot(action, slot)
         if bag is not None:
             out[slot.identifier] = bag
     return out

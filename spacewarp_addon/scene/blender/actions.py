@@ -8,6 +8,7 @@ import re
 import bpy
 
 import numpy as np
+from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
 from . import compat
 
@@ -54,7 +55,7 @@ def channelbag(ob, create: bool):
         adt.action_slot = slot
     if create:
         return compat.ensure_channelbag(action, adt.action_slot)
-    return compat.channelbag_for_slot(action, adt.action_slot)
+    return action_get_channelbag_for_slot(action, adt.action_slot)
 
 
 def animated_bones(ob) -> set[str]:
@@ -62,7 +63,7 @@ def animated_bones(ob) -> set[str]:
     strips animate."""
     names = set()
     for action, slot in animation_sources(ob):
-        bag = compat.channelbag_for_slot(action, slot)
+        bag = action_get_channelbag_for_slot(action, slot)
         for fcurve in bag.fcurves if bag else ():
             bone = path_bone(fcurve.data_path)
             if bone is not None:

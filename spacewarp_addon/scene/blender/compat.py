@@ -2,7 +2,8 @@
 5.0), in one place. Everything else in Spacewarp uses the API both share.
 
 - Channelbags: 5.0's ``bpy_extras.anim_utils`` has ``action_ensure_channelbag_for_slot``,
-  4.5's does not (the layer / strip / channelbag calls below exist in both).
+  4.5's does not (the layer / strip / channelbag calls below exist in both). Finding
+  one is the same in both: ``bpy_extras.anim_utils.action_get_channelbag_for_slot``.
 - F-curves: 5.0's channelbag ``fcurves.ensure(path, index, group_name)`` does
   not exist in 4.5, whose ``fcurves.new`` takes no group.
 - Selection: a pose bone's selection lives on ``PoseBone.select`` in 5.0 and on
@@ -13,28 +14,22 @@ from __future__ import annotations
 
 import bpy
 
+from bpy_extras import anim_utils
+
 #: Whether pose bones carry their own selection state (Blender 5.0 and later).
 POSE_BONE_SELECT = "select" in bpy.types.PoseBone.bl_rna.properties
 
 
-def channelbag_for_slot(action, slot):
-    """The channelbag of ``slot`` in ``action``'s strips, or None."""
-    if action is None or slot is None:
-        return None
-    for layer in action.layers:
-        for strip in layer.strips:
-            bag = strip.channelbag(slot)
-            if bag is not None:
-                return bag
-    return None
-
-
-def ensure_channelbag(action, slot):
+def _ensure_channelbag(action, slot):
     """The channelbag of ``slot`` in ``action``, made with a layer and a keyframe
     strip when missing (what 5.0's ``action_ensure_channelbag_for_slot`` does)."""
     layer = action.layers[0] if len(action.layers) else action.layers.new("Layer")
     strip = layer.strips[0] if len(layer.strips) else layer.strips.new(type="KEYFRAME")
     return strip.channelbag(slot, ensure=True)
+
+
+#: ``ensure_channelbag(action, slot)``: Blender's own in 5.0, the same steps in 4.5.
+ensure_channelbag = getattr(anim_utils, "action_ensure_channelbag_for_slot", _ensure_channelbag)
 
 
 #: Whether channelbag F-curve collections have ``ensure`` (Blender 5.0 and later).

@@ -14,14 +14,17 @@ from ...kernel.messages import shown
 from . import compat
 from .actions import animated_bones, animation_sources, channelbag
 
-#: A control's transform channels, in the order the bake writes them.
-TRANSFORM_CHANNELS = (
-    "location",
-    "rotation_quaternion",
-    "rotation_euler",
-    "rotation_axis_angle",
-    "scale",
-)
+#: A control's transform channels, in the order the bake writes them, and their
+#: widths (components): the one table capture, bake and preview read.
+CHANNEL_WIDTHS = {
+    "location": 3,
+    "rotation_quaternion": 4,
+    "rotation_euler": 3,
+    "rotation_axis_angle": 4,
+    "scale": 3,
+}
+#: The transform channels' names alone, in that order.
+TRANSFORM_CHANNELS = tuple(CHANNEL_WIDTHS)
 
 
 class ControlError(ValueError):

@@ -22,6 +22,7 @@ from functools import cached_property
 import bpy
 
 import numpy as np
+from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
 from ...kernel.channels import (
     BoneGroup,
@@ -36,7 +37,6 @@ from ...kernel.fcurve_eval import CYCLE_MODES, EASINGS, EXTRAPOLATIONS, INTERPOL
 from ...kernel.fcurve_eval import evaluate as evaluate_curves
 from ...kernel.rotation import affine_inverse
 from ..blender.actions import path_bone
-from ..blender.compat import channelbag_for_slot
 from ..blender.controls import bone_rests
 
 #: The transform channels a bone's F-curves may animate, and their widths.
@@ -162,7 +162,7 @@ def action_fcurves(ob) -> dict[tuple[str, int], object]:
     adt = ob.animation_data
     if adt is None or adt.action is None:
         return {}
-    bag = channelbag_for_slot(adt.action, adt.action_slot)
+    bag = action_get_channelbag_for_slot(adt.action, adt.action_slot)
     return {(f.data_path, f.array_index): f for f in bag.fcurves} if bag else {}
 
 
@@ -227,7 +227,7 @@ def _posing_data_path(armature) -> str | None:
         return None
     paths = [d.data_path for d in adt.drivers]
     if adt.action is not None:
-        bag = channelbag_for_slot(adt.action, adt.action_slot)
+        bag = action_get_channelbag_for_slot(adt.action, adt.action_slot)
         paths += [f.data_path for f in bag.fcurves] if bag else []
     return next((p for p in paths if _POSING_DATA.match(p)), None)
 

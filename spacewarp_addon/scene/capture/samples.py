@@ -15,7 +15,7 @@ import bpy
 import numpy as np
 
 from ..blender.actions import path_bone
-from ..blender.controls import ControlRef, bones_by_armature, object_controls
+from ..blender.controls import CHANNEL_WIDTHS, ControlRef, bones_by_armature, object_controls
 from ..blender.frames import evaluating_only, set_frame, suspended
 from . import fcurves as fcurve_capture
 
@@ -23,13 +23,7 @@ from . import fcurves as fcurve_capture
 SAMPLES_KEY = "_spacewarp_samples"
 
 #: The transform channels captured per bone or object, and their widths.
-CHANNELS = {
-    "location": 3,
-    "rotation_quaternion": 4,
-    "rotation_euler": 3,
-    "rotation_axis_angle": 4,
-    "scale": 3,
-}
+CHANNELS = CHANNEL_WIDTHS
 
 
 @dataclass

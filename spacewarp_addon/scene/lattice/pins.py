@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import bpy
 
 import numpy as np
+from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
 from ...kernel import Lattice
 from ...kernel.paths import (
@@ -34,7 +35,6 @@ from ...kernel.paths import (
 from ...kernel.pins import Pins, PinSolution, solve_pins
 from ...kernel.rotation import matrix_to_quaternion, quaternion_to_matrix
 from ...kernel.stretch import cell_folds
-from ..blender.compat import channelbag_for_slot
 from ..blender.controls import ControlRef
 from ..capture.samples import SAMPLES_KEY, SampleSet
 from ..feet.plants import plant_setup_of
@@ -327,7 +327,7 @@ def clear_point_keys(data) -> None:
     adt = data.animation_data
     if adt is None or adt.action is None:
         return
-    bag = channelbag_for_slot(adt.action, adt.action_slot)
+    bag = action_get_channelbag_for_slot(adt.action, adt.action_slot)
     if bag is None:
         return
     paths = set(_point_paths(data))

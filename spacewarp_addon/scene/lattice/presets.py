@@ -6,6 +6,7 @@ from __future__ import annotations
 import bpy
 
 import numpy as np
+from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
 from ...kernel.preset import MAX_KEYS, Preset, PresetError, PresetPin, thinned_keys
 from ..blender import compat
@@ -84,7 +85,7 @@ def _keyed_frames(lattice_object) -> np.ndarray:
     out = [np.empty(0)]
     for owner in owners:
         adt = owner.animation_data if owner is not None else None
-        bag = compat.channelbag_for_slot(adt.action, adt.action_slot) if adt else None
+        bag = action_get_channelbag_for_slot(adt.action, adt.action_slot) if adt else None
         for fcurve in bag.fcurves if bag is not None else ():
             co = np.empty(2 * len(fcurve.keyframe_points), np.float32)
             fcurve.keyframe_points.foreach_get("co", co)

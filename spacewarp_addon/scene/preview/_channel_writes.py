@@ -17,16 +17,7 @@ import bpy
 
 import numpy as np
 
-from ..blender.controls import ControlRef
-
-#: Components per transform channel.
-CHANNEL_WIDTH = {
-    "location": 3,
-    "rotation_quaternion": 4,
-    "rotation_euler": 3,
-    "rotation_axis_angle": 4,
-    "scale": 3,
-}
+from ..blender.controls import CHANNEL_WIDTHS, ControlRef
 
 #: Channel values that differ by more than this count as moved by hand.
 MOVED = 1e-5
@@ -132,7 +123,7 @@ class ChannelWrites:
                 block.values, block.mask = block.values[:, kept], block.mask[kept]
                 rows = rows[kept]
             block.rows = rows
-        size = len(bones) * CHANNEL_WIDTH[block.path]
+        size = len(bones) * CHANNEL_WIDTHS[block.path]
         buffer = self._lookups.get((ob.name, block.path))
         if buffer is None or len(buffer) != size:
             buffer = self._lookups[(ob.name, block.path)] = np.empty(size, dtype=np.float32)

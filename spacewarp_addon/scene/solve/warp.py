@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import bpy
 
 import numpy as np
+from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
 from ...kernel import Lattice, warp_matrices
 from ...kernel.channels import (
@@ -38,7 +39,6 @@ from ...kernel.channels import (
     with_offsets,
 )
 from ...kernel.rotation import EULER_ORDERS, affine_inverse, rotation_angle
-from ..blender import compat
 from ..blender.actions import driven_paths
 from ..blender.controls import ControlRef, bone_rests
 from ..capture.samples import ArmatureSamples, SampleSet
@@ -229,7 +229,7 @@ def locked_fcurve_paths(ob) -> set[tuple[str, int]]:
     are locked in the Graph Editor (``FCurve.lock``): never written, like locked
     transform channels."""
     adt = ob.animation_data
-    bag = compat.channelbag_for_slot(adt.action, adt.action_slot) if adt else None
+    bag = action_get_channelbag_for_slot(adt.action, adt.action_slot) if adt else None
     if bag is None:
         return set()
     return {(fc.data_path, fc.array_index) for fc in bag.fcurves if fc.lock}
