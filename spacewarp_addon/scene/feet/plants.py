@@ -35,6 +35,7 @@ from ...kernel.contacts import (
 from ...kernel.limb_ik import leg_reach, needed_lowering, smooth_lowering, solve_leg
 from ...kernel.rotation import affine_inverse
 from ..blender.controls import ControlRef, bones_by_armature, ordered, split_object_name
+from ..blender.lists import remove_item
 from ..capture.samples import SampleSet
 from .legs import (
     IKFoot,
@@ -618,11 +619,7 @@ def add_contact(settings, foot: str, start: int, end: int) -> None:
 
 def remove_contact(settings, index: int) -> bool:
     """Remove contact ``index``; False when there is none there."""
-    if not 0 <= index < len(settings.contacts):
-        return False
-    settings.contacts.remove(index)
-    settings.active_contact = min(index, len(settings.contacts) - 1)
-    return True
+    return remove_item(settings, "contacts", "active_contact", index)
 
 
 #: What the last bake's planting did (``PlantReport.as_dict`` as JSON), for the panel.

@@ -36,6 +36,7 @@ from ...kernel.pins import Pins, PinSolution, solve_pins
 from ...kernel.rotation import matrix_to_quaternion, quaternion_to_matrix
 from ...kernel.stretch import cell_folds
 from ..blender.controls import ControlRef
+from ..blender.lists import remove_item
 from ..capture.samples import SAMPLES_KEY, SampleSet
 from ..feet.plants import plant_setup_of
 from .lattice_object import kernel_lattice, warp_options, write_points
@@ -113,11 +114,7 @@ def _write_pins(settings, pins: list[Pin]) -> None:
 
 def remove_pin(settings, index: int) -> bool:
     """Remove pin ``index``; False when there is none there."""
-    if not 0 <= index < len(settings.pins):
-        return False
-    settings.pins.remove(index)
-    settings.active_pin = max(min(index, len(settings.pins) - 1), 0)
-    return True
+    return remove_item(settings, "pins", "active_pin", index)
 
 
 def _samples(lattice_object) -> SampleSet:
