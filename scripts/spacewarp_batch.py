@@ -1330,26 +1330,14 @@ def _feet_line(lattice, report) -> str:
 
 
 def _stretch_warnings(kernel_lattice, refs, lattice_ob) -> list[dict]:
-    """Stretch, shrink and fold warnings of one variation's lattice on the source."""
-    from spacewarp_addon.kernel import StretchThresholds, point_stretch
+    """The stretch, shrink, fold and outside warnings of one variation's lattice
+    on the source, as the lattice's own are found."""
+    from spacewarp_addon.kernel import StretchThresholds
     from spacewarp_addon.scene.capture.samples import SAMPLES_KEY, SampleSet
+    from spacewarp_addon.scene.diagnostics.overlay import stretch_warnings
 
     samples = SampleSet.from_idprop(lattice_ob[SAMPLES_KEY])
-    positions = samples.world_matrices()[..., :3, 3]
-    f, c = positions.shape[:2]
-    stretch = point_stretch(kernel_lattice, positions.reshape(-1, 3), StretchThresholds())
-    frames = samples.frames.astype(int)
-    out = []
-    for kind, mask in (
-        ("stretch", stretch.stretched),
-        ("shrink", stretch.shrunk),
-        ("fold", stretch.folded),
-    ):
-        for j, ref in enumerate(samples.controls):
-            hit = mask.reshape(f, c)[:, j]
-            if hit.any():
-                out.append({"kind": kind, "control": ref.label, "frames": frames[hit].tolist()})
-    return out
+    return stretch_warnings(kernel_lattice, lattice_ob, samples, StretchThresholds())
 
 
 def plot(context, lattice_ob, path: str, variations=()) -> None:

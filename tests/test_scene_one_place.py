@@ -39,3 +39,41 @@ def test_pins_and_contacts_are_removed_alike(empty_scene, kind):
     assert remove(settings, 0) and not len(items)
     assert getattr(settings, active) == 0
     assert not remove(settings, 0)
+
+
+def test_a_variations_warnings_are_found_as_the_lattices_own(empty_scene):
+    """The batch's warnings of a variation's lattice are the lattice's own
+    stretch, shrink, fold and outside warnings (the batch redid them, and listed
+    the legs captured to keep the feet planted as if the user had chosen them)."""
+    import sys
+
+    import bpy
+
+    import numpy as np
+    from conftest import ROOT, WALK
+
+    from spacewarp_addon.kernel import StretchThresholds
+    from spacewarp_addon.scene.diagnostics.overlay import control_warnings
+    from spacewarp_addon.scene.feet.plants import plant_setup_of
+    from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, write_points
+
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import spacewarp_batch
+
+    bpy.ops.import_anim.bvh(filepath=str(WALK), update_scene_fps=True)
+    rig = bpy.context.active_object
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 2, 31
+    chosen = [f"{rig.name}:Hips", f"{rig.name}:LeftFoot"]
+    assert bpy.ops.spacewarp.build_lattice(controls=";".join(chosen)) == {"FINISHED"}
+    lattice = next(ob for ob in bpy.data.objects if ob.type == "LATTICE")
+    assert plant_setup_of(lattice).added  # the legs, captured for planting
+    rest = kernel_lattice(lattice)
+    grid = rest.rest_points
+    centre = grid.reshape(-1, 3).mean(axis=0)
+    stretched = rest.with_displacements((grid - centre) * np.array([2.0, 0.0, 0.0]))
+
+    found = spacewarp_batch._stretch_warnings(stretched, [], lattice)
+    assert [(w["kind"], w["control"]) for w in found] == [("stretch", c) for c in chosen]
+    write_points(lattice, stretched)
+    own = control_warnings(bpy.context, lattice, StretchThresholds())
+    assert found == [w for w in own if w["kind"] in ("stretch", "shrink", "fold", "outside")]

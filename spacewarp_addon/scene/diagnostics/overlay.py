@@ -84,30 +84,40 @@ def control_warnings(context, lattice_object, thresholds) -> list[dict]:
 
     def compute(lattice):
         samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
-        source = samples.world_matrices()[..., :3, 3]
-        f, c = source.shape[:2]
-        flat = source.reshape(-1, 3)
-        stretch = point_stretch(lattice, flat, thresholds)
-        masks = {
-            "stretch": stretch.stretched,
-            "shrink": stretch.shrunk,
-            "fold": stretch.folded,
-            "outside": lattice.outside_distance(flat) > 0,
-        }
-        frames = samples.frames.astype(int)
-        added = set(plant_setup_of(lattice_object).added)
-        out = []
-        for j, ref in enumerate(samples.controls):
-            if ref.label in added:
-                continue  # legs captured to keep the feet planted: not the user's
-            for kind, mask in masks.items():
-                hit = mask.reshape(f, c)[:, j]
-                if hit.any():
-                    out.append({"kind": kind, "control": ref.label, "frames": frames[hit].tolist()})
+        out = stretch_warnings(lattice, lattice_object, samples, thresholds)
         return out + footskate_warnings(footskate(context, lattice_object))
 
     key = (thresholds, lattice_object.spacewarp.plants)
     return [dict(w) for w in _cached(context, lattice_object, "warnings", key, compute)]
+
+
+def stretch_warnings(lattice, lattice_object, samples, thresholds) -> list[dict]:
+    """[{kind, control, frames (whole frame numbers)}] per control of ``samples``
+    (the lattice object's captured motion), in their order, where its source
+    positions meet "stretch", "shrink", "fold" or "outside" in kernel lattice
+    ``lattice``: the lattice object's as it is now, or a variation of it. The
+    legs captured to keep the feet planted are not the user's: left out."""
+    source = samples.world_matrices()[..., :3, 3]
+    f, c = source.shape[:2]
+    flat = source.reshape(-1, 3)
+    stretch = point_stretch(lattice, flat, thresholds)
+    masks = {
+        "stretch": stretch.stretched,
+        "shrink": stretch.shrunk,
+        "fold": stretch.folded,
+        "outside": lattice.outside_distance(flat) > 0,
+    }
+    frames = samples.frames.astype(int)
+    added = set(plant_setup_of(lattice_object).added)
+    out = []
+    for j, ref in enumerate(samples.controls):
+        if ref.label in added:
+            continue
+        for kind, mask in masks.items():
+            hit = mask.reshape(f, c)[:, j]
+            if hit.any():
+                out.append({"kind": kind, "control": ref.label, "frames": frames[hit].tolist()})
+    return out
 
 
 def warnings(context, lattice_object, thresholds) -> dict:
