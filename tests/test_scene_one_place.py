@@ -77,3 +77,85 @@ def test_a_variations_warnings_are_found_as_the_lattices_own(empty_scene):
     write_points(lattice, stretched)
     own = control_warnings(bpy.context, lattice, StretchThresholds())
     assert found == [w for w in own if w["kind"] in ("stretch", "shrink", "fold", "outside")]
+
+
+def _standing_by_its_object(bpy, path):
+    """A BVH imported without the axis change, its bones Y-up as an FBX's are,
+    stood up by its object's rotation (what Blender's FBX import does)."""
+    import math
+
+    bpy.ops.import_anim.bvh(filepath=str(path), axis_forward="Y", axis_up="Z")
+    rig = bpy.context.active_object
+    rig.rotation_euler = (math.pi / 2, 0.0, 0.0)
+    bpy.context.view_layer.update()
+    return rig
+
+
+def test_bones_at_a_feet_level_are_found_where_the_object_stands_them(empty_scene):
+    """Which bones are at a foot's level is judged in world space, as the legs
+    are found (the foot-skate risks and the IK feet judged it along the
+    armature's own Z: on a Y-up rig, the front of the character)."""
+    import bpy
+
+    from conftest import WALK
+
+    from spacewarp_addon.scene.diagnostics.skate_risks import risk_bones
+    from spacewarp_addon.scene.feet.legs import find_legs
+
+    bpy.ops.import_anim.bvh(filepath=str(WALK))
+    upright = bpy.context.active_object
+    expected = risk_bones(upright, ["Hips"])["fk"]
+    assert sorted(r["bone"] for r in expected) == ["LeftToeBase", "RightToeBase"]
+    rig = _standing_by_its_object(bpy, WALK)
+    assert sorted(leg.foot for leg in find_legs(rig)) == ["LeftFoot", "RightFoot"]
+    found = risk_bones(rig, ["Hips"])["fk"]
+    assert sorted(r["bone"] for r in found) == ["LeftToeBase", "RightToeBase"]
+
+
+def _y_up_limbs(bpy):
+    """A Y-up armature (as an FBX's bones are) stood up by its object's
+    rotation: a root, a leg and an arm, each with an IK constraint that reaches
+    for a control hanging from the root (``foot_ik``, ``hand_ik``)."""
+    import math
+
+    data = bpy.data.armatures.new("Rig")
+    rig = bpy.data.objects.new("Rig", data)
+    bpy.context.scene.collection.objects.link(rig)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="EDIT")
+    bones = {}
+    for name, head, tail, parent in (
+        ("root", (0, 0.9, 0), (0, 1.1, 0), None),
+        ("spine", (0, 1.1, 0), (0, 1.7, 0), "root"),
+        ("thigh", (0.1, 0.9, 0), (0.1, 0.5, 0.02), "root"),
+        ("shin", (0.1, 0.5, 0.02), (0.1, 0.08, 0), "thigh"),
+        ("upper_arm", (0.2, 1.5, 0), (0.45, 1.5, -0.02), "spine"),
+        ("forearm", (0.45, 1.5, -0.02), (0.7, 1.5, 0), "upper_arm"),
+        ("foot_ik", (0.1, 0.08, 0), (0.1, 0.0, 0.15), "root"),
+        ("hand_ik", (0.7, 1.5, 0), (0.8, 1.5, 0), "root"),
+    ):
+        bone = bones[name] = data.edit_bones.new(name)
+        bone.head, bone.tail = head, tail
+        bone.parent = bones.get(parent)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    for owner, target in (("shin", "foot_ik"), ("forearm", "hand_ik")):
+        ik = rig.pose.bones[owner].constraints.new("IK")
+        ik.target, ik.subtarget, ik.chain_count = rig, target, 2
+    rig.rotation_euler = (math.pi / 2, 0.0, 0.0)
+    bpy.context.view_layer.update()
+    return rig
+
+
+def test_ik_feet_are_the_chains_that_end_low_where_the_object_stands_them(empty_scene):
+    """find_ik_feet keeps the IK chains that end at a foot's level in world
+    space: the leg, not the arm (judged along the armature's own Z, both were)."""
+    import bpy
+
+    from spacewarp_addon.scene.diagnostics.skate_risks import risk_bones
+    from spacewarp_addon.scene.feet.legs import find_ik_feet
+
+    rig = _y_up_limbs(bpy)
+    controls = {"root", "foot_ik", "hand_ik"}
+    assert [foot.control for foot in find_ik_feet(rig, controls)] == ["foot_ik"]
+    # Both IK chains are over-reach risks, wherever they end.
+    assert sorted(r["control"] for r in risk_bones(rig, controls)["ik"]) == ["foot_ik", "hand_ik"]

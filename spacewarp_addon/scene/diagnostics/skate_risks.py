@@ -16,7 +16,14 @@ from ...kernel.overlay import DEFAULT_COLORS, OverlayGeometry
 from ...kernel.rotation import affine_inverse
 from ..blender.controls import bones_by_armature
 from ..capture.samples import SAMPLES_KEY, SampleSet
-from ..feet.legs import FOOT_HEIGHT, character_height, constrained, control_above, ik_chains
+from ..feet.legs import (
+    at_foot_level,
+    character_height,
+    constrained,
+    control_above,
+    ik_chains,
+    world_scale,
+)
 from ..feet.plants import plant_setup_of
 from ..lattice.lattice_object import kernel_lattice, warp_options
 
@@ -37,7 +44,7 @@ def risk_bones(armature_object, control_bones) -> dict:
     pose = armature_object.pose.bones
     bones = armature_object.data.bones
     controls = set(control_bones)
-    scale = float(np.abs(np.array(armature_object.matrix_world.to_scale())).max())
+    scale = world_scale(armature_object)
     ik = [
         {
             "control": chain.control,
@@ -47,12 +54,11 @@ def risk_bones(armature_object, control_bones) -> dict:
         }
         for chain in ik_chains(armature_object, controls)
     ]
-    heads = np.array([b.head_local for b in bones]) if len(bones) else np.zeros((1, 3))
     height = character_height(armature_object)
-    low = heads[:, 2].min() + FOOT_HEIGHT * np.ptp(heads[:, 2])
+    low = at_foot_level(armature_object, [b.head_local for b in bones])
     fk = []
-    for bone in bones:
-        if bone.children or bone.name in controls or bone.head_local[2] > low:
+    for bone, at_foot in zip(bones, low, strict=True):
+        if bone.children or bone.name in controls or not at_foot:
             continue
         owner = control_above(bone, controls)
         if not owner:

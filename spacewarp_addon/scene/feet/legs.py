@@ -18,7 +18,8 @@ import numpy as np
 
 #: A limb bone is at least this share of the skeleton's size long.
 LIMB_SHARE = 0.12
-#: A foot's head is within this share of the character's height of its lowest point.
+#: A bone at a foot's level (a foot, an ankle, a toe) is within this share of the
+#: skeleton's height of its lowest point (see ``foot_level``).
 FOOT_HEIGHT = 0.25
 #: Bones shorter than this share of the skeleton's size are offsets, not joints.
 TINY_SHARE = 0.01
@@ -93,6 +94,27 @@ def character_height(ob) -> float:
         return 0.0
     rest = _world(ob, _rest_points(ob))
     return float(max(np.ptp(rest[:, 2]), np.ptp(_posed_points(ob)[:, 2])))
+
+
+def foot_level(points: np.ndarray) -> float:
+    """The height (z) under which a point of a skeleton's ``points`` (N, 3) is at
+    a foot's level: ``FOOT_HEIGHT`` of their height above the lowest."""
+    z = points[:, 2]
+    return float(z.min() + FOOT_HEIGHT * np.ptp(z))
+
+
+def at_foot_level(ob, points) -> np.ndarray:
+    """(N,) whether each of ``points`` (N, 3), armature ``ob``'s armature space,
+    is at a foot's level in the rest skeleton: ``foot_level`` of its rest heads
+    and tails, all with the object's transform applied (up is the world's)."""
+    level = foot_level(_world(ob, _rest_points(ob)))
+    return _world(ob, np.reshape(points, (-1, 3)))[:, 2] <= level
+
+
+def world_scale(ob) -> float:
+    """How many world units one armature unit of ``ob`` is: its world matrix's
+    largest axis scale (lengths along its bones, such as a chain's)."""
+    return float(np.abs(np.array(ob.matrix_world.to_scale())).max())
 
 
 def skeleton_size(ob) -> float:
@@ -267,8 +289,7 @@ def _standing_limbs(ob, limbs) -> list[Leg]:
         return down[2] > 0.5 * np.linalg.norm(down)
 
     def low(points, foot):
-        floor, height = points[:, 2].min(), np.ptp(points[:, 2])
-        return points[rows[id(points)][foot.name], 2] <= floor + FOOT_HEIGHT * height
+        return points[rows[id(points)][foot.name], 2] <= foot_level(points)
 
     upright = any(stands(rest, thigh, foot) for thigh, _, foot in limbs)
     points = rest if upright else posed
@@ -367,11 +388,11 @@ def find_ik_feet(ob, controls) -> list[IKFoot]:
     near the ground."""
     if not len(ob.data.bones):
         return []
-    rest = _rest_points(ob)
-    low = rest[:, 2].min() + FOOT_HEIGHT * np.ptp(rest[:, 2])
+    chains = ik_chains(ob, controls)
+    low = at_foot_level(ob, [chain.owner.tail_local for chain in chains])
     out = {}
-    for chain in ik_chains(ob, controls):
-        if chain.owner.tail_local[2] > low:
+    for chain, at_foot in zip(chains, low, strict=True):
+        if not at_foot:
             continue  # an arm, a tail, a spine
         foot = IKFoot(ob.name, chain.control, chain.bones[-1].name, chain.length)
         out.setdefault(chain.control, foot)
