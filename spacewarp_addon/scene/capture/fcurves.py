@@ -37,16 +37,10 @@ from ...kernel.fcurve_eval import CYCLE_MODES, EASINGS, EXTRAPOLATIONS, INTERPOL
 from ...kernel.fcurve_eval import evaluate as evaluate_curves
 from ...kernel.rotation import affine_inverse
 from ..blender.actions import path_bone
-from ..blender.controls import bone_rests
+from ..blender.controls import CHANNEL_WIDTHS, bone_rests
 
 #: The transform channels a bone's F-curves may animate, and their widths.
-TRANSFORMS = {
-    "location": 3,
-    "rotation_quaternion": 4,
-    "rotation_euler": 3,
-    "rotation_axis_angle": 4,
-    "scale": 3,
-}
+TRANSFORMS = CHANNEL_WIDTHS
 _PROPERTY = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]\.(\w+)$')
 
 
