@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...kernel import cell_stretch, deform, point_stretch
+from ...kernel import Lattice, StretchThresholds, cell_stretch, deform, point_stretch
 from ...kernel.overlay import (
     DEFAULT_COLORS,
     OverlayGeometry,
@@ -91,7 +91,9 @@ def control_warnings(context, lattice_object, thresholds) -> list[dict]:
     return [dict(w) for w in _cached(context, lattice_object, "warnings", key, compute)]
 
 
-def stretch_warnings(lattice, lattice_object, samples, thresholds) -> list[dict]:
+def stretch_warnings(
+    lattice: Lattice, lattice_object, samples: SampleSet, thresholds: StretchThresholds
+) -> list[dict]:
     """[{kind, control, frames (whole frame numbers)}] per control of ``samples``
     (the lattice object's captured motion), in their order, where its source
     positions meet "stretch", "shrink", "fold" or "outside" in kernel lattice
