@@ -22,6 +22,7 @@ from functools import cached_property
 import bpy
 
 import numpy as np
+from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
 from ...kernel.channels import (
     BoneGroup,
@@ -36,17 +37,10 @@ from ...kernel.fcurve_eval import CYCLE_MODES, EASINGS, EXTRAPOLATIONS, INTERPOL
 from ...kernel.fcurve_eval import evaluate as evaluate_curves
 from ...kernel.rotation import affine_inverse
 from ..blender.actions import path_bone
-from ..blender.compat import channelbag_for_slot
-from ..blender.controls import bone_rests
+from ..blender.controls import CHANNEL_WIDTHS, bone_rests
 
 #: The transform channels a bone's F-curves may animate, and their widths.
-TRANSFORMS = {
-    "location": 3,
-    "rotation_quaternion": 4,
-    "rotation_euler": 3,
-    "rotation_axis_angle": 4,
-    "scale": 3,
-}
+TRANSFORMS = CHANNEL_WIDTHS
 _PROPERTY = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]\.(\w+)$')
 
 
@@ -162,7 +156,7 @@ def action_fcurves(ob) -> dict[tuple[str, int], object]:
     adt = ob.animation_data
     if adt is None or adt.action is None:
         return {}
-    bag = channelbag_for_slot(adt.action, adt.action_slot)
+    bag = action_get_channelbag_for_slot(adt.action, adt.action_slot)
     return {(f.data_path, f.array_index): f for f in bag.fcurves} if bag else {}
 
 
@@ -227,7 +221,7 @@ def _posing_data_path(armature) -> str | None:
         return None
     paths = [d.data_path for d in adt.drivers]
     if adt.action is not None:
-        bag = channelbag_for_slot(adt.action, adt.action_slot)
+        bag = action_get_channelbag_for_slot(adt.action, adt.action_slot)
         paths += [f.data_path for f in bag.fcurves] if bag else []
     return next((p for p in paths if _POSING_DATA.match(p)), None)
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import bpy
 
 import numpy as np
+from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
 from ...kernel import Lattice
 from ...kernel.paths import (
@@ -34,8 +35,8 @@ from ...kernel.paths import (
 from ...kernel.pins import Pins, PinSolution, solve_pins
 from ...kernel.rotation import matrix_to_quaternion, quaternion_to_matrix
 from ...kernel.stretch import cell_folds
-from ..blender.compat import channelbag_for_slot
 from ..blender.controls import ControlRef
+from ..blender.lists import remove_item
 from ..capture.samples import SAMPLES_KEY, SampleSet
 from ..feet.plants import plant_setup_of
 from .lattice_object import kernel_lattice, warp_options, write_points
@@ -113,11 +114,7 @@ def _write_pins(settings, pins: list[Pin]) -> None:
 
 def remove_pin(settings, index: int) -> bool:
     """Remove pin ``index``; False when there is none there."""
-    if not 0 <= index < len(settings.pins):
-        return False
-    settings.pins.remove(index)
-    settings.active_pin = max(min(index, len(settings.pins) - 1), 0)
-    return True
+    return remove_item(settings, "pins", "active_pin", index)
 
 
 def _samples(lattice_object) -> SampleSet:
@@ -327,7 +324,7 @@ def clear_point_keys(data) -> None:
     adt = data.animation_data
     if adt is None or adt.action is None:
         return
-    bag = channelbag_for_slot(adt.action, adt.action_slot)
+    bag = action_get_channelbag_for_slot(adt.action, adt.action_slot)
     if bag is None:
         return
     paths = set(_point_paths(data))
