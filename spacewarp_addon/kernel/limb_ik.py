@@ -6,6 +6,8 @@ Shapes: points (F, 3) world space; rotations (F, 3, 3); lengths in world units.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 #: A leg is never solved straighter than this share of its full length: a
@@ -215,12 +217,8 @@ def solve_leg(
     soft = limit = None
     if softness is not None and np.any(softness > 0):
         source = np.linalg.norm(ankle - thigh[:, :3, 3], axis=1)
-        start = np.maximum(reach - SOFT_SHARE * (upper + lower), source)
-        # Weighted: from the reach itself (hard) to the soft zone's start.
-        soft = reach + np.clip(softness, 0.0, 1.0) * (start - reach)
-        # The knee turns no faster than the source's does (and a few degrees).
-        source_knee = knee_angles(source, upper, lower)
-        limit = (np.abs(np.diff(source_knee)) + KNEE_STEP, softness <= 0)
+        soft = soft_start(upper, lower, reach, source, softness)
+        limit = (knee_steps(source, upper, lower), softness <= 0)
     carried_thigh, carried_shin = carry @ thigh, carry @ shin
     hip, carried_knee = carried_thigh[:, :3, 3], carried_shin[:, :3, 3]
     carried_ankle = (carry[:, :3, :3] @ ankle[:, :, None])[..., 0] + carry[:, :3, 3]
@@ -234,3 +232,105 @@ def solve_leg(
     new_shin[:, :3, :3] = turn_shin @ carried_shin[:, :3, :3]
     new_shin[:, :3, 3] = knee
     return new_thigh, new_shin, end, reached
+
+
+def soft_start(upper, lower, reach, source, softness):
+    """(F,) the distance from which a target is approached softly, for
+    ``softness`` (F,) in [0, 1]: the reach (F,) at 0 (hard), at 1 ``SOFT_SHARE``
+    of the leg short of it, never short of the source leg's own distance (F,)."""
+    start = np.maximum(reach - SOFT_SHARE * (upper + lower), source)
+    return reach + np.clip(softness, 0.0, 1.0) * (start - reach)
+
+
+def knee_steps(source, upper, lower) -> np.ndarray:
+    """(F - 1,) how many degrees a solved knee may turn from one frame to the
+    next: the source knee's own turn (its leg ``source`` (F,) long, hip to
+    ankle) and ``KNEE_STEP``."""
+    return np.abs(np.diff(knee_angles(source, upper, lower))) + KNEE_STEP
+
+
+@dataclass(frozen=True)
+class PlantedLeg:
+    """A leg hanging from a root that may be lowered: its hip where the root's
+    warp puts it and its foot's target (F, 3); its bone lengths, reach and the
+    source leg's hip-ankle distance (F,) (``leg_reach``); the foot's holding
+    weight (F,) in [0, 1] (1 on the ground, where the foot must reach)."""
+
+    hip: np.ndarray
+    target: np.ndarray
+    upper: np.ndarray
+    lower: np.ndarray
+    reach: np.ndarray
+    source: np.ndarray
+    weight: np.ndarray
+
+    @classmethod
+    def of(cls, hip, knee, ankle, carried_hip, target, weight) -> PlantedLeg:
+        """From the source joints (F, 3), the hip as carried by the root's warp
+        and the target (F, 3), and the holding weight (F,)."""
+        upper, lower, reach = leg_reach(hip, knee, ankle)
+        source = np.linalg.norm(ankle - hip, axis=1)
+        return cls(carried_hip, target, upper, lower, reach, source, weight)
+
+    def knee(self, lowering: np.ndarray, up: np.ndarray) -> np.ndarray:
+        """(F,) the knee's angle (degrees) as ``solve_leg`` bends it with the
+        root lowered by ``lowering`` (F,) against unit ``up`` (3,), before it
+        limits the knee's turn."""
+        hip = self.hip - lowering[:, None] * up
+        distance = np.linalg.norm(self.target - hip, axis=1)
+        start = soft_start(self.upper, self.lower, self.reach, self.source, 1.0 - self.weight)
+        soft = soft_distance(distance, self.reach, np.minimum(start, self.reach))
+        distance = np.where(self.weight >= 1.0, distance, soft)
+        shortest = np.abs(self.upper - self.lower) * (2.0 - MAX_STRETCH)
+        return knee_angles(np.clip(distance, shortest, self.reach), self.upper, self.lower)
+
+
+#: Rounds of extra lowering for knees that would turn too fast on the ground
+#: (the first half eased over ``KNEE_RADIUS`` frames, the rest exact).
+KNEE_PASSES = 8
+#: Frames over which an extra lowering for a knee eases in and out.
+KNEE_RADIUS = 2
+
+
+def root_lowering(legs: list[PlantedLeg], up: np.ndarray, limit: float, radius: int):
+    """(F,) how far to lower the root (against unit ``up``, at most ``limit``) so
+    that its legs reach their feet on the ground, eased in and out over
+    ``radius`` frames (``smooth_lowering``), and lowered a little more where a
+    knee on the ground would then turn faster than the source's and
+    ``KNEE_STEP`` (a leg near straight bends a lot for a little lowering)."""
+    count = len(legs[0].hip) if legs else 0
+    need = np.zeros(count)
+    for leg in legs:
+        need = np.maximum(need, needed_lowering(leg.hip, leg.target, leg.reach, up) * leg.weight)
+    lowering = smooth_lowering(np.minimum(need, limit), radius)
+    if not lowering.any():
+        return lowering
+    # Eased rounds first (a lowering eased in bends the knees beside it a little
+    # more: the next round sees to them), then exact ones for what is left.
+    for round_ in range(KNEE_PASSES):
+        extra = np.zeros(count)
+        for leg in legs:
+            extra = np.maximum(extra, _knee_lowering(leg, lowering, up))
+        if not (extra > 0).any():
+            break
+        radius = KNEE_RADIUS if round_ < KNEE_PASSES // 2 else 0
+        lowering = np.minimum(lowering + smooth_lowering(extra, radius), limit)
+    return lowering
+
+
+def _knee_lowering(leg: PlantedLeg, lowering: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """(F,) the further lowering that bends a leg's knee on the ground (weight
+    1) enough for no frame-to-frame turn beyond ``knee_steps``, the root
+    lowered by ``lowering`` (F,) already; frames off the ground kept (their
+    solve limits the knee itself)."""
+    angles = leg.knee(lowering, up)
+    held = leg.weight >= 1.0
+    steps = knee_steps(leg.source, leg.upper, leg.lower)
+    limited = limited_straightening(angles, steps, ~held)
+    bend = held & (limited < angles - 1e-9)
+    if not bend.any():
+        return np.zeros(len(angles))
+    cos = np.cos(np.radians(limited))
+    wanted = np.sqrt(np.maximum(leg.upper**2 + leg.lower**2 - 2 * leg.upper * leg.lower * cos, 0))
+    hip = leg.hip - lowering[:, None] * up
+    return np.where(bend, needed_lowering(hip, leg.target, wanted, up), 0.0)

@@ -32,7 +32,7 @@ from ...kernel.contacts import (
     merged,
     standing_parts,
 )
-from ...kernel.limb_ik import leg_reach, needed_lowering, smooth_lowering, solve_leg
+from ...kernel.limb_ik import PlantedLeg, root_lowering, solve_leg
 from ...kernel.rotation import affine_inverse
 from ..blender.controls import ControlRef, bones_by_armature, ordered, split_object_name
 from ..capture.samples import SampleSet
@@ -523,26 +523,23 @@ def _plant_legs(pose: _Pose, legs, feet, root_column, limit: float, report) -> d
     where a foot on the ground is out of reach, at most ``limit``. Returns
     label -> (F,) where a leg misses its target on the ground."""
     world, carry = pose.world, pose.carry(root_column)
-    lowering = np.zeros(len(world))
-    longest_reach = 0.0
+    planted = []
     for leg in legs:
         thigh, shin, foot = _leg_columns(pose, leg)
         target, weight = feet[leg.label]
         hip = (carry @ world[:, thigh])[:, :3, 3]
-        _, _, reach = leg_reach(
-            world[:, thigh, :3, 3], world[:, shin, :3, 3], world[:, foot, :3, 3]
-        )
-        # Lowered for the feet on the ground; in the air a leg eases towards a
-        # target it cannot reach (soft IK) and the root keeps its warp.
-        need = needed_lowering(hip, target[:, :3, 3], reach, UP) * weight
-        lowering = np.maximum(lowering, need)
-        longest_reach = max(longest_reach, float(np.max(reach)))
-    lowering = np.minimum(lowering, limit)
+        joints = (world[:, c, :3, 3] for c in (thigh, shin, foot))
+        planted.append(PlantedLeg.of(*joints, hip, target[:, :3, 3], weight))
+    # Lowered for the feet on the ground; in the air a leg eases towards a
+    # target it cannot reach (soft IK) and the root keeps its warp.
+    lowering = root_lowering(
+        planted, UP, limit if root_column is not None else 0.0, LOWERING_RADIUS
+    )
+    longest_reach = max(float(np.max(leg.reach)) for leg in planted)
     root_label = next((label for label, c in pose.column.items() if c == root_column), None)
     report.lowered.pop(root_label, None)
     report.max_lowering.pop(root_label, None)
     if root_column is not None and lowering.any():
-        lowering = smooth_lowering(lowering, LOWERING_RADIUS)
         pose.out[:, root_column, :3, 3] -= lowering[:, None] * UP
         carry = pose.carry(root_column)
         # A lowering counts beyond 1e-9 units, or of the leg for legs under a unit
