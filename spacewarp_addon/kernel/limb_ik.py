@@ -287,7 +287,7 @@ class PlantedLeg:
 
 #: Rounds of extra lowering for knees that would turn too fast on the ground
 #: (the first half eased over ``KNEE_RADIUS`` frames, the rest exact).
-KNEE_PASSES = 8
+KNEE_PASSES = 4
 #: Frames over which an extra lowering for a knee eases in and out.
 KNEE_RADIUS = 2
 
@@ -326,8 +326,11 @@ def _knee_lowering(leg: PlantedLeg, lowering: np.ndarray, up: np.ndarray) -> np.
     angles = leg.knee(lowering, up)
     held = leg.weight >= 1.0
     steps = knee_steps(leg.source, leg.upper, leg.lower)
+    touching = held[1:] | held[:-1]
+    if not (np.abs(np.diff(angles))[touching] > steps[touching] + 1e-6).any():
+        return np.zeros(len(angles))  # no knee on the ground turns too fast
     limited = limited_straightening(angles, steps, ~held)
-    bend = held & (limited < angles - 1e-9)
+    bend = held & (limited < angles - 1e-6)
     if not bend.any():
         return np.zeros(len(angles))
     cos = np.cos(np.radians(limited))

@@ -266,9 +266,8 @@ def warp_of(context, ob) -> WarpSolution:
         lattices = lattices_at(context, ob, samples.frames, **warp_options(settings))
     except (ValueError, ControlError) as error:
         raise SpacewarpError(str(error)) from None
-    targets, folded, outside = warp_targets(
-        lattices, samples.world_matrices(), KEEP_AXIS[settings.orthogonalize]
-    )
+    world = samples.world_matrices()
+    targets, folded, outside = warp_targets(lattices, world, KEEP_AXIS[settings.orthogonalize])
     setup = plant_setup_of(ob)
     keep_axis = KEEP_AXIS[settings.orthogonalize]
     targets, plants = planted_targets(
@@ -280,6 +279,7 @@ def warp_of(context, ob) -> WarpSolution:
         lattices,
         keep_axis,
         pinned={pin.control for pin in settings.pins},
+        world=world,
     )
     # The legs captured for the plants are not the user's: where they leave the
     # lattice is no warning.

@@ -323,6 +323,10 @@ class _Pose:
     column: dict[str, int]
     frames: np.ndarray
 
+    def root_column(self, armature: str, root: str) -> int | None:
+        """The column of an armature's root control (None for none)."""
+        return self.column.get(f"{armature}:{root}") if root else None
+
     def carry(self, root_column) -> np.ndarray:
         """(F, 4, 4) what moves a bone hanging unchanged from the root (so far)."""
         if root_column is None:
@@ -367,32 +371,52 @@ def planted_targets(
         {ref.label: c for c, ref in enumerate(samples.controls)},
         np.atleast_1d(samples.frames[rows]),
     )
-
-    armature_of = {foot.label: foot.armature for foot in (*setup.legs, *setup.ik_feet)}
-
-    def held(label, runs=None):
-        runs = _runs(contacts, label, pose.frames) if runs is None else runs
-        c = pose.column[label]
-        blend = setup.thresholds(label, armature_of[label]).blend
-        return _held(targets[:, c], pose.world[:, c], runs, lattices, keep_axis, blend)
-
+    held = _Holds(pose, setup, contacts, lattices, keep_axis)
     if enabled:
         for ik in setup.ik_feet:
             pose.out[:, pose.column[ik.label]] = held(ik.label)[0]
     for (armature, root), legs in _by_root(setup.legs).items():
-        root_column = pose.column.get(f"{armature}:{root}") if root else None
         if enabled:
-            runs = {leg.label: _runs(contacts, leg.label, pose.frames) for leg in legs}
-            fixed = f"{armature}:{root}" in set(pinned)
-            limit = 0.0 if fixed else MAX_LOWERING * setup.heights.get(armature, 0.0)
-            group = _Group(legs, runs, root_column, limit, set(setup.added))
-            group.blends = {
-                leg.label: setup.thresholds(leg.label, leg.armature).blend for leg in legs
-            }
-            _plant_group(pose, group, held, report)
-            continue
-        _follow_root(pose, legs, root_column, set(setup.added))
+            _plant_group(pose, _group(pose, setup, contacts, legs, pinned), held, report)
+        else:
+            _follow_root(pose, legs, pose.root_column(armature, root), set(setup.added))
     return pose.out, report
+
+
+class _Holds:
+    """``held(label, runs)``: a foot's held target (F, 4, 4) and holding weight
+    (F,) for contacts ``runs`` ((K, 2) frame indices; default its own), worked
+    out once per foot and contacts (the passes of ``_plant_group`` ask again
+    for the feet whose contacts they keep)."""
+
+    def __init__(self, pose: _Pose, setup: PlantSetup, contacts, lattices, keep_axis):
+        self.pose, self.setup, self.contacts = pose, setup, contacts
+        self.lattices, self.keep_axis = lattices, keep_axis
+        self.armature = {foot.label: foot.armature for foot in (*setup.legs, *setup.ik_feet)}
+        self.done: dict = {}
+
+    def __call__(self, label: str, runs=None):
+        runs = _runs(self.contacts, label, self.pose.frames) if runs is None else runs
+        key = (label, runs.shape, runs.astype(int).tobytes())
+        if key not in self.done:
+            c = self.pose.column[label]
+            blend = self.setup.thresholds(label, self.armature[label]).blend
+            source, target = self.pose.world[:, c], self.pose.targets[:, c]
+            self.done[key] = _held(target, source, runs, self.lattices, self.keep_axis, blend)
+        return self.done[key]
+
+
+def _group(pose: _Pose, setup: PlantSetup, contacts, legs: list[Leg], pinned) -> _Group:
+    """The legs of one root as ``_plant_group`` plants them: their contacts,
+    the root's column and how far it may be lowered (not at all when the
+    animator pinned it)."""
+    armature, root = legs[0].armature, legs[0].root
+    runs = {leg.label: _runs(contacts, leg.label, pose.frames) for leg in legs}
+    fixed = f"{armature}:{root}" in set(pinned)
+    limit = 0.0 if fixed else MAX_LOWERING * setup.heights.get(armature, 0.0)
+    group = _Group(legs, runs, pose.root_column(armature, root), limit, set(setup.added))
+    group.blends = {leg.label: setup.thresholds(leg.label, leg.armature).blend for leg in legs}
+    return group
 
 
 def _by_root(legs: list[Leg]) -> dict[tuple[str, str], list[Leg]]:
