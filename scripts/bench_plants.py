@@ -7,8 +7,10 @@ Every clip of the library, each per warp beside the same bake with plants off
 as a ratio to the source's own slide and to plants off) over the frames of its
 contacts, and the contacts kept on the plain warp; bone lengths and knee
 continuity of the solved legs; the share of frames where the root is within 2%
-of the character's height of its warp (plants off); the bake's time (median of
-3) against the bake without plants. Clips recorded Z up are imported Z up.
+of the character's height of its warp (plants off); the bake's CPU time
+against the same lattice's bake with plants off, the two taking turns (the
+medians of 5: a busy machine slows both alike). Clips recorded Z up are
+imported Z up.
 
 Warps: a 1.15x stretch along the travel (the stretch warning's default), a bend
 of the path in the ground plane (its ends 15% of its length aside), and on the
@@ -23,6 +25,7 @@ import argparse
 import os
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -35,7 +38,6 @@ import bpy
 
 import addon_utils
 import numpy as np
-from timing import median_time
 
 from spacewarp_addon.kernel.preset import Preset
 from spacewarp_addon.scene.bake.action import BakeSettings
@@ -59,7 +61,7 @@ LIBRARY = next(
 #: lie down would (read Y up they have no ground, and no feet are found).
 Z_UP = ("ad_fair1_", "mh_")
 #: Bakes timed per figure (the median).
-REPEAT = 3
+REPEAT = 5
 PRESET = ROOT / "demo" / "curve_walk.json"
 DEMO_CLIP = "cmu_12_03_walk.bvh"  # what the README's Quick start warps with the preset
 
@@ -107,16 +109,30 @@ def _knee(hip, knee, ankle):
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
-def _median_bake(lattice, repeat=REPEAT) -> float:
-    """Median seconds of an all-frames bake (each bake starts from the source)."""
-    return median_time(
-        lambda: bake(bpy.context, lattice, BakeSettings("ALL_FRAMES", "REFINE")), repeat
-    )
+def _bake(lattice) -> float:
+    """CPU seconds of an all-frames bake (each bake starts from the source)."""
+    start = time.process_time()
+    bake(bpy.context, lattice, BakeSettings("ALL_FRAMES", "REFINE"))
+    return time.process_time() - start
+
+
+def _paired_cost(lattice, repeat=REPEAT) -> tuple[float, float, float]:
+    """Median CPU seconds of the lattice's bake with plants on and off, and
+    their ratio, the two bakes taking turns (a busy machine slows both alike);
+    the last bake has plants on."""
+    settings = lattice.spacewarp
+    on, off = [], []
+    for _ in range(repeat):
+        for plants, times in ((False, off), (True, on)):
+            settings.plants = plants
+            times.append(_bake(lattice))
+    return float(np.median(on)), float(np.median(off)), float(np.median(on) / np.median(off))
 
 
 def _run(path: Path, frames: int, warp: str, plants: bool):
     """One bake: (lattice, frame range, setup, source and baked (F, C, 4, 4) of
-    each leg's thigh, shin and foot then the roots, seconds)."""
+    each leg's thigh, shin and foot then the roots, and with plants the cost
+    (``_paired_cost``; None without))."""
     bpy.ops.wm.read_homefile(use_empty=True)
     up = "Z" if path.name.startswith(Z_UP) else "Y"
     bpy.ops.import_anim.bvh(
@@ -151,7 +167,11 @@ def _run(path: Path, frames: int, warp: str, plants: bool):
     ] + [ControlRef(leg.armature, leg.root) for leg in setup.legs if leg.root]
     frame_range = range(start, end + 1)
     source = capture(bpy.context, refs, frame_range).world_matrices() if refs else None
-    seconds = _median_bake(lattice)
+    seconds = None
+    if plants:
+        seconds = _paired_cost(lattice)
+    else:
+        _bake(lattice)
     baked = capture(bpy.context, refs, frame_range).world_matrices() if refs else None
     return lattice, frame_range, setup, source, baked, seconds
 
@@ -180,7 +200,9 @@ def _leg_figures(i, leg, mask, source, baked, plain):
 
 
 def clip_figures(path: Path, frames: int, warp: str, totals: dict) -> str:
-    lattice, frame_range, setup, source, baked, seconds = _run(path, frames, warp, True)
+    lattice, frame_range, setup, source, baked, (seconds, plain_seconds, cost) = _run(
+        path, frames, warp, True
+    )
     if not setup.legs:
         why = "; ".join(setup.missing.values()) or "no legs"
         return f"{path.name:34s} {warp:7s} no feet found: {why}"
@@ -188,7 +210,7 @@ def clip_figures(path: Path, frames: int, warp: str, totals: dict) -> str:
     warped = warp_of(bpy.context, lattice)  # the feet's own warped targets, the plants
     plants = warped.plants
     height = setup.heights[setup.legs[0].armature]
-    _, _, _, _, plain, plain_seconds = _run(path, frames, warp, False)
+    _, _, _, _, plain, _ = _run(path, frames, warp, False)
     lines, ratios, against_off = [], [], []
     worst_length = worst_jump = 0.0
     for i, leg in enumerate(setup.legs):
@@ -209,7 +231,6 @@ def clip_figures(path: Path, frames: int, warp: str, totals: dict) -> str:
     if baked.shape[1] > roots:
         gap = np.linalg.norm(baked[:, roots:, :3, 3] - plain[:, roots:, :3, 3], axis=2)
         near = (gap <= 0.02 * height).all(axis=1)
-    cost = seconds / plain_seconds
     totals["slide"].extend(ratios)
     totals["off"].extend(against_off)
     totals["root"].append(float(near.mean()))
@@ -220,7 +241,7 @@ def clip_figures(path: Path, frames: int, warp: str, totals: dict) -> str:
         f"({max(against_off, default=0):.2f}x plants off); root within 2% of the height of "
         f"its warp on {near.mean():4.0%} of frames; bone lengths within {worst_length:.1e}; "
         f"knee jump beyond the source's {max(worst_jump, 0):.2f} deg; bake {seconds:.2f} s vs "
-        f"{plain_seconds:.2f} s without plants ({cost:.2f}x)"
+        f"{plain_seconds:.2f} s CPU without plants ({cost:.2f}x)"
     )
     return "\n".join([head, *lines])
 
@@ -232,36 +253,36 @@ def rigify_figures() -> str:
     path = str(Path(folder) / "steps.blend")
     addon_utils.enable("rigify", default_set=True)
     make_rigify_steps(bpy, path)
-    slides, times = {}, {}
+    bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
+    scene = bpy.context.scene
+    rig = bpy.data.objects["rig"]
+    names = ("torso", "foot_ik.L", "foot_ik.R", "hand_ik.L", "hand_ik.R")
+    refs = [ControlRef(rig.name, n) for n in names]
+    lattice = build_lattice(bpy.context, refs, scene.frame_start, scene.frame_end, LatticeOptions())
+    data = lattice.data
+    for frame, shift in ((scene.frame_start, 0.0), (scene.frame_end, 0.4)):
+        for i, point in enumerate(data.points):
+            point.co_deform = (point.co[0] + shift / lattice.scale[0], *point.co[1:])
+            data.keyframe_insert(f"points[{i}].co_deform", frame=frame)
+    feet = refs[1:3]
+    frame_range = range(scene.frame_start, scene.frame_end + 1)
+    source = capture(bpy.context, feet, frame_range).world_matrices()[..., :3, 3]
+    still = [_speed(source[:, i]) < 1e-6 for i in range(2)]
+    slides = {}
     for plants in (False, True):
-        bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
-        scene = bpy.context.scene
-        rig = bpy.data.objects["rig"]
-        names = ("torso", "foot_ik.L", "foot_ik.R", "hand_ik.L", "hand_ik.R")
-        refs = [ControlRef(rig.name, n) for n in names]
-        lattice = build_lattice(
-            bpy.context, refs, scene.frame_start, scene.frame_end, LatticeOptions(plants=plants)
-        )
-        data = lattice.data
-        for frame, shift in ((scene.frame_start, 0.0), (scene.frame_end, 0.4)):
-            for i, point in enumerate(data.points):
-                point.co_deform = (point.co[0] + shift / lattice.scale[0], *point.co[1:])
-                data.keyframe_insert(f"points[{i}].co_deform", frame=frame)
-        feet = refs[1:3]
-        frame_range = range(scene.frame_start, scene.frame_end + 1)
-        source = capture(bpy.context, feet, frame_range).world_matrices()[..., :3, 3]
-        times[plants] = _median_bake(lattice)
+        lattice.spacewarp.plants = plants
+        _bake(lattice)
         baked = capture(bpy.context, feet, frame_range).world_matrices()[..., :3, 3]
-        still = [_speed(source[:, i]) < 1e-6 for i in range(2)]
         steps = [_speed(baked[:, i])[m] * 1000 for i, m in enumerate(still)]
         slides[plants] = (max(s.mean() for s in steps), max(s.max() for s in steps))
+    on, off, cost = _paired_cost(lattice)
     return (
         f"Rigify walk, IK feet, lattice points drifting 0.4 m over {len(frame_range)} frames: "
         f"slide where the source foot stands still (mm per frame, mean/max) "
         f"{slides[False][0]:.2f}/{slides[False][1]:.2f} plants off, "
         f"{slides[True][0]:.3f}/{slides[True][1]:.3f} planted (goal 0.2/0.5); bake "
-        f"{times[True]:.2f} s vs {times[False]:.2f} s ({times[True] / times[False]:.2f}x)"
-    )
+        f"{on:.2f} s vs {off:.2f} s CPU ({cost:.2f}x)"
+    ), cost
 
 
 def main(argv=None):
@@ -281,7 +302,9 @@ def main(argv=None):
         warps = ("stretch", "bend", "curve") if clip.name == DEMO_CLIP else ("stretch", "bend")
         for warp in warps:
             print(clip_figures(clip, args.frames, warp, totals), flush=True)
-    print(rigify_figures())
+    line, cost = rigify_figures()
+    print(line)
+    totals["cost"].append(cost)
     if totals["slide"]:
         print(
             f"All clips: slide {min(totals['slide']):.2f}x to {max(totals['slide']):.2f}x the "
