@@ -66,8 +66,9 @@ def test_a_lowered_root_never_jumps_a_near_straight_knee_on_the_ground():
     hip, knee, ankle, carried, weight = _stiff_stance()
     leg = PlantedLeg.of(hip, knee, ankle, carried, ankle, weight)
     source = knee_angles(np.linalg.norm(ankle - hip, axis=1), leg.upper, leg.lower)
-    allowed = knee_steps(leg.source, leg.upper, leg.lower)
+    allowed = leg.steps
     np.testing.assert_allclose(allowed, np.abs(np.diff(source)) + KNEE_STEP)
+    np.testing.assert_allclose(allowed, knee_steps(np.linalg.norm(ankle - hip, axis=1), 0.5, 0.5))
     # The least lowering that reaches, eased in and out: tight (the leg
     # straight) where the need peaks, looser beside it, where the knee bends
     # by far more than the source's in one frame. What the test guards.
@@ -117,13 +118,13 @@ def test_the_extra_lowering_of_one_leg_keeps_the_other_knee_continuous():
     for leg in legs:
         steps = np.abs(np.diff(leg.knee(lowering, UP)))
         held = (leg.weight[1:] >= 1.0) & (leg.weight[:-1] >= 1.0)
-        allowed = knee_steps(leg.source, leg.upper, leg.lower)
+        allowed = leg.steps
         assert (steps - allowed)[held].max() <= 1e-6
     # Eased only: some knee on the ground would jump (what the test guards).
     need = np.max([needed_lowering(g.hip, g.target, g.reach, UP) * g.weight for g in legs], axis=0)
     eased = smooth_lowering(np.minimum(need, 0.2), 6)
     worst = max(
-        (np.abs(np.diff(g.knee(eased, UP))) - knee_steps(g.source, g.upper, g.lower))[
+        (np.abs(np.diff(g.knee(eased, UP))) - g.steps)[
             (g.weight[1:] >= 1.0) & (g.weight[:-1] >= 1.0)
         ].max()
         for g in legs

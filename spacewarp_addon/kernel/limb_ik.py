@@ -252,17 +252,20 @@ def knee_steps(source, upper, lower) -> np.ndarray:
 @dataclass(frozen=True)
 class PlantedLeg:
     """A leg hanging from a root that may be lowered: its hip where the root's
-    warp puts it and its foot's target (F, 3); its bone lengths, reach and the
-    source leg's hip-ankle distance (F,) (``leg_reach``); the foot's holding
-    weight (F,) in [0, 1] (1 on the ground, where the foot must reach)."""
+    warp puts it and its foot's target (F, 3); its bone lengths and reach (F,)
+    (``leg_reach``); the foot's holding weight (F,) in [0, 1] (1 on the ground,
+    where the foot must reach); from the source leg, the distance (F,) from
+    which ``solve_leg`` approaches a target softly (``soft_start``, at the
+    reach on the ground) and how far its knee may turn (F - 1,) (``knee_steps``)."""
 
     hip: np.ndarray
     target: np.ndarray
     upper: np.ndarray
     lower: np.ndarray
     reach: np.ndarray
-    source: np.ndarray
     weight: np.ndarray
+    soft: np.ndarray
+    steps: np.ndarray
 
     @classmethod
     def of(cls, hip, knee, ankle, carried_hip, target, weight) -> PlantedLeg:
@@ -270,7 +273,9 @@ class PlantedLeg:
         and the target (F, 3), and the holding weight (F,)."""
         upper, lower, reach = leg_reach(hip, knee, ankle)
         source = np.linalg.norm(ankle - hip, axis=1)
-        return cls(carried_hip, target, upper, lower, reach, source, weight)
+        soft = np.minimum(soft_start(upper, lower, reach, source, 1.0 - weight), reach)
+        steps = knee_steps(source, upper, lower)
+        return cls(carried_hip, target, upper, lower, reach, weight, soft, steps)
 
     def knee(self, lowering: np.ndarray, up: np.ndarray) -> np.ndarray:
         """(F,) the knee's angle (degrees) as ``solve_leg`` bends it with the
@@ -278,8 +283,7 @@ class PlantedLeg:
         limits the knee's turn."""
         hip = self.hip - lowering[:, None] * up
         distance = np.linalg.norm(self.target - hip, axis=1)
-        start = soft_start(self.upper, self.lower, self.reach, self.source, 1.0 - self.weight)
-        soft = soft_distance(distance, self.reach, np.minimum(start, self.reach))
+        soft = soft_distance(distance, self.reach, self.soft)
         distance = np.where(self.weight >= 1.0, distance, soft)
         shortest = np.abs(self.upper - self.lower) * (2.0 - MAX_STRETCH)
         return knee_angles(np.clip(distance, shortest, self.reach), self.upper, self.lower)
@@ -325,7 +329,7 @@ def _knee_lowering(leg: PlantedLeg, lowering: np.ndarray, up: np.ndarray) -> np.
     solve limits the knee itself)."""
     angles = leg.knee(lowering, up)
     held = leg.weight >= 1.0
-    steps = knee_steps(leg.source, leg.upper, leg.lower)
+    steps = leg.steps
     touching = held[1:] | held[:-1]
     if not (np.abs(np.diff(angles))[touching] > steps[touching] + 1e-6).any():
         return np.zeros(len(angles))  # no knee on the ground turns too fast

@@ -206,7 +206,7 @@ def _part_runs(samples: SampleSet, setup: PlantSetup, fps: float):
     world = samples.world_matrices()
     column = {ref.label: c for c, ref in enumerate(samples.controls)}
     for leg in setup.legs:
-        thresholds = setup.thresholds(leg.label, leg.armature, fps)
+        thresholds = default_thresholds(_leg_length(world, column, leg), fps)
         foot = world[:, column[leg.label]]
         heel = foot[:, :3, 3]
         toe = foot[:, :3, :3] @ np.array(leg.toe_offset) + heel
@@ -218,6 +218,19 @@ def _part_runs(samples: SampleSet, setup: PlantSetup, fps: float):
         thresholds = setup.thresholds(ik.label, ik.armature, fps)
         position = world[:, column[ik.label], :3, 3]
         yield ik.label, {"control": find_contacts(position, thresholds)}
+
+
+def _leg_length(world: np.ndarray, column: dict[str, int], leg: Leg) -> float:
+    """A leg's length (world units) as captured in ``world`` (F, C, 4, 4): hip
+    to knee to ankle, the median over the frames. Whatever scales the
+    character (its object, a parent, a scaled root bone), its contacts are
+    found at the same shares of its leg."""
+    hip, knee, ankle = (
+        world[:, column[f"{leg.armature}:{bone}"], :3, 3]
+        for bone in (leg.thigh, leg.shin, leg.foot)
+    )
+    lengths = np.linalg.norm(knee - hip, axis=1) + np.linalg.norm(ankle - knee, axis=1)
+    return float(np.median(lengths))
 
 
 def detect_contacts(samples: SampleSet, setup: PlantSetup, fps: float) -> list[Contact]:
