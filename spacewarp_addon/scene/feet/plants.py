@@ -335,6 +335,7 @@ class _Pose:
     world: np.ndarray
     column: dict[str, int]
     frames: np.ndarray
+    inverses: dict = field(default_factory=dict)  # root column -> its source's inverse
 
     def root_column(self, armature: str, root: str) -> int | None:
         """The column of an armature's root control (None for none)."""
@@ -344,7 +345,9 @@ class _Pose:
         """(F, 4, 4) what moves a bone hanging unchanged from the root (so far)."""
         if root_column is None:
             return np.broadcast_to(np.eye(4), self.targets[:, 0].shape)
-        return self.out[:, root_column] @ affine_inverse(self.world[:, root_column])
+        if root_column not in self.inverses:  # asked for again at every pass
+            self.inverses[root_column] = affine_inverse(self.world[:, root_column])
+        return self.out[:, root_column] @ self.inverses[root_column]
 
 
 def planted_targets(
