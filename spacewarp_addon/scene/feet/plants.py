@@ -32,7 +32,7 @@ from ...kernel.contacts import (
     merged,
     standing_parts,
 )
-from ...kernel.limb_ik import leg_reach, needed_lowering, smooth_lowering, solve_leg
+from ...kernel.limb_ik import PlantedLeg, root_lowering, solve_leg
 from ...kernel.rotation import affine_inverse
 from ..blender.controls import ControlRef, bones_by_armature, ordered, split_object_name
 from ..blender.lists import remove_item
@@ -207,7 +207,7 @@ def _part_runs(samples: SampleSet, setup: PlantSetup, fps: float):
     world = samples.world_matrices()
     column = {ref.label: c for c, ref in enumerate(samples.controls)}
     for leg in setup.legs:
-        thresholds = setup.thresholds(leg.label, leg.armature, fps)
+        thresholds = default_thresholds(_leg_length(world, column, leg), fps)
         foot = world[:, column[leg.label]]
         heel = foot[:, :3, 3]
         toe = foot[:, :3, :3] @ np.array(leg.toe_offset) + heel
@@ -219,6 +219,19 @@ def _part_runs(samples: SampleSet, setup: PlantSetup, fps: float):
         thresholds = setup.thresholds(ik.label, ik.armature, fps)
         position = world[:, column[ik.label], :3, 3]
         yield ik.label, {"control": find_contacts(position, thresholds)}
+
+
+def _leg_length(world: np.ndarray, column: dict[str, int], leg: Leg) -> float:
+    """A leg's length (world units) as captured in ``world`` (F, C, 4, 4): hip
+    to knee to ankle, the median over the frames. Whatever scales the
+    character (its object, a parent, a scaled root bone), its contacts are
+    found at the same shares of its leg."""
+    hip, knee, ankle = (
+        world[:, column[f"{leg.armature}:{bone}"], :3, 3]
+        for bone in (leg.thigh, leg.shin, leg.foot)
+    )
+    lengths = np.linalg.norm(knee - hip, axis=1) + np.linalg.norm(ankle - knee, axis=1)
+    return float(np.median(lengths))
 
 
 def detect_contacts(samples: SampleSet, setup: PlantSetup, fps: float) -> list[Contact]:
@@ -323,12 +336,19 @@ class _Pose:
     world: np.ndarray
     column: dict[str, int]
     frames: np.ndarray
+    inverses: dict = field(default_factory=dict)  # root column -> its source's inverse
+
+    def root_column(self, armature: str, root: str) -> int | None:
+        """The column of an armature's root control (None for none)."""
+        return self.column.get(f"{armature}:{root}") if root else None
 
     def carry(self, root_column) -> np.ndarray:
         """(F, 4, 4) what moves a bone hanging unchanged from the root (so far)."""
         if root_column is None:
             return np.broadcast_to(np.eye(4), self.targets[:, 0].shape)
-        return self.out[:, root_column] @ affine_inverse(self.world[:, root_column])
+        if root_column not in self.inverses:  # asked for again at every pass
+            self.inverses[root_column] = affine_inverse(self.world[:, root_column])
+        return self.out[:, root_column] @ self.inverses[root_column]
 
 
 def planted_targets(
@@ -368,32 +388,52 @@ def planted_targets(
         {ref.label: c for c, ref in enumerate(samples.controls)},
         np.atleast_1d(samples.frames[rows]),
     )
-
-    armature_of = {foot.label: foot.armature for foot in (*setup.legs, *setup.ik_feet)}
-
-    def held(label, runs=None):
-        runs = _runs(contacts, label, pose.frames) if runs is None else runs
-        c = pose.column[label]
-        blend = setup.thresholds(label, armature_of[label]).blend
-        return _held(targets[:, c], pose.world[:, c], runs, lattices, keep_axis, blend)
-
+    held = _Holds(pose, setup, contacts, lattices, keep_axis)
     if enabled:
         for ik in setup.ik_feet:
             pose.out[:, pose.column[ik.label]] = held(ik.label)[0]
     for (armature, root), legs in _by_root(setup.legs).items():
-        root_column = pose.column.get(f"{armature}:{root}") if root else None
         if enabled:
-            runs = {leg.label: _runs(contacts, leg.label, pose.frames) for leg in legs}
-            fixed = f"{armature}:{root}" in set(pinned)
-            limit = 0.0 if fixed else MAX_LOWERING * setup.heights.get(armature, 0.0)
-            group = _Group(legs, runs, root_column, limit, set(setup.added))
-            group.blends = {
-                leg.label: setup.thresholds(leg.label, leg.armature).blend for leg in legs
-            }
-            _plant_group(pose, group, held, report)
-            continue
-        _follow_root(pose, legs, root_column, set(setup.added))
+            _plant_group(pose, _group(pose, setup, contacts, legs, pinned), held, report)
+        else:
+            _follow_root(pose, legs, pose.root_column(armature, root), set(setup.added))
     return pose.out, report
+
+
+class _Holds:
+    """``held(label, runs)``: a foot's held target (F, 4, 4) and holding weight
+    (F,) for contacts ``runs`` ((K, 2) frame indices; default its own), worked
+    out once per foot and contacts (the passes of ``_plant_group`` ask again
+    for the feet whose contacts they keep)."""
+
+    def __init__(self, pose: _Pose, setup: PlantSetup, contacts, lattices, keep_axis):
+        self.pose, self.setup, self.contacts = pose, setup, contacts
+        self.lattices, self.keep_axis = lattices, keep_axis
+        self.armature = {foot.label: foot.armature for foot in (*setup.legs, *setup.ik_feet)}
+        self.done: dict = {}
+
+    def __call__(self, label: str, runs=None):
+        runs = _runs(self.contacts, label, self.pose.frames) if runs is None else runs
+        key = (label, runs.shape, runs.astype(int).tobytes())
+        if key not in self.done:
+            c = self.pose.column[label]
+            blend = self.setup.thresholds(label, self.armature[label]).blend
+            source, target = self.pose.world[:, c], self.pose.targets[:, c]
+            self.done[key] = _held(target, source, runs, self.lattices, self.keep_axis, blend)
+        return self.done[key]
+
+
+def _group(pose: _Pose, setup: PlantSetup, contacts, legs: list[Leg], pinned) -> _Group:
+    """The legs of one root as ``_plant_group`` plants them: their contacts,
+    the root's column and how far it may be lowered (not at all when the
+    animator pinned it)."""
+    armature, root = legs[0].armature, legs[0].root
+    runs = {leg.label: _runs(contacts, leg.label, pose.frames) for leg in legs}
+    fixed = f"{armature}:{root}" in set(pinned)
+    limit = 0.0 if fixed else MAX_LOWERING * setup.heights.get(armature, 0.0)
+    group = _Group(legs, runs, pose.root_column(armature, root), limit, set(setup.added))
+    group.blends = {leg.label: setup.thresholds(leg.label, leg.armature).blend for leg in legs}
+    return group
 
 
 def _by_root(legs: list[Leg]) -> dict[tuple[str, str], list[Leg]]:
@@ -524,26 +564,23 @@ def _plant_legs(pose: _Pose, legs, feet, root_column, limit: float, report) -> d
     where a foot on the ground is out of reach, at most ``limit``. Returns
     label -> (F,) where a leg misses its target on the ground."""
     world, carry = pose.world, pose.carry(root_column)
-    lowering = np.zeros(len(world))
-    longest_reach = 0.0
+    planted = []
     for leg in legs:
         thigh, shin, foot = _leg_columns(pose, leg)
         target, weight = feet[leg.label]
         hip = (carry @ world[:, thigh])[:, :3, 3]
-        _, _, reach = leg_reach(
-            world[:, thigh, :3, 3], world[:, shin, :3, 3], world[:, foot, :3, 3]
-        )
-        # Lowered for the feet on the ground; in the air a leg eases towards a
-        # target it cannot reach (soft IK) and the root keeps its warp.
-        need = needed_lowering(hip, target[:, :3, 3], reach, UP) * weight
-        lowering = np.maximum(lowering, need)
-        longest_reach = max(longest_reach, float(np.max(reach)))
-    lowering = np.minimum(lowering, limit)
+        joints = (world[:, c, :3, 3] for c in (thigh, shin, foot))
+        planted.append(PlantedLeg.of(*joints, hip, target[:, :3, 3], weight))
+    # Lowered for the feet on the ground; in the air a leg eases towards a
+    # target it cannot reach (soft IK) and the root keeps its warp.
+    lowering = root_lowering(
+        planted, UP, limit if root_column is not None else 0.0, LOWERING_RADIUS
+    )
+    longest_reach = max(float(np.max(leg.reach)) for leg in planted)
     root_label = next((label for label, c in pose.column.items() if c == root_column), None)
     report.lowered.pop(root_label, None)
     report.max_lowering.pop(root_label, None)
     if root_column is not None and lowering.any():
-        lowering = smooth_lowering(lowering, LOWERING_RADIUS)
         pose.out[:, root_column, :3, 3] -= lowering[:, None] * UP
         carry = pose.carry(root_column)
         # A lowering counts beyond 1e-9 units, or of the leg for legs under a unit
