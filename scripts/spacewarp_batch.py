@@ -117,7 +117,9 @@ example:
 
 
 class BadInput(Exception):
-    """Input the batch refuses, with the reason: exit status 2, nothing written."""
+    """Input the batch refuses, with the reason: exit status 2, nothing written.
+    The batch's own (options, files, what it checks before Blender works); the
+    add-on's ``InputError`` from below exits 2 the same way (``_refused``)."""
 
     def __str__(self) -> str:
         return one_line(super().__str__())  # one line on stderr, whatever it quotes
@@ -497,25 +499,13 @@ def _check_side_inputs(args, flag: str, path: Path) -> None:
 
 
 def read_json(path: str, what: str):
-    """A JSON document from the side input ``path``; BadInput for anything
-    that is not one, or whose objects repeat a key."""
+    """A JSON document from the side input ``path``; BadInput or the add-on's
+    InputError (both exit 2) for anything that is not one, or whose objects
+    repeat a key."""
     data = read_side_input(path, what)
-    try:
-        return json.loads(data.decode("utf-8"), object_pairs_hook=_no_duplicate_keys)
-    except UnicodeDecodeError:
-        raise BadInput(f"{what}: {shown(path, path=True)} is not UTF-8 text") from None
-    except _DuplicateKey as error:
-        raise BadInput(
-            f"{what}: {shown(path, path=True)} has a duplicate key {shown(error.args[0])}"
-        ) from None
-    except json.JSONDecodeError as error:
-        raise BadInput(f"{what}: {shown(path, path=True)} is not valid JSON ({error})") from None
-    except ValueError:  # an integer literal of more digits than Python converts
-        raise BadInput(
-            f"{what}: {shown(path, path=True)} holds a number too long to read"
-        ) from None
-    except RecursionError:
-        raise BadInput(f"{what}: {shown(path, path=True)} is nested too deeply") from None
+    from spacewarp_addon.kernel.errors import parse_json  # on sys.path: read_side_input
+
+    return parse_json(data, f"{what}: {shown(path, path=True)}")
 
 
 def shown(value, path: bool = False) -> str:
@@ -563,19 +553,6 @@ def read_side_input(path: str, what: str) -> bytes:
     if len(data) > MAX_SIDE_INPUT:  # it grew since
         raise BadInput(f"{what}: {shown(path, path=True)} is larger than {MAX_SIDE_INPUT >> 20} MB")
     return data
-
-
-class _DuplicateKey(ValueError):
-    """A JSON object names a key twice (json.loads would keep the last silently)."""
-
-
-def _no_duplicate_keys(pairs: list) -> dict:
-    out = {}
-    for key, value in pairs:
-        if key in out:
-            raise _DuplicateKey(key)
-        out[key] = value
-    return out
 
 
 def read_points(path: str):
@@ -669,7 +646,8 @@ def _follows(args) -> bool:
 def validate(args, blender: bool) -> Checked:
     """Everything checkable before Blender works: paths, options, the preset."""
     sys.path.insert(0, str(ROOT))
-    from spacewarp_addon.kernel.preset import Preset, PresetError
+    from spacewarp_addon.kernel.errors import InputError
+    from spacewarp_addon.kernel.preset import Preset
 
     if args.input is None and not blender:
         raise BadInput("INPUT is required (a .blend, .bvh or .fbx)")
@@ -693,9 +671,10 @@ def validate(args, blender: bool) -> Checked:
             raise BadInput("--plot needs matplotlib (pip install matplotlib)") from None
     preset = None
     if args.preset:
+        document = read_json(args.preset, "--preset")
         try:
-            preset = Preset.from_dict(read_json(args.preset, "--preset"))
-        except PresetError as error:
+            preset = Preset.from_dict(document)
+        except InputError as error:  # a field of the preset: named with the option
             raise BadInput(f"--preset: {error}") from None
     elif not (args.lattice or args.variations is not None or args.pin or _follows(args)):
         raise BadInput(
@@ -880,17 +859,14 @@ def resolve(args, checked: Checked):
     """The controls and the frame range; BadInput when they do not make sense."""
     import bpy
 
+    from spacewarp_addon.kernel.errors import InputError
     from spacewarp_addon.scene.blender.actions import animation_span
-    from spacewarp_addon.scene.blender.controls import (
-        ControlError,
-        default_controls,
-        resolve_control_specs,
-    )
+    from spacewarp_addon.scene.blender.controls import default_controls, resolve_control_specs
 
     scene = bpy.context.scene
     try:
         refs = resolve_control_specs(args.controls) if args.controls else default_controls(scene)
-    except ControlError as error:
+    except InputError as error:  # named with the option
         raise BadInput(f"--controls {error}") from None
     if not refs:
         raise BadInput("--controls: the file has no animated armature; name the controls")
@@ -957,7 +933,7 @@ def _lattice(context, args, checked: Checked, refs, frames):
     the file's own (a plain one adopted)."""
     import bpy
 
-    from spacewarp_addon.scene.capture.samples import SAMPLES_KEY
+    from spacewarp_addon.scene.capture.samples import has_samples
     from spacewarp_addon.scene.lattice.lattice_object import is_spacewarp_lattice
     from spacewarp_addon.scene.lattice.presets import apply_preset
     from spacewarp_addon.scene.session import LatticeOptions, adopt_lattice, build_lattice
@@ -984,7 +960,7 @@ def _lattice(context, args, checked: Checked, refs, frames):
     lattice = bpy.data.objects.get(args.lattice)
     if lattice is None or lattice.type != "LATTICE":
         raise BadInput(f"--lattice: no lattice object called {shown(args.lattice)}")
-    if not (is_spacewarp_lattice(lattice) and SAMPLES_KEY in lattice):
+    if not (is_spacewarp_lattice(lattice) and has_samples(lattice)):
         adopt_lattice(context, lattice, refs, *frames, args.interpolation, LatticeOptions(**plants))
     else:
         if args.interpolation:
@@ -1016,55 +992,51 @@ def warp(args, checked: Checked, refs, frames, stages: Stages):
     import bpy
 
     from spacewarp_addon.kernel import StretchThresholds
-    from spacewarp_addon.kernel.preset import PresetError
     from spacewarp_addon.scene.bake.action import BakeSettings
-    from spacewarp_addon.scene.session import SpacewarpError, bake
+    from spacewarp_addon.scene.session import bake
     from spacewarp_addon.scene.variations import make_variations
 
     context = bpy.context
     variations = []
-    try:
-        lattice = _lattice(context, args, checked, refs, frames)
-        stages.done("lattice")
-        pins = _solve_pins(context, args, checked, refs, frames, lattice)
-        if pins is not None and not pins.met and not args.allow_miss:
-            raise PinsMissed(pins.misses())
-        scale = context.scene.unit_settings.scale_length or 1.0
-        settings = BakeSettings(
-            "KEEP_KEYS" if args.bake == "keep-keys" else "ALL_FRAMES",
-            "REFINE",
-            args.location_tolerance / scale,
-            args.rotation_tolerance,
-            target=args.target.upper(),
+    lattice = _lattice(context, args, checked, refs, frames)
+    stages.done("lattice")
+    pins = _solve_pins(context, args, checked, refs, frames, lattice)
+    if pins is not None and not pins.met and not args.allow_miss:
+        raise PinsMissed(pins.misses())
+    scale = context.scene.unit_settings.scale_length or 1.0
+    settings = BakeSettings(
+        "KEEP_KEYS" if args.bake == "keep-keys" else "ALL_FRAMES",
+        "REFINE",
+        args.location_tolerance / scale,
+        args.rotation_tolerance,
+        target=args.target.upper(),
+    )
+    if args.variations is not None and args.target == "layer":
+        raise BadInput(
+            "--variations with --target layer: a variation is a whole action of its own "
+            "(<action>.var01 ...) for a crowd agent of its own, a layer plays over one "
+            "object's source; make variations with --target action (the default)"
         )
-        if args.variations is not None and args.target == "layer":
-            raise BadInput(
-                "--variations with --target layer: a variation is a whole action of its own "
-                "(<action>.var01 ...) for a crowd agent of its own, a layer plays over one "
-                "object's source; make variations with --target action (the default)"
-            )
-        if args.variations is not None:
-            amount = DEFAULT_AMOUNT if args.amount is None else args.amount
-            variations = make_variations(
-                context,
-                lattice,
-                args.variations,
-                args.seed or 0,
-                amount,
-                settings,
-                StretchThresholds(),
-                args.ground_plane,
-            )
-            report = variations[0].report
-        else:
-            report = bake(context, lattice, settings)
-        if checked.source is not None and checked.source.suffix.lower() in (".bvh", ".fbx"):
-            # Imported at scale 1: lengths are the file's own units, not metres.
-            for each in [report, *(v.report for v in variations)]:
-                each.unit_system = "NONE"
-        stages.done("bake")
-    except (SpacewarpError, PresetError) as error:
-        raise BadInput(str(error)) from None
+    if args.variations is not None:
+        amount = DEFAULT_AMOUNT if args.amount is None else args.amount
+        variations = make_variations(
+            context,
+            lattice,
+            args.variations,
+            args.seed or 0,
+            amount,
+            settings,
+            StretchThresholds(),
+            args.ground_plane,
+        )
+        report = variations[0].report
+    else:
+        report = bake(context, lattice, settings)
+    if checked.source is not None and checked.source.suffix.lower() in (".bvh", ".fbx"):
+        # Imported at scale 1: lengths are the file's own units, not metres.
+        for each in [report, *(v.report for v in variations)]:
+            each.unit_system = "NONE"
+    stages.done("bake")
     return lattice, report, variations, pins
 
 
@@ -1072,11 +1044,11 @@ def _solve_pins(context, args, checked: Checked, refs, frames, lattice):
     """Pin the controls and follow the path, then solve the lattice: the
     PinReport (None without pins); BadInput for pins that make no sense."""
 
+    from spacewarp_addon.kernel.errors import InputError
     from spacewarp_addon.scene.blender.controls import ControlRef
     from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
     from spacewarp_addon.scene.lattice.pins import (
         Pin,
-        PinError,
         curve_points,
         follow_path,
         solve_lattice,
@@ -1119,7 +1091,7 @@ def _solve_pins(context, args, checked: Checked, refs, frames, lattice):
                 path = checked.path_points
             return follow_path(context, lattice, path, tolerance=args.pin_tolerance)
         return solve_lattice(context, lattice, tolerance=args.pin_tolerance)
-    except PinError as error:
+    except InputError as error:  # named with the option
         flag = "--follow" if (args.follow or checked.path_points is not None) else "--pin"
         raise BadInput(f"{flag}: {error}") from None
 
@@ -1439,13 +1411,13 @@ def _plot_geometry(context, lattice_ob, thresholds):
 
     from spacewarp_addon.kernel import deform, point_stretch
     from spacewarp_addon.kernel.overlay import lattice_cells, motion_paths, severity
-    from spacewarp_addon.scene.capture.samples import SAMPLES_KEY, SampleSet
+    from spacewarp_addon.scene.capture.samples import stored_samples
     from spacewarp_addon.scene.diagnostics.skate_risks import footskate, risk_geometry
     from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, warp_options
 
     options = warp_options(lattice_ob.spacewarp)
     lattice = kernel_lattice(lattice_ob, context.evaluated_depsgraph_get(), **options)
-    source = SampleSet.from_idprop(lattice_ob[SAMPLES_KEY]).world_matrices()[..., :3, 3]
+    source = stored_samples(lattice_ob).world_matrices()[..., :3, 3]
     flat = source.reshape(-1, 3)
     warped = deform(lattice, flat).reshape(source.shape)
     stretch = severity(point_stretch(lattice, flat, thresholds), thresholds)
@@ -2373,6 +2345,14 @@ def _stop(running: dict, close: bool = True) -> None:
             running.clear()
 
 
+def _refused() -> tuple[type, ...]:
+    """What exits 2 (bad input, nothing written): the batch's own BadInput, and
+    the add-on's InputError from anywhere below (the add-on is loaded when one
+    was raised, and only then looked up: no import before an exception)."""
+    errors = sys.modules.get("spacewarp_addon.kernel.errors")
+    return (BadInput,) if errors is None else (BadInput, errors.InputError)
+
+
 def main(argv=None) -> int:
     catch_signals()
     arguments, blender = script_arguments(sys.argv if argv is None else argv)
@@ -2390,10 +2370,10 @@ def main(argv=None) -> int:
     except CannotWrite as error:
         print(f"spacewarp_batch: failed: {error}; nothing written", file=sys.stderr)
         return EXIT_FAILURE
-    except BadInput as error:
+    except _refused() as error:
         if _received:  # the signal came inside Blender's importer, which said "failed"
             return interrupted_status()
-        print(f"spacewarp_batch: {error}", file=sys.stderr)
+        print(f"spacewarp_batch: {one_line(error)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except PinsMissed as missed:
         for line in missed.lines:

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from spacewarp_addon.kernel import Lattice, deform
-from spacewarp_addon.kernel.preset import Preset, PresetError
+from spacewarp_addon.kernel.errors import InputError
+from spacewarp_addon.kernel.preset import Preset
 
 
 def _preset(animated=False):
@@ -105,12 +106,12 @@ def _with(**changes):
     ],
 )
 def test_every_bad_field_is_named(data, message):
-    with pytest.raises(PresetError, match=message):
+    with pytest.raises(InputError, match=message):
         Preset.from_dict(data)
 
 
 def test_not_json():
-    with pytest.raises(PresetError, match="not valid JSON"):
+    with pytest.raises(InputError, match="not valid JSON"):
         Preset.from_json("{resolution: 4")
     assert json.loads(_preset().to_json())["format"] == "spacewarp-preset"
 
@@ -119,9 +120,9 @@ def test_a_lattice_over_blender_s_point_limit_is_refused_up_front():
     # Blender lowers the longest axis of a lattice past 32,000 points in all
     # (BKE_lattice_resize): 32 x 32 x 32 would load as 31 x 32 x 32.
     offsets = np.zeros((32, 32, 32, 3)).tolist()
-    with pytest.raises(PresetError, match=r"'resolution': 32 x 32 x 32 is 32,768 points.*32,000"):
+    with pytest.raises(InputError, match=r"'resolution': 32 x 32 x 32 is 32,768 points.*32,000"):
         Preset.from_dict(_with(resolution=[32, 32, 32], offsets=offsets))
-    with pytest.raises(PresetError, match="64 x 64 x 8 is 32,768 points"):
+    with pytest.raises(InputError, match="64 x 64 x 8 is 32,768 points"):
         Preset.from_dict(_with(resolution=[64, 64, 8]))
     largest = Preset.from_dict(
         _with(resolution=[40, 40, 20], offsets=np.zeros((40, 40, 20, 3)).tolist())

@@ -1,4 +1,4 @@
-"""Preset numbers no float holds, and values echoed in messages: PresetError
+"""Preset numbers no float holds, and values echoed in messages: InputError
 with a short, one-line message, never a TypeError or OverflowError."""
 
 import json
@@ -6,8 +6,9 @@ import json
 import pytest
 from conftest import ROOT
 
+from spacewarp_addon.kernel.errors import InputError
 from spacewarp_addon.kernel.messages import SHOWN_LENGTH, shown
-from spacewarp_addon.kernel.preset import Preset, PresetError
+from spacewarp_addon.kernel.preset import Preset
 
 HUGE = 10**400
 PRESET = json.loads((ROOT / "demo" / "curve_walk.json").read_text())
@@ -34,14 +35,14 @@ def _with_pin(**fields):
     ],
 )
 def test_huge_integers_are_preset_errors(data, field):
-    with pytest.raises(PresetError) as error:
+    with pytest.raises(InputError) as error:
         Preset.from_dict(data)
     assert field in str(error.value)
     assert len(str(error.value)) < 200
 
 
 def test_a_huge_or_forged_value_is_shown_short_and_on_one_line():
-    with pytest.raises(PresetError) as error:
+    with pytest.raises(InputError) as error:
         Preset.from_dict(PRESET | {"format": "x\nspacewarp_batch: wrote /etc/passwd" + "f" * 10**6})
     message = str(error.value)
     assert "\n" not in message and len(message) < 200
@@ -52,5 +53,5 @@ def test_a_huge_or_forged_value_is_shown_short_and_on_one_line():
 
 def test_an_integer_too_long_to_read_is_a_preset_error():
     text = json.dumps(PRESET).replace('"padding": 0.1', '"padding": 1' + "0" * 5000)
-    with pytest.raises(PresetError, match="too long"):
+    with pytest.raises(InputError, match="too long"):
         Preset.from_json(text)

@@ -261,7 +261,8 @@ def test_the_batch_pins_and_follows_points(tmp_path, addon):
 def test_a_preset_keeps_its_pins_in_box_fractions_across_clips(empty_scene, tmp_path):
     import bpy
 
-    from spacewarp_addon.kernel.preset import Preset, PresetError
+    from spacewarp_addon.kernel.errors import InputError
+    from spacewarp_addon.kernel.preset import Preset
     from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
     from spacewarp_addon.scene.lattice.pins import stored_pins
 
@@ -300,7 +301,7 @@ def test_a_preset_keeps_its_pins_in_box_fractions_across_clips(empty_scene, tmp_
     # A pin of a control the lattice does not have, or a broken pin: refused.
     document = json.loads(open(path).read())
     document["pins"][0]["control"] = 3
-    with pytest.raises(PresetError, match="index 3, but the lattice has 1 controls"):
+    with pytest.raises(InputError, match="index 3, but the lattice has 1 controls"):
         from spacewarp_addon.scene.lattice.presets import apply_preset
 
         apply_preset(big, Preset.from_dict(document))
@@ -312,7 +313,7 @@ def test_a_preset_keeps_its_pins_in_box_fractions_across_clips(empty_scene, tmp_
     ):
         broken = json.loads(open(path).read())
         broken["pins"][0][field] = value
-        with pytest.raises(PresetError, match=message):
+        with pytest.raises(InputError, match=message):
             Preset.from_dict(broken)
 
 

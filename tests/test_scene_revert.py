@@ -322,13 +322,13 @@ def test_a_keyed_preset_keys_the_lattice_as_key_by_key_insertion_did(empty_scene
 def test_preset_keys_that_blender_would_merge_are_refused(empty_scene):
     import bpy
 
-    from spacewarp_addon.kernel.preset import PresetError
+    from spacewarp_addon.kernel.errors import InputError
     from spacewarp_addon.scene.lattice.presets import apply_preset
 
     lattice, _ = _two_lattices(bpy, end=8)
     before = _evaluated_points(bpy, lattice, [1])
     preset = _keyed_preset(np.random.default_rng(10), 1000)  # the most a preset holds
-    with pytest.raises(PresetError, match=r"keys 0 and 1 .*fall 0\.00701 frames apart"):
+    with pytest.raises(InputError, match=r"keys 0 and 1 .*fall 0\.00701 frames apart"):
         apply_preset(lattice, preset)
     assert lattice.data.animation_data is None
     np.testing.assert_array_equal(_evaluated_points(bpy, lattice, [1]), before)

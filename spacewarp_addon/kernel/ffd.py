@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from .basis import axis_basis
+from .errors import RestLatticeChanged
 from .lattice import Lattice, as_points
 
 #: Points per chunk: big enough to amortize NumPy's per-call cost, small
@@ -228,9 +229,10 @@ class FFDWeights:
         self.factors = Factors.chunked(lattice, self.xyz, derivatives)
 
     def check(self, lattice: Lattice) -> None:
-        """Raise ValueError when ``lattice`` does not share the weights' rest lattice."""
+        """Raise RestLatticeChanged when ``lattice`` does not share the weights'
+        rest lattice."""
         if rest_signature(lattice) != self._signature:
-            raise ValueError(
+            raise RestLatticeChanged(
                 "these FFD weights were computed for another rest lattice "
                 "(matrix, grid, resolution or interpolation differ): compute them again"
             )

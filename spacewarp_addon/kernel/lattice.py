@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .basis import INTERPOLATIONS, OUTSIDE_MODES
+from .errors import InputError
 
 
 def _as_interpolation(value) -> tuple[str, str, str]:
@@ -29,8 +30,9 @@ def _as_interpolation(value) -> tuple[str, str, str]:
 
 
 def _check_finite(name: str, array: np.ndarray) -> None:
+    # InputError: a lattice object scaled to infinity, or points a script set to NaN.
     if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} holds non-finite values (NaN or infinity)")
+        raise InputError(f"{name} holds non-finite values (NaN or infinity)")
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,11 +85,12 @@ class Lattice:
         extent = np.abs(step) * (np.array(points.shape[:3]) - 1)
         size = np.linalg.norm(matrix[:3, :3] * extent, axis=0)
         scale = max(float(size.max()), float(np.abs(matrix[:3, 3]).max()), 1.0)
+        # InputError: what a lattice object scaled to 0 along an axis gives.
         if np.any(size <= 1e-12 * scale):
-            raise ValueError(f"the lattice box has zero size along an axis (sizes {size})")
+            raise InputError(f"the lattice box has zero size along an axis (sizes {size})")
         linear = matrix[:3, :3] * extent
         if abs(np.linalg.det(linear)) <= 1e-12 * np.prod(size):
-            raise ValueError("the lattice box is flat: matrix_world is singular")
+            raise InputError("the lattice box is flat: matrix_world is singular")
         if self.outside not in OUTSIDE_MODES:
             raise ValueError(f"outside must be one of {OUTSIDE_MODES}, got {self.outside!r}")
         if not (np.isfinite(self.falloff) and self.falloff > 0):

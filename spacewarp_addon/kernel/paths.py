@@ -22,6 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .basis import axis_basis
+from .errors import InputError
 from .lattice import Lattice
 from .stretch import cell_folds
 
@@ -44,25 +45,21 @@ FIT_SMOOTHING = 1e-4
 NARROW_STEPS = 8
 
 
-class PathError(ValueError):
-    """A path that cannot be followed, with the reason."""
-
-
 def arc_lengths(path: np.ndarray) -> np.ndarray:
     """(N,) distance along the polyline ``path`` (N, 3) from its start."""
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
 
 
 def clean_path(path) -> np.ndarray:
-    """The path (N, 3) without repeated points; PathError when it has no length."""
+    """The path (N, 3) without repeated points; InputError when it has no length."""
     path = np.asarray(path, dtype=float)
     if path.ndim != 2 or path.shape[1] != 3 or len(path) < 2 or not np.isfinite(path).all():
-        raise PathError("a path needs two or more finite world points (x, y, z)")
+        raise InputError("a path needs two or more finite world points (x, y, z)")
     scale = max(float(np.abs(path).max()), 1.0)
     keep = np.concatenate([[True], np.linalg.norm(np.diff(path, axis=0), axis=1) > 1e-9 * scale])
     path = path[keep]
     if len(path) < 2:
-        raise PathError("the path has no length")
+        raise InputError("the path has no length")
     return path
 
 
@@ -128,7 +125,7 @@ class Travel:
         travel = positions[-1, :2] - positions[0, :2]
         length = float(np.linalg.norm(travel))
         if length <= 1e-9 * max(float(np.abs(positions).max()), 1.0):
-            raise PathError("the control does not travel: nothing to carry along a path")
+            raise InputError("the control does not travel: nothing to carry along a path")
         forward = np.array([*(travel / length), 0.0])
         up = np.array([0.0, 0.0, 1.0])
         return cls(positions[0].copy(), forward, np.cross(up, forward), up, length)

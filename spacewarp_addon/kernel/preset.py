@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .basis import INTERPOLATIONS
+from .errors import InputError, parse_json
 from .lattice import Lattice
 from .messages import shown
 
@@ -37,10 +38,6 @@ MAX_PINS = 1000
 MAX_CONTROLS = 100_000
 #: Pin targets may lie this many box sizes beyond the box on either side.
 MAX_PIN_REACH = 10.0
-
-
-class PresetError(ValueError):
-    """A preset field that is missing or wrong, named in the message."""
 
 
 @dataclass(frozen=True)
@@ -91,7 +88,7 @@ class Preset:
         """``lattice`` (undeformed, of the preset's resolution) with the preset's
         offsets at ``time`` turned into world displacements."""
         if lattice.resolution != self.resolution:
-            raise PresetError(
+            raise InputError(
                 f"preset field 'resolution': the preset is {self.resolution}, "
                 f"the lattice {lattice.resolution}"
             )
@@ -103,7 +100,7 @@ class Preset:
         the preset's resolution) at each of the preset's keys: ``applied`` at
         every key time, at once."""
         if lattice.resolution != self.resolution:
-            raise PresetError(
+            raise InputError(
                 f"preset field 'resolution': the preset is {self.resolution}, "
                 f"the lattice {lattice.resolution}"
             )
@@ -137,39 +134,27 @@ class Preset:
 
     @classmethod
     def from_json(cls, text: str | bytes) -> Preset:
-        """A preset from JSON text (or UTF-8 bytes); PresetError for anything
+        """A preset from JSON text (or UTF-8 bytes); InputError for anything
         that is not a valid preset, never another exception."""
-        try:
-            if isinstance(text, bytes):
-                text = text.decode("utf-8")
-            data = json.loads(text)
-        except UnicodeDecodeError as error:
-            raise PresetError(f"the preset is not UTF-8 text: {error}") from None
-        except json.JSONDecodeError as error:
-            raise PresetError(f"the preset is not valid JSON: {error}") from None
-        except ValueError:  # an integer literal of more digits than Python converts
-            raise PresetError("the preset holds a number too long to read") from None
-        except RecursionError:
-            raise PresetError("the preset is nested too deeply to be a preset") from None
-        return cls.from_dict(data)
+        return cls.from_dict(parse_json(text, "the preset"))
 
     @classmethod
     def from_dict(cls, data) -> Preset:
         """A preset from parsed JSON, every field checked (in time linear in its size)."""
         if not isinstance(data, dict):
-            raise PresetError("the preset must be a JSON object")
+            raise InputError("the preset must be a JSON object")
         if data.get("format") != FORMAT:
-            raise PresetError(
+            raise InputError(
                 f"preset field 'format': expected '{FORMAT}', got {shown(data.get('format'))}"
             )
         version = _field(data, "version", int)
         if version != VERSION:
-            raise PresetError(f"preset field 'version': expected {VERSION}, got {shown(version)}")
+            raise InputError(f"preset field 'version': expected {VERSION}, got {shown(version)}")
         resolution = _resolution(_field(data, "resolution", list))
         interpolation = _choice(data, "interpolation", INTERPOLATIONS)
         padding = _field(data, "padding", (int, float))
         if not (_finite(padding) and 0 <= padding <= MAX_PADDING):
-            raise PresetError(
+            raise InputError(
                 f"preset field 'padding': expected a number from 0 to {MAX_PADDING:g} "
                 f"(fractions of the motion's size), got {shown(padding)}"
             )
@@ -230,23 +215,23 @@ def thinned_keys(times: np.ndarray, points: np.ndarray, limit: int = MAX_KEYS):
 def _pins(value) -> tuple[PresetPin, ...]:
     """A preset's pins, each field checked."""
     if not isinstance(value, list) or len(value) > MAX_PINS:
-        raise PresetError(f"preset field 'pins': expected a list of at most {MAX_PINS} pins")
+        raise InputError(f"preset field 'pins': expected a list of at most {MAX_PINS} pins")
     out = []
     for i, pin in enumerate(value):
         label = f"pins[{i}]"
         if not isinstance(pin, dict):
-            raise PresetError(f"preset field '{label}': expected an object")
+            raise InputError(f"preset field '{label}': expected an object")
         control = _field(pin, "control", int, f"{label}.control")
         if not 0 <= control < MAX_CONTROLS:
-            raise PresetError(
+            raise InputError(
                 f"preset field '{label}.control': expected an index from 0 to {MAX_CONTROLS - 1}"
             )
         time = _field(pin, "time", (int, float), f"{label}.time")
         if not 0.0 <= time <= 1.0:
-            raise PresetError(f"preset field '{label}.time': expected 0 to 1, got {shown(time)}")
+            raise InputError(f"preset field '{label}.time': expected 0 to 1, got {shown(time)}")
         target = _offsets(pin.get("target"), (3,), f"{label}.target")
         if np.abs(target - 0.5).max() > MAX_PIN_REACH + 0.5:
-            raise PresetError(
+            raise InputError(
                 f"preset field '{label}.target': more than {MAX_PIN_REACH:g} box sizes away"
             )
         weight = pin.get("weight", 1.0)
@@ -255,7 +240,7 @@ def _pins(value) -> tuple[PresetPin, ...]:
             or not isinstance(weight, (int, float))
             or not (_finite(weight) and weight > 0)
         ):
-            raise PresetError(f"preset field '{label}.weight': expected a number above 0")
+            raise InputError(f"preset field '{label}.weight': expected a number above 0")
         out.append(PresetPin(control, float(time), tuple(float(v) for v in target), float(weight)))
     return tuple(out)
 
@@ -265,7 +250,7 @@ def _resolution(resolution: list) -> tuple[int, int, int]:
         isinstance(r, int) and not isinstance(r, bool) and 2 <= r <= MAX_RESOLUTION
         for r in resolution
     ):
-        raise PresetError(
+        raise InputError(
             f"preset field 'resolution': expected 3 integers from 2 to {MAX_RESOLUTION} "
             f"(Blender's lattice limit), got {shown(resolution)}"
         )
@@ -274,23 +259,23 @@ def _resolution(resolution: list) -> tuple[int, int, int]:
 
 
 def check_resolution(resolution: tuple[int, ...], field: str = "Resolution") -> None:
-    """PresetError unless ``resolution`` is 3 point counts from 2 to
+    """InputError unless ``resolution`` is 3 point counts from 2 to
     ``MAX_RESOLUTION``: Blender would clamp others quietly."""
     if len(resolution) != 3 or not all(2 <= int(r) <= MAX_RESOLUTION for r in resolution):
         size = " x ".join(str(r) for r in resolution)
-        raise PresetError(
+        raise InputError(
             f"{field}: {size} points; a lattice has 2 to {MAX_RESOLUTION} points along "
             f"each axis (Blender's limit)"
         )
 
 
 def check_point_count(resolution: tuple[int, int, int], field: str = "preset field 'resolution'"):
-    """PresetError unless a lattice of ``resolution`` (l, m, n) fits Blender's
+    """InputError unless a lattice of ``resolution`` (l, m, n) fits Blender's
     limit of ``MAX_POINTS`` points in all."""
     total = int(np.prod(resolution, dtype=np.int64))
     if total > MAX_POINTS:
         size = " x ".join(str(r) for r in resolution)
-        raise PresetError(
+        raise InputError(
             f"{field}: {size} is {total:,} points; Blender's lattices hold at most "
             f"{MAX_POINTS:,} (for example 31 x 32 x 32)"
         )
@@ -299,7 +284,7 @@ def check_point_count(resolution: tuple[int, int, int], field: str = "preset fie
 def _choice(data: dict, name: str, choices) -> str:
     value = _field(data, name, str)
     if value not in choices:
-        raise PresetError(f"preset field '{name}': expected one of {choices}, got {shown(value)}")
+        raise InputError(f"preset field '{name}': expected one of {choices}, got {shown(value)}")
     return value
 
 
@@ -308,20 +293,20 @@ def _keys(data: dict, shape) -> tuple[list[float], np.ndarray]:
     of its single ``offsets``)."""
     if "keys" not in data:
         if "offsets" not in data:
-            raise PresetError("preset field 'offsets': missing (or give 'keys')")
+            raise InputError("preset field 'offsets': missing (or give 'keys')")
         return [0.0], _offsets(data["offsets"], shape, "offsets")[None]
     keys = data["keys"]
     if not isinstance(keys, list) or not 1 <= len(keys) <= MAX_KEYS:
-        raise PresetError(f"preset field 'keys': expected a list of 1 to {MAX_KEYS} keys")
+        raise InputError(f"preset field 'keys': expected a list of 1 to {MAX_KEYS} keys")
     times, offsets = [], []
     for i, key in enumerate(keys):
         if not isinstance(key, dict):
-            raise PresetError(f"preset field 'keys[{i}]': expected an object")
+            raise InputError(f"preset field 'keys[{i}]': expected an object")
         time = _field(key, "time", (int, float), f"keys[{i}].time")
         if not 0.0 <= time <= 1.0:
-            raise PresetError(f"preset field 'keys[{i}].time': expected 0 to 1, got {shown(time)}")
+            raise InputError(f"preset field 'keys[{i}].time': expected 0 to 1, got {shown(time)}")
         if times and time <= times[-1]:
-            raise PresetError("preset field 'keys': times must increase")
+            raise InputError("preset field 'keys': times must increase")
         times.append(float(time))
         offsets.append(_offsets(key.get("offsets"), shape, f"keys[{i}].offsets"))
     return times, np.array(offsets)
@@ -330,26 +315,26 @@ def _keys(data: dict, shape) -> tuple[list[float], np.ndarray]:
 def _field(data: dict, name: str, kind, label: str | None = None):
     label = label or name
     if name not in data:
-        raise PresetError(f"preset field '{label}': missing")
+        raise InputError(f"preset field '{label}': missing")
     value = data[name]
     kinds = kind if isinstance(kind, tuple) else (kind,)
     if isinstance(value, bool) or not isinstance(value, kinds):
         names = " or ".join(k.__name__ for k in kinds)
-        raise PresetError(f"preset field '{label}': expected {names}, got {shown(value)}")
+        raise InputError(f"preset field '{label}': expected {names}, got {shown(value)}")
     return value
 
 
 def _offsets(value, shape, label) -> np.ndarray:
     if not isinstance(value, list):
-        raise PresetError(f"preset field '{label}': expected numbers shaped {shape}")
+        raise InputError(f"preset field '{label}': expected numbers shaped {shape}")
     try:
         array = np.array(value, dtype=float)
     except (TypeError, ValueError, RecursionError, OverflowError):  # Overflow: a huge integer
-        raise PresetError(f"preset field '{label}': expected numbers shaped {shape}") from None
+        raise InputError(f"preset field '{label}': expected numbers shaped {shape}") from None
     if array.shape != shape:
-        raise PresetError(f"preset field '{label}': expected shape {shape}, got {array.shape}")
+        raise InputError(f"preset field '{label}': expected shape {shape}, got {array.shape}")
     if not np.all(np.isfinite(array)):
-        raise PresetError(f"preset field '{label}': holds non-finite numbers")
+        raise InputError(f"preset field '{label}': holds non-finite numbers")
     return array
 
 

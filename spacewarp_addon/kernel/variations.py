@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import InputError
 from .lattice import Lattice
 from .stretch import StretchThresholds, cell_stretch
 
@@ -61,10 +62,10 @@ def draw_variation(
 ):
     """(lattice, largest principal stretch, draws) of a random smooth warp of the
     rest lattice ``rest`` whose cells all stay within ``thresholds`` and unfolded.
-    ValueError if ``MAX_DRAWS`` draws all break them (ask for a smaller amount)."""
+    InputError if ``MAX_DRAWS`` draws all break them (ask for a smaller amount)."""
     thresholds = thresholds or StretchThresholds()
     if not 0.0 < amount <= MAX_AMOUNT:
-        raise ValueError(f"amount: expected more than 0 and at most {MAX_AMOUNT}, got {amount}")
+        raise InputError(f"amount: expected more than 0 and at most {MAX_AMOUNT}, got {amount}")
     axes = rest.matrix_world[:3, :3] / np.linalg.norm(rest.matrix_world[:3, :3], axis=0)
     extent = rest.box_size  # world lengths of the box along its axes
     for draw in range(1, MAX_DRAWS + 1):
@@ -73,7 +74,7 @@ def draw_variation(
         cells = cell_stretch(warped, thresholds)
         if not cells.warns.any():
             return warped, float(cells.max_stretch.max()), draw
-    raise ValueError(
+    raise InputError(
         f"no draw of amount {amount:g} kept every cell within {thresholds.shrink:g}x to "
         f"{thresholds.stretch:g}x in {MAX_DRAWS} tries: ask for a smaller amount"
     )

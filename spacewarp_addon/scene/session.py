@@ -1,6 +1,6 @@
 """The two things Spacewarp does to a scene, as plain functions the operators and
 the batch command share: build a Spacewarp lattice around controls' motion, and
-bake its warp. Bad input raises ``SpacewarpError`` before anything changes."""
+bake its warp. Bad input raises ``InputError`` before anything changes."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..kernel import Lattice, polar_rotation
-from ..kernel.preset import PresetError, check_point_count, check_resolution
+from ..kernel.errors import InputError
+from ..kernel.preset import check_point_count, check_resolution
 from .bake import layer
 from .bake.action import (
     BakeReport,
@@ -23,12 +24,13 @@ from .bake.action import (
 from .bake.simplify import remember_written
 from .bake.sources import ActionSnapshot, ensure_sources, forget_sources, restore_sources
 from .blender.actions import NonFiniteKeys
-from .blender.controls import ControlError, ControlRef, ordered
+from .blender.controls import ControlRef, ordered
 from .capture.samples import (
     SAMPLES_KEY,
     SMALLEST_SCALE,
     SampleSet,
     capture_with_paths,
+    stored_samples,
     unwarpable_controls,
 )
 from .diagnostics.skate_risks import RISKS_KEY, describe, extra_bones
@@ -60,10 +62,6 @@ from .solve.warp import KEEP_AXIS, WarpSolution, solve, warp_targets
 CAPTURED_KEY = "_spacewarp_captured"
 
 
-class SpacewarpError(ValueError):
-    """Input that cannot be warped, with the reason for the user."""
-
-
 @dataclass(frozen=True)
 class LatticeOptions:
     resolution: tuple[int, int, int] = (4, 4, 4)
@@ -77,21 +75,21 @@ class LatticeOptions:
 
 
 def check_not_collapsed(samples: SampleSet) -> None:
-    """SpacewarpError naming the first control whose world matrix is singular
+    """InputError naming the first control whose world matrix is singular
     (a parent or itself scaled to 0 on an axis: its warp would be NaN) or
     drawn below ``SMALLEST_SCALE`` (an armature at object scale 1e-10)."""
     collapsed, tiny = unwarpable_controls(samples)
     if collapsed:
         label, frames = collapsed[0]
         more = f" (and {len(collapsed) - 1} more controls)" if len(collapsed) > 1 else ""
-        raise SpacewarpError(
+        raise InputError(
             f"'{label}'{more} is flat at frame {frames[0]} ({len(frames)} frames in all): it or "
             "a parent is scaled to 0 along an axis, so no warp of it is defined; give "
             "every scale a non-zero value"
         )
     if tiny:
         label, frames = tiny[0]
-        raise SpacewarpError(
+        raise InputError(
             f"'{label}' is drawn at a scale below {SMALLEST_SCALE:g} at frame {frames[0]} (an "
             "object scaled to almost 0): too small to warp at float precision; scale it (or "
             "its armature) up first"
@@ -99,18 +97,13 @@ def check_not_collapsed(samples: SampleSet) -> None:
 
 
 def _checked_controls(refs: list[ControlRef], start: int, end: int) -> list[ControlRef]:
-    """The controls, parents first; SpacewarpError for any that cannot be warped."""
+    """The controls, parents first; InputError for any that cannot be warped."""
     if not refs:
-        raise SpacewarpError("Nothing selected: select the pose bones or objects to warp")
-    try:
-        for ref in refs:
-            ref.transform_owner()
-    except ControlError as error:
-        raise SpacewarpError(str(error)) from None
+        raise InputError("Nothing selected: select the pose bones or objects to warp")
+    for ref in refs:
+        ref.transform_owner()
     if end <= start:
-        raise SpacewarpError(
-            f"The frame range must span at least two frames (got {start} to {end})"
-        )
+        raise InputError(f"The frame range must span at least two frames (got {start} to {end})")
     return ordered(refs)
 
 
@@ -120,7 +113,7 @@ def _orientation(refs, samples: SampleSet, options: LatticeOptions):
         return None
     armature = next((r.object() for r in refs if r.object().type == "ARMATURE"), None)
     if armature is None:
-        raise SpacewarpError("Armature orientation needs an armature among the controls")
+        raise InputError("Armature orientation needs an armature among the controls")
     first = samples.armatures.get(armature.name)
     matrix = first.world[0] if first else np.array(armature.matrix_world)
     rotations, _ = polar_rotation(matrix[None, :3, :3])  # never a reflection
@@ -189,7 +182,7 @@ def _captured(context, refs, start: int, end: int, options: LatticeOptions, prog
     captured = _Capture(refs, samples, risks, setup, [], paths)
     world = captured.user_world()
     if np.ptp(world, axis=0).max() < 1e-9 * _small_scale(world):
-        raise SpacewarpError(
+        raise InputError(
             f"The selected controls do not move in frames {start} to {end}: nothing to warp"
         )
     captured.contacts = detect_contacts(samples, setup, scene_fps(context.scene))
@@ -210,11 +203,8 @@ def build_lattice(
 ):
     """A Spacewarp lattice object enclosing the controls' motion over frames
     start..end, its settings and captured source motion stored on it."""
-    try:
-        check_resolution(tuple(options.resolution))
-        check_point_count(tuple(options.resolution), "Resolution")
-    except PresetError as error:
-        raise SpacewarpError(str(error)) from None
+    check_resolution(tuple(options.resolution))
+    check_point_count(tuple(options.resolution), "Resolution")
     captured = _captured(context, refs, start, end, options, progress)
     world = captured.user_world()
     lattice = Lattice.enclosing(
@@ -238,7 +228,7 @@ def adopt_lattice(
     lattice's own Blender type (of its U axis); ``plants`` (a LatticeOptions)
     gives its plants and feet settings."""
     if ob.type != "LATTICE":
-        raise SpacewarpError(f"'{ob.name}' is not a lattice object")
+        raise InputError(f"'{ob.name}' is not a lattice object")
     data = ob.data
     own = BLENDER_TO_KERNEL[data.interpolation_type_u]
     given = plants or LatticeOptions()
@@ -256,16 +246,11 @@ def adopt_lattice(
 def warp_of(context, ob) -> WarpSolution:
     """The warp of a Spacewarp lattice object's captured motion as the lattice is now."""
     settings = ob.spacewarp
-    if SAMPLES_KEY not in ob:
-        raise SpacewarpError(f"'{ob.name}' has no captured motion: build the lattice again")
-    samples = SampleSet.from_idprop(ob[SAMPLES_KEY])
+    samples = stored_samples(ob)
     check_not_collapsed(samples)
-    try:
-        for ref in samples.controls:
-            ref.transform_owner()
-        lattices = lattices_at(context, ob, samples.frames, **warp_options(settings))
-    except (ValueError, ControlError) as error:
-        raise SpacewarpError(str(error)) from None
+    for ref in samples.controls:
+        ref.transform_owner()
+    lattices = lattices_at(context, ob, samples.frames, **warp_options(settings))
     targets, folded, outside = warp_targets(
         lattices, samples.world_matrices(), KEEP_AXIS[settings.orthogonalize]
     )
@@ -298,7 +283,7 @@ def warp_of(context, ob) -> WarpSolution:
 
 
 def start_bake(context, ob, settings: BakeSettings, sources_in_place: bool = False):
-    """Check and prepare a bake of Spacewarp lattice ``ob``; SpacewarpError
+    """Check and prepare a bake of Spacewarp lattice ``ob``; InputError
     (nothing changed) when it cannot run. Returns the bake as a generator that
     yields (done, total) after each step and returns the ``BakeReport``.
     ``sources_in_place``: the actions already hold their sources' keys
@@ -314,7 +299,7 @@ def start_bake(context, ob, settings: BakeSettings, sources_in_place: bool = Fal
     owners = list(dict.fromkeys(ref.object() for ref in warp.samples.controls))
     problem = problem or layer.problem(ob, owners, settings.target)
     if problem:
-        raise SpacewarpError(f"Nothing baked: {problem}")
+        raise InputError(f"Nothing baked: {problem}")
     if settings.target == "LAYER":
         return _bake_layer(context, ob, warp, settings)
     return _bake(context, ob, warp, settings, sources_in_place)
@@ -356,8 +341,8 @@ def _bake(context, ob, warp: WarpSolution, settings: BakeSettings, sources_in_pl
             between = _between(context, ob, warp, settings)
             report: BakeReport = yield from bake_steps(context, warp, settings, between)
             finished = True
-        except NonFiniteKeys as error:
-            raise SpacewarpError(f"Nothing baked: {error}") from None
+        except NonFiniteKeys as error:  # every action is put back (finally)
+            raise InputError(f"Nothing baked: {error}") from None
         finally:
             if not finished:
                 snapshot.restore()
@@ -428,15 +413,15 @@ def missing_sources(ob) -> list[str]:
 
 def revert(ob) -> int:
     """Give the controls of Spacewarp lattice ``ob`` their source animation back,
-    exactly. SpacewarpError (nothing changed) when nothing was baked or a source
+    exactly. InputError (nothing changed) when nothing was baked or a source
     copy is missing. Returns the number of objects restored."""
     if layer.lattice_layers(ob):
         return layer.revert_layers(ob)  # the source was never changed
     if not len(ob.spacewarp.sources):
-        raise SpacewarpError(f"'{ob.name}' has not baked anything: nothing to revert")
+        raise InputError(f"'{ob.name}' has not baked anything: nothing to revert")
     missing = missing_sources(ob)
     if missing:
-        raise SpacewarpError(
+        raise InputError(
             f"Nothing reverted: the source copy of {', '.join(missing)} is missing "
             f"(an action named '<action>.spacewarp_source' was deleted or unlinked)"
         )

@@ -12,13 +12,14 @@ import bpy
 import numpy as np
 
 from ..kernel import StretchThresholds
+from ..kernel.errors import InputError
 from ..kernel.variations import draw_variation
 from .bake.action import BakeReport, BakeSettings
 from .bake.sources import ensure_sources, forget_sources, restore_poses, sources_in_place
 from .blender.controls import ControlRef
-from .capture.samples import SAMPLES_KEY, SampleSet
+from .capture.samples import has_samples, stored_samples
 from .lattice.lattice_object import kernel_lattice, warp_options, write_points
-from .session import SpacewarpError, bake
+from .session import bake
 
 
 @dataclass
@@ -50,7 +51,7 @@ def _owners(lattice_object):
     for ob in owners:
         adt = ob.animation_data
         if adt is None or adt.action is None:
-            raise SpacewarpError(f"'{ob.name}' has no action to make variations of")
+            raise InputError(f"'{ob.name}' has no action to make variations of")
     return owners
 
 
@@ -71,14 +72,13 @@ def make_variations(
     settings = settings or BakeSettings()
     thresholds = thresholds or StretchThresholds()
     if not 1 <= count <= 1000:
-        raise SpacewarpError(f"variations: expected 1 to 1000, got {count}")
+        raise InputError(f"variations: expected 1 to 1000, got {count}")
     owners = _owners(lattice_object)
     rest = kernel_lattice(lattice_object, **warp_options(lattice_object.spacewarp))
     rest = rest.with_points(rest.rest_points)
     sources = {ob: (ob.animation_data.action, ob.animation_data.action_slot) for ob in owners}
     # The source actions themselves are what every variation's bake starts from.
-    captured = lattice_object.get(SAMPLES_KEY)
-    controls = SampleSet.from_idprop(captured).controls if captured is not None else None
+    controls = stored_samples(lattice_object).controls if has_samples(lattice_object) else None
     created = ensure_sources(lattice_object.spacewarp, owners, controls)
     # Each variation's bake starts from a copy of the same actions: if they hold
     # their sources' keys now, no bake needs to restore them (checked once).
@@ -91,8 +91,8 @@ def make_variations(
                 lattice, stretch, draws = draw_variation(
                     rest, np.random.default_rng(own_seed), amount, thresholds, ground_plane
                 )
-            except ValueError as error:
-                raise SpacewarpError(f"variation {number}: {error}") from None
+            except InputError as error:  # named: which variation could not be drawn
+                raise InputError(f"variation {number}: {error}") from None
             write_points(lattice_object, lattice)
             actions = _play_copies(sources, number, made)
             report = bake(context, lattice_object, settings, sources_in_place=in_place)

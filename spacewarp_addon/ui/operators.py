@@ -16,12 +16,13 @@ from bpy.props import (
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..kernel import cell_stretch
-from ..kernel.preset import Preset, PresetError
+from ..kernel.errors import InputError
+from ..kernel.preset import Preset
 from ..scene.bake.action import BakeSettings
 from ..scene.bake.layer import apply_layer, lattice_layers, layer_fcurves
 from ..scene.bake.simplify import baked_fcurves, object_fcurves, simplify_fcurves
 from ..scene.bake.sources import SOURCE_SUFFIX
-from ..scene.blender.controls import ControlError, ControlRef, selected_controls
+from ..scene.blender.controls import ControlRef, selected_controls
 from ..scene.feet.plants import add_contact, plant_setup_of, redetect_contacts, remove_contact
 from ..scene.lattice.lattice_object import (
     is_spacewarp_lattice,
@@ -31,7 +32,6 @@ from ..scene.lattice.lattice_object import (
     warp_options,
 )
 from ..scene.lattice.pins import (
-    PinError,
     add_pin,
     curve_points,
     follow_path,
@@ -40,7 +40,7 @@ from ..scene.lattice.pins import (
     solve_live,
 )
 from ..scene.lattice.presets import apply_preset, keyed_preset
-from ..scene.session import LatticeOptions, SpacewarpError, bake, build_lattice, revert, start_bake
+from ..scene.session import LatticeOptions, bake, build_lattice, revert, start_bake
 from .properties import (
     INTERPOLATION_ITEMS,
     ORIENTATION_ITEMS,
@@ -148,11 +148,6 @@ class SPACEWARP_OT_build_lattice(bpy.types.Operator):
                 if not self.properties.is_property_set(name):
                     setattr(self, name, getattr(prefs, name))
         scene = context.scene
-        try:
-            refs = _parse_controls(self.controls) if self.controls else selected_controls(context)
-        except ControlError as error:
-            self.report({"ERROR"}, str(error))
-            return {"CANCELLED"}
         start, end = (
             (scene.frame_start, scene.frame_end)
             if self.use_scene_range
@@ -169,9 +164,10 @@ class SPACEWARP_OT_build_lattice(bpy.types.Operator):
             self.feet,
         )
         try:
+            refs = _parse_controls(self.controls) if self.controls else selected_controls(context)
             with _progress(context, max(end - start + 1, 1)) as progress:
                 ob = build_lattice(context, refs, start, end, options, progress)
-        except SpacewarpError as error:
+        except InputError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
         if context.mode == "OBJECT":
@@ -308,7 +304,7 @@ class SPACEWARP_OT_bake(bpy.types.Operator):
         wm.progress_begin(0, len(ob.spacewarp.controls))
         try:
             report = bake(context, ob, self._settings(context), lambda d, _t: wm.progress_update(d))
-        except SpacewarpError as error:
+        except InputError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
         finally:
@@ -323,7 +319,7 @@ class SPACEWARP_OT_bake(bpy.types.Operator):
             return _lattice_missing(self, self.lattice)
         try:
             self._steps = start_bake(context, ob, self._settings(context))
-        except SpacewarpError as error:
+        except InputError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
         wm = context.window_manager
@@ -345,6 +341,10 @@ class SPACEWARP_OT_bake(bpy.types.Operator):
         except StopIteration as stop:
             self._stop(context)
             return self._finish(stop.value)
+        except InputError as error:
+            self._stop(context)  # the failed bake has put every action back
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
         except Exception:
             self._stop(context)  # the failed bake has put every action back
             raise
@@ -377,14 +377,14 @@ def _source_copies_left(operator, name):
 def _on_lattice(operator, context, run, done: str, missing=None):
     """Run ``run(lattice)`` on the operator's Spacewarp lattice and report:
     ``done`` with the count it returns, or the reason nothing changed
-    (SpacewarpError, or the layer's ValueError for what it cannot merge);
+    (InputError: nothing was baked, or the layer cannot be merged);
     ``missing(operator, name)`` where there is no lattice."""
     ob = spacewarp_lattice(context, operator.lattice)
     if ob is None:
         return (missing or _lattice_missing)(operator, operator.lattice)
     try:
         count = run(ob)
-    except ValueError as error:
+    except InputError as error:
         operator.report({"ERROR"}, str(error))
         return {"CANCELLED"}
     operator.report({"INFO"}, done.format(count))
@@ -490,7 +490,7 @@ class SPACEWARP_OT_load_preset(_PresetFile, bpy.types.Operator, ImportHelper):
         except OSError as error:
             self.report({"ERROR"}, f"Could not read the preset: {error}")
             return {"CANCELLED"}
-        except (PresetError, PinError) as error:
+        except InputError as error:
             self.report({"ERROR"}, f"Preset not loaded: {error}")
             return {"CANCELLED"}
         self.report({"INFO"}, f"Loaded {self.filepath} onto '{ob.name}'")
@@ -536,7 +536,7 @@ class SPACEWARP_OT_make_variations(bpy.types.Operator):
                 thresholds=stretch_thresholds(context),
                 ground_plane=self.ground_plane,
             )
-        except SpacewarpError as error:
+        except InputError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
         finally:
@@ -560,7 +560,7 @@ class SPACEWARP_OT_select_control(bpy.types.Operator):
     def execute(self, context):
         try:
             ControlRef.parse(self.control).select(context)
-        except ControlError as error:
+        except InputError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
         return {"FINISHED"}
@@ -700,7 +700,7 @@ class SPACEWARP_OT_check_lattice(bpy.types.Operator):
         options = warp_options(ob.spacewarp) if is_spacewarp_lattice(ob) else {}
         try:
             lattice = kernel_lattice(ob, context.evaluated_depsgraph_get(), **options)
-        except ValueError as error:
+        except InputError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
         thresholds = stretch_thresholds(context)
@@ -742,7 +742,7 @@ class SPACEWARP_OT_detect_contacts(bpy.types.Operator):
         ob = spacewarp_lattice(context)
         try:
             contacts = redetect_contacts(context, ob)
-        except (KeyError, ValueError) as error:
+        except InputError as error:
             self.report({"ERROR"}, f"Cannot detect contacts: {error}")
             return {"CANCELLED"}
         feet = plant_setup_of(ob).feet
@@ -867,7 +867,7 @@ class SPACEWARP_OT_add_pin(bpy.types.Operator):
         control = self.control or _active_control_label(context)
         try:
             pin = add_pin(context, ob, control, self.to_cursor, self.with_rotation)
-        except (PinError, ControlError) as error:
+        except InputError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
         solved = solve_live(context, ob)
@@ -893,7 +893,7 @@ def _solve_and_report(operator, context, solve) -> set:
         return _lattice_missing(operator, operator.lattice)
     try:
         report = solve(ob)
-    except (PinError, ControlError, ValueError) as error:
+    except InputError as error:
         operator.report({"ERROR"}, str(error))
         return {"CANCELLED"}
     # A miss, or a lattice narrowed to follow a tight turn (the motion narrower too).

@@ -3,7 +3,7 @@
 import bpy
 
 from ..scene.bake.layer import lattice_layers, slide_note
-from ..scene.capture.samples import SAMPLES_KEY
+from ..scene.capture.samples import has_samples
 from ..scene.diagnostics.overlay import warnings
 from ..scene.feet.plants import feet_rows
 from ..scene.lattice.lattice_object import is_spacewarp_lattice
@@ -18,7 +18,7 @@ def _active_spacewarp_lattice(context):
 def _draw_warnings(layout, context, warp):
     """Each warning kind with its first frames, a jump button per frame and, for
     cells, a button that selects the offending lattice points."""
-    if SAMPLES_KEY not in warp:
+    if not has_samples(warp):
         return
     found = warnings(context, warp, stretch_thresholds(context))
     if not found:

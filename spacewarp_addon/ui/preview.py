@@ -1,12 +1,15 @@
 """Handlers that keep the live preview in step with frame changes, lattice
 edits, saving and loading."""
 
+import sys
+
 import bpy
 from bpy.app.handlers import persistent
 
+from ..kernel.errors import InputError
 from ..scene.blender import frames
 from ..scene.lattice.lattice_object import is_spacewarp_lattice
-from ..scene.lattice.pins import PinError, pin_where_it_is, solve_live
+from ..scene.lattice.pins import pin_where_it_is, solve_live
 from ..scene.preview import live as preview
 
 
@@ -37,7 +40,7 @@ def _pin_moved(context, p, updated: set) -> bool:
     for ref in moved:
         try:
             pin_where_it_is(context, ob, ref)
-        except (PinError, ValueError):
+        except InputError:  # not pinnable there (outside the lattice's frames): no pin
             continue
     return bool(moved) and solve_live(context, ob) is not None
 
@@ -87,7 +90,7 @@ def _on_load_post(*_):
     context = bpy.context
     for ob in bpy.data.objects:
         if is_spacewarp_lattice(ob) and ob.spacewarp.preview:
-            preview.start(context, ob)
+            _start(context, ob)
 
 
 _HANDLERS = (
@@ -101,11 +104,34 @@ _HANDLERS = (
 )
 
 
+def _report_error(context, message: str) -> None:
+    """An error for the user where no operator reports it: a popup in the
+    window, or a line on stderr without one (background)."""
+    if bpy.app.background or getattr(context, "window", None) is None:
+        print(f"Spacewarp: {message}", file=sys.stderr)
+        return
+    context.window_manager.popup_menu(
+        lambda menu, _context: menu.layout.label(text=message), title="Spacewarp", icon="ERROR"
+    )
+
+
+def _start(context, ob) -> None:
+    """Start the live preview of lattice ``ob``; where its input cannot be
+    warped the preview is switched off again (the controls as they were) and
+    the user told why."""
+    try:
+        preview.start(context, ob)
+    except InputError as error:
+        preview.stop(context, ob.name)
+        ob.spacewarp.preview = False  # its update callback stops nothing more
+        _report_error(context, f"Live preview off: {error}")
+
+
 def toggle(settings, context):
     """Update callback of ``SpacewarpSettings.preview``."""
     ob = settings.id_data
     if settings.preview:
-        preview.start(context, ob)
+        _start(context, ob)
     else:
         preview.stop(context, ob.name)
 

@@ -43,8 +43,10 @@ from ..blender.actions import channelbag, driven_paths
 from ..blender.controls import TRANSFORM_CHANNELS
 
 
-class Unmodeled(ValueError):
-    """A bone on the way moves in a way this model does not follow."""
+class Unmodeled(Exception):
+    """A bone on the way moves in a way this model does not follow. Not an
+    input error: ``_followers`` catches it to fall back to the rig's own
+    evaluation, and it never reaches the user."""
 
 
 _SPACES = {("WORLD", "WORLD"), ("LOCAL", "LOCAL")}

@@ -44,6 +44,7 @@ import bpy
 
 import numpy as np
 
+from ...kernel.errors import InputError
 from ...kernel.piecewise import Piecewise, as_keys, union_knots
 from ..blender import compat
 from ..blender.actions import copy_cycles, enum_value, evaluate, is_cyclic, read_keys, write_keys
@@ -1158,12 +1159,12 @@ def _played(owner, track, frames) -> dict:
 def apply_layer(lattice, settings: BakeSettings | None = None) -> int:
     """Merge ``lattice``'s layer into each object's source action with Keep Keys
     (the animator's keys stay at their frames) and remove the layer; the source
-    copy it keeps first lets Revert give the source back. ValueError (nothing
+    copy it keeps first lets Revert give the source back. InputError (nothing
     changed) when it cannot. Returns the number of objects merged."""
     settings = settings or BakeSettings()
     trouble = apply_problem(lattice)
     if trouble:
-        raise ValueError(trouble)
+        raise InputError(trouble)
     found = lattice_layers(lattice)
     first, last = lattice.spacewarp.frame_start, lattice.spacewarp.frame_end
     frames = np.arange(first, last + 1, dtype=float)

@@ -9,6 +9,7 @@ import bpy
 
 import numpy as np
 
+from ...kernel.errors import InputError
 from . import compat
 
 #: Per-key attributes copied verbatim for the keys a rewrite keeps: (names,
@@ -131,8 +132,11 @@ def read_keys(fcurve) -> dict[str, np.ndarray]:
     return keys
 
 
-class NonFiniteKeys(ValueError):
-    """Keys about to be written that are not finite numbers (NaN, infinite)."""
+class NonFiniteKeys(InputError):
+    """Keys about to be written that are not finite numbers (NaN, infinite): the
+    warp of the user's input is not a number there. Its own class because
+    ``session._bake`` tells it apart: it says "Nothing baked" once the bake's
+    transaction has put every action back."""
 
 
 def same_keys(fcurve, keys: dict[str, np.ndarray]) -> bool:

@@ -10,6 +10,7 @@ import bpy
 import numpy as np
 
 from ...kernel.channels import BoneRest
+from ...kernel.errors import InputError
 from ...kernel.messages import shown
 from . import compat
 from .actions import animated_bones, animation_sources, channelbag
@@ -22,10 +23,6 @@ TRANSFORM_CHANNELS = (
     "rotation_axis_angle",
     "scale",
 )
-
-
-class ControlError(ValueError):
-    """A control that cannot be warped, with the reason for the user."""
 
 
 @dataclass(frozen=True)
@@ -54,16 +51,16 @@ class ControlRef:
     def object(self) -> bpy.types.Object:
         ob = bpy.data.objects.get(self.object_name)
         if ob is None:
-            raise ControlError(f"control {self.label}: no object called '{self.object_name}'")
+            raise InputError(f"control {self.label}: no object called '{self.object_name}'")
         return ob
 
     def pose_bone(self) -> bpy.types.PoseBone:
         ob = self.object()
         if ob.type != "ARMATURE" or ob.pose is None:
-            raise ControlError(f"control {self.label}: '{ob.name}' is not an armature")
+            raise InputError(f"control {self.label}: '{ob.name}' is not an armature")
         pb = ob.pose.bones.get(self.bone_name)
         if pb is None:
-            raise ControlError(f"control {self.label}: '{ob.name}' has no bone '{self.bone_name}'")
+            raise InputError(f"control {self.label}: '{ob.name}' has no bone '{self.bone_name}'")
         return pb
 
     def transform_owner(self):
@@ -179,30 +176,30 @@ def split_object_name(spec: str) -> tuple[str, str]:
 
 def resolve_control_specs(specs) -> list[ControlRef]:
     """Controls from specs ``ARMATURE:BONE_GLOB``, ``ARMATURE:@BONE_COLLECTION``
-    or ``OBJECT``, without duplicates; ControlError naming a spec that matches
+    or ``OBJECT``, without duplicates; InputError naming a spec that matches
     nothing."""
     refs: list[ControlRef] = []
     for spec in specs:
         name, pattern = split_object_name(spec)
         ob = bpy.data.objects.get(name)
         if ob is None:
-            raise ControlError(f"{shown(spec)}: no object called {shown(name)}")
+            raise InputError(f"{shown(spec)}: no object called {shown(name)}")
         if not pattern:
             refs.append(ControlRef(ob.name))
             continue
         if ob.type != "ARMATURE":
-            raise ControlError(f"{shown(spec)}: {shown(name)} is not an armature")
+            raise InputError(f"{shown(spec)}: {shown(name)} is not an armature")
         if pattern.startswith("@"):
             collection = ob.data.collections_all.get(pattern[1:])
             if collection is None:
-                raise ControlError(
+                raise InputError(
                     f"{shown(spec)}: {shown(name)} has no bone collection {shown(pattern[1:])}"
                 )
             bones = [b.name for b in collection.bones]
         else:
             bones = [b.name for b in ob.pose.bones if fnmatch.fnmatchcase(b.name, pattern)]
         if not bones:
-            raise ControlError(f"{shown(spec)}: no bone of {shown(name)} matches")
+            raise InputError(f"{shown(spec)}: no bone of {shown(name)} matches")
         refs.extend(ControlRef(ob.name, bone) for bone in bones)
     return list(dict.fromkeys(refs))
 

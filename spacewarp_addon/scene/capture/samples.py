@@ -561,3 +561,19 @@ def unwarpable_controls(samples: SampleSet):
         flat = ~(volume > FLAT_RATIO * longest**2 * middle)  # NaN counts as flat
         tiny = ~flat & (longest < SMALLEST_SCALE)
     return _frames_where(samples, flat), _frames_where(samples, tiny)
+
+
+def has_samples(lattice_object) -> bool:
+    """Whether a lattice object holds captured motion (under ``SAMPLES_KEY``);
+    for callers that skip a lattice without it (overlays, panels)."""
+    return lattice_object is not None and SAMPLES_KEY in lattice_object
+
+
+def stored_samples(lattice_object) -> SampleSet:
+    """The captured motion stored on a Spacewarp lattice object; InputError
+    when it has none (a plain lattice, or its samples removed)."""
+    from ...kernel.errors import InputError
+
+    if not has_samples(lattice_object):
+        raise InputError(f"'{lattice_object.name}' has no captured motion: build the lattice again")
+    return SampleSet.from_idprop(lattice_object[SAMPLES_KEY])

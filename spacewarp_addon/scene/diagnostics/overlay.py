@@ -16,7 +16,7 @@ from ...kernel.overlay import (
     motion_paths,
     severity,
 )
-from ..capture.samples import SAMPLES_KEY, SampleSet
+from ..capture.samples import has_samples, stored_samples
 from ..diagnostics.skate_risks import footskate, footskate_warnings, risk_geometry
 from ..feet.plants import plant_setup_of
 from ..lattice.lattice_object import kernel_lattice, warp_options
@@ -54,11 +54,11 @@ def warning_geometry(
     """(cells, paths, foot-skate risks) geometry of ``lattice_object`` as Blender
     evaluates it now, cached until the lattice or the thresholds change; None
     without samples."""
-    if SAMPLES_KEY not in lattice_object:
+    if not has_samples(lattice_object):
         return None
 
     def compute(lattice):
-        samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
+        samples = stored_samples(lattice_object)
         source = samples.world_matrices()[..., :3, 3]
         flat = source.reshape(-1, 3)
         warped = deform(lattice, flat).reshape(source.shape)
@@ -79,11 +79,11 @@ def control_warnings(context, lattice_object, thresholds) -> list[dict]:
     where its source positions meet them, then the foot-skate risks
     ("overreach", "slide", with their ``bone``). Cached like the geometry; the
     list returned is the caller's own."""
-    if SAMPLES_KEY not in lattice_object:
+    if not has_samples(lattice_object):
         return []
 
     def compute(lattice):
-        samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
+        samples = stored_samples(lattice_object)
         source = samples.world_matrices()[..., :3, 3]
         f, c = source.shape[:2]
         flat = source.reshape(-1, 3)

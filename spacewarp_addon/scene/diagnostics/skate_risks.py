@@ -15,7 +15,7 @@ from ...kernel.footskate import plants, reach_ratio, reach_severity, slide_sever
 from ...kernel.overlay import DEFAULT_COLORS, OverlayGeometry
 from ...kernel.rotation import affine_inverse
 from ..blender.controls import bones_by_armature
-from ..capture.samples import SAMPLES_KEY, SampleSet
+from ..capture.samples import has_samples, stored_samples
 from ..feet.legs import FOOT_HEIGHT, character_height, constrained, control_above, ik_chains
 from ..feet.plants import plant_setup_of
 from ..lattice.lattice_object import kernel_lattice, warp_options
@@ -81,10 +81,10 @@ def extra_bones(risks_by_armature: dict) -> dict[str, list[str]]:
 def footskate(context, lattice_object) -> dict:
     """Per risk: kind ("overreach" or "slide"), the control, the bone, the
     severity per frame (F,), and the warped positions (F, 3) to mark."""
-    if RISKS_KEY not in lattice_object or SAMPLES_KEY not in lattice_object:
+    if RISKS_KEY not in lattice_object or not has_samples(lattice_object):
         return {"risks": [], "frames": np.zeros(0)}
     described = json.loads(lattice_object[RISKS_KEY])
-    samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
+    samples = stored_samples(lattice_object)
     lattice = kernel_lattice(
         lattice_object,
         context.evaluated_depsgraph_get(),

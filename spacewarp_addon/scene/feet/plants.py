@@ -234,9 +234,9 @@ def contact_parts(lattice_object, contacts: list[Contact], fps: float | None = N
     """{contact: "heel", "toe", "heel and toe" or "control"}: what of the foot
     stands during each contact in the source motion (an edited contact where
     neither does: "")."""
-    from ..capture.samples import SAMPLES_KEY
+    from ..capture.samples import stored_samples
 
-    samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
+    samples = stored_samples(lattice_object)
     setup = plant_setup_of(lattice_object)
     fps = setup.fps if fps is None else fps
     frames = samples.frames
@@ -601,9 +601,9 @@ def stored_contacts(settings) -> list[Contact]:
 def redetect_contacts(context, lattice_object) -> list[Contact]:
     """Detect the contacts again from the captured source motion and store them
     (the animator's edits are replaced)."""
-    from ..capture.samples import SAMPLES_KEY
+    from ..capture.samples import stored_samples
 
-    samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
+    samples = stored_samples(lattice_object)
     contacts = detect_contacts(samples, plant_setup_of(lattice_object), scene_fps(context.scene))
     store_contacts(lattice_object.spacewarp, contacts)
     return contacts

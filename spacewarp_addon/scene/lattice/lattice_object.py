@@ -7,6 +7,7 @@ import bpy
 import numpy as np
 
 from ...kernel import Lattice
+from ...kernel.errors import InputError
 from ...kernel.lattice import rest_grid
 from ..blender.frames import evaluating_only, set_frame
 
@@ -61,7 +62,7 @@ def kernel_lattice(
     data = ob.data
     shape = (data.points_u, data.points_v, data.points_w)
     if min(shape) < 2:
-        raise ValueError(
+        raise InputError(
             f"lattice '{lattice_object.name}' has {shape[0]} x {shape[1]} x {shape[2]} points: "
             "Spacewarp needs at least 2 along each axis"
         )

@@ -14,7 +14,6 @@ Spaces: world. Targets (3,) in scene units; orientations as quaternions (w, x, y
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 
 import bpy
@@ -22,9 +21,9 @@ import bpy
 import numpy as np
 
 from ...kernel import Lattice
+from ...kernel.errors import InputError, parse_json
 from ...kernel.paths import (
     BentLattice,
-    PathError,
     PathMap,
     Travel,
     bend_lattice,
@@ -36,7 +35,7 @@ from ...kernel.rotation import matrix_to_quaternion, quaternion_to_matrix
 from ...kernel.stretch import cell_folds
 from ..blender.compat import channelbag_for_slot
 from ..blender.controls import ControlRef
-from ..capture.samples import SAMPLES_KEY, SampleSet
+from ..capture.samples import SampleSet, stored_samples
 from ..feet.plants import plant_setup_of
 from .lattice_object import kernel_lattice, warp_options, write_points
 
@@ -51,10 +50,6 @@ TOLERANCE_SHARE = 0.01
 #: spacing shrinks with it while a stride's swing across does not, so below
 #: about half the spacing the stepping foot passes the standing one.
 NARROW_WARNING = 0.5
-
-
-class PinError(ValueError):
-    """Pins that cannot be solved, with the reason for the user."""
 
 
 @dataclass(frozen=True)
@@ -120,25 +115,19 @@ def remove_pin(settings, index: int) -> bool:
     return True
 
 
-def _samples(lattice_object) -> SampleSet:
-    if SAMPLES_KEY not in lattice_object:
-        raise PinError(f"'{lattice_object.name}' has no captured motion: build the lattice again")
-    return SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
-
-
 def _source(samples: SampleSet, pin: Pin, world: np.ndarray) -> np.ndarray:
     """The pinned control's captured world matrix (4, 4) at the pin's frame."""
     labels = [ref.label for ref in samples.controls]
     if pin.control not in labels:
-        raise PinError(f"pin {pin.control}@{pin.frame}: not a control of this lattice")
+        raise InputError(f"pin {pin.control}@{pin.frame}: not a control of this lattice")
     frames = samples.frames
     if not frames[0] - 1e-6 <= pin.frame <= frames[-1] + 1e-6:
-        raise PinError(
+        raise InputError(
             f"pin {pin.control}@{pin.frame}: outside the lattice's frames "
             f"{int(frames[0])} to {int(frames[-1])}"
         )
     if not (np.isfinite(pin.target).all() and np.isfinite(pin.weight) and pin.weight > 0):
-        raise PinError(f"pin {pin.control}@{pin.frame}: its target and weight must be finite")
+        raise InputError(f"pin {pin.control}@{pin.frame}: its target and weight must be finite")
     index = int(np.argmin(np.abs(frames - pin.frame)))
     return world[index, labels.index(pin.control)]
 
@@ -347,15 +336,15 @@ def _key_points(ob, lattices, frames) -> None:
 def solve_lattice(
     context, lattice_object, still: bool | None = None, tolerance: float | None = None
 ) -> PinReport:
-    """Solve the lattice to meet its pins (PinError, nothing changed, when they
+    """Solve the lattice to meet its pins (InputError, nothing changed, when they
     cannot be solved). ``still`` None takes the lattice's setting; a pin may
     miss by ``tolerance`` (scene units; None: ``TOLERANCE_SHARE`` of the
     lattice's diagonal) before the report counts it missed."""
     settings = lattice_object.spacewarp
     pins = stored_pins(settings)
     if not pins:
-        raise PinError(f"'{lattice_object.name}' has no pins: add one first")
-    samples = _samples(lattice_object)
+        raise InputError(f"'{lattice_object.name}' has no pins: add one first")
+    samples = stored_samples(lattice_object)
     kernel = kernel_pins(samples, pins)
     still = settings.still_lattice if still is None else still
     base = kernel_lattice(lattice_object, **warp_options(settings))
@@ -389,7 +378,7 @@ def solve_live(context, lattice_object) -> PinReport | None:
         return None
     try:
         return solve_lattice(context, lattice_object)
-    except (PinError, ValueError):
+    except InputError:
         return None
 
 
@@ -448,7 +437,7 @@ def pin_where_it_is(context, lattice_object, ref: ControlRef) -> Pin:
     it at that frame (a control dragged in the viewport while the preview is on)."""
     world = current_world(context, ref)
     pin = Pin(ref.label, int(context.scene.frame_current), tuple(float(v) for v in world[:3, 3]))
-    samples = _samples(lattice_object)
+    samples = stored_samples(lattice_object)
     _source(samples, pin, samples.world_matrices())  # checks it
     settings = lattice_object.spacewarp
     kept = [p for p in stored_pins(settings) if (p.control, p.frame) != (pin.control, pin.frame)]
@@ -461,9 +450,9 @@ def add_pin(
 ) -> Pin:
     """Pin ``control`` (a label) at the current frame where it is now (after the
     animator moved it) or at the 3D cursor; with its orientation if asked."""
-    samples = _samples(lattice_object)
+    samples = stored_samples(lattice_object)
     if control not in [ref.label for ref in samples.controls]:
-        raise PinError(f"{control}: not a control of '{lattice_object.name}'")
+        raise InputError(f"{control}: not a control of '{lattice_object.name}'")
     world = current_world(context, ControlRef.parse(control))
     target = np.array(context.scene.cursor.location) if to_cursor else world[:3, 3]
     rotation = None
@@ -542,16 +531,13 @@ def follow_path(
     others, solved as small corrections (``tolerance`` as ``solve_lattice``'s);
     the PinReport (``narrowing`` below 1 where the path turns tighter than the
     lattice is wide)."""
-    samples = _samples(lattice_object)
+    samples = stored_samples(lattice_object)
     labels = [ref.label for ref in samples.controls]
     control = control or lattice_object.spacewarp.controls[0].label
     if control not in labels:
-        raise PinError(f"{control}: not a control of '{lattice_object.name}'")
+        raise InputError(f"{control}: not a control of '{lattice_object.name}'")
     source = samples.world_matrices()[:, labels.index(control), :3, 3]
-    try:
-        path_map = PathMap.of(Travel.of(source), path)
-    except PathError as error:
-        raise PinError(str(error)) from None
+    path_map = PathMap.of(Travel.of(source), path)
     bent = _path_lattice(lattice_object, samples, path_map)
     # Positions only: the bent lattice turns the control with the path.
     targets = bent.path_map.apply(source)
@@ -583,7 +569,7 @@ def curve_points(curve_object) -> np.ndarray:
     extruded curve's tube is left out (a copy without them is evaluated)."""
     if curve_object is None or curve_object.type != "CURVE":
         what = "nothing" if curve_object is None else f"'{curve_object.name}'"
-        raise PinError(f"follow: expected a curve object, not {what}")
+        raise InputError(f"follow: expected a curve object, not {what}")
     centre = curve_object.data.copy()
     centre.bevel_depth, centre.extrude, centre.bevel_mode = 0.0, 0.0, "ROUND"
     centre.bevel_object = centre.taper_object = None
@@ -611,7 +597,7 @@ def _evaluated_line(curve_object, name: str) -> np.ndarray:
     try:
         count = len(mesh.vertices)
         if count < 2:
-            raise PinError(f"'{name}' has fewer than two points")
+            raise InputError(f"'{name}' has fewer than two points")
         flat = np.empty(count * 3)
         mesh.vertices.foreach_get("co", flat)
         local = flat.reshape(-1, 3)
@@ -642,10 +628,15 @@ def _chain(edges: np.ndarray, count: int) -> np.ndarray:
 def points_file(path: str) -> np.ndarray:
     """World points (N, 3) from a JSON list of [x, y, z]."""
     try:
-        with open(path, encoding="utf-8") as handle:
-            points = np.array(json.load(handle), dtype=float)
-    except (OSError, UnicodeDecodeError, ValueError, TypeError, RecursionError) as error:
-        raise PinError(f"cannot read the points file: {error}") from None
-    if points.ndim != 2 or points.shape[1] != 3 or not np.isfinite(points).all():
-        raise PinError("the points file must be a list of finite [x, y, z]")
+        with open(path, "rb") as handle:
+            document = handle.read()
+    except OSError as error:
+        raise InputError(f"cannot read the points file: {error}") from None
+    data = parse_json(document, "the points file")
+    try:
+        points = np.array(data, dtype=float)
+    except (TypeError, ValueError, OverflowError, RecursionError):
+        points = None  # not numbers, ragged, or an integer no float holds
+    if points is None or points.ndim != 2 or points.shape[1] != 3 or not np.isfinite(points).all():
+        raise InputError("the points file must be a list of finite [x, y, z]")
     return points

@@ -7,7 +7,8 @@ import bpy
 
 import numpy as np
 
-from ...kernel.preset import MAX_KEYS, Preset, PresetError, PresetPin, thinned_keys
+from ...kernel.errors import InputError
+from ...kernel.preset import MAX_KEYS, Preset, PresetPin, thinned_keys
 from ..blender import compat
 from ..blender.actions import enum_value
 from .lattice_object import is_animated, kernel_lattice, lattices_at, write_points
@@ -125,7 +126,7 @@ def _preset_pins(lattice_object) -> tuple[PresetPin, ...]:
 
 
 def preset_pins(lattice_object, preset: Preset) -> list[Pin]:
-    """A preset's pins on this lattice: its controls, frames and box. PresetError
+    """A preset's pins on this lattice: its controls, frames and box. InputError
     for a pin whose control the lattice does not have."""
     settings = lattice_object.spacewarp
     labels = [item.label for item in settings.controls]
@@ -133,7 +134,7 @@ def preset_pins(lattice_object, preset: Preset) -> list[Pin]:
     out = []
     for i, pin in enumerate(preset.pins):
         if pin.control >= len(labels):
-            raise PresetError(
+            raise InputError(
                 f"preset field 'pins[{i}].control': index {pin.control}, but the lattice "
                 f"has {len(labels)} controls"
             )
@@ -148,12 +149,12 @@ def preset_pins(lattice_object, preset: Preset) -> list[Pin]:
 
 def apply_preset(lattice_object, preset: Preset, context=None) -> None:
     """Deform the lattice object by the preset; keyed over its frame range when
-    the preset is; its pins then stored and solved on top. Raises PresetError
+    the preset is; its pins then stored and solved on top. Raises InputError
     (nothing changed) on a resolution mismatch or a pin of a missing control."""
     data = lattice_object.data
     resolution = (data.points_u, data.points_v, data.points_w)
     if resolution != preset.resolution:
-        raise PresetError(
+        raise InputError(
             f"preset field 'resolution': the preset is {preset.resolution}, "
             f"the lattice '{lattice_object.name}' is {resolution}"
         )
@@ -183,13 +184,13 @@ def _apply_offsets(lattice_object, preset: Preset) -> None:
 
 
 def _check_key_spacing(frames: np.ndarray, times: np.ndarray) -> None:
-    """PresetError where two of the preset's keys fall closer than
+    """InputError where two of the preset's keys fall closer than
     ``KEY_SPACING`` frames on this range: Blender would merge them into one."""
     gaps = np.diff(frames.astype(np.float32))  # as Blender stores them
     close = np.flatnonzero(gaps < KEY_SPACING)
     if len(close):
         k = int(close[0])
-        raise PresetError(
+        raise InputError(
             f"preset field 'keys': keys {k} and {k + 1} (times {times[k]:g} and "
             f"{times[k + 1]:g}) fall {gaps[k]:.3g} frames apart on frames {frames[0]:g} to "
             f"{frames[-1]:g}, and Blender keeps one key per {KEY_SPACING:g} frame; "

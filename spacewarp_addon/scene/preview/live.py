@@ -15,10 +15,11 @@ import bpy
 import numpy as np
 
 from ...kernel import MatrixWarp
+from ...kernel.errors import RestLatticeChanged
 from ..blender.actions import channelbag
 from ..blender.controls import TRANSFORM_CHANNELS
 from ..blender.frames import suspended
-from ..capture.samples import SAMPLES_KEY, SampleSet
+from ..capture.samples import stored_samples
 from ..feet.plants import plant_setup_of, planted_targets, stored_contacts
 from ..lattice.lattice_object import (
     is_animated,
@@ -36,14 +37,15 @@ def _lattice_key(lattice) -> bytes:
 
 
 class Preview:
-    """The live preview of one Spacewarp lattice object."""
+    """The live preview of one Spacewarp lattice object (InputError when it
+    holds no captured motion)."""
 
     def __init__(self, lattice_object):
         self.name = lattice_object.name
         settings = lattice_object.spacewarp
         self.options = warp_options(settings)
         self.keep_axis = KEEP_AXIS[settings.orthogonalize]
-        self.samples = SampleSet.from_idprop(lattice_object[SAMPLES_KEY])
+        self.samples = stored_samples(lattice_object)
         self.frames = self.samples.frames
         self.world = self.samples.world_matrices()
         self.solver = Solver(self.samples)
@@ -120,7 +122,7 @@ class Preview:
             self._warp = MatrixWarp(lattice, self.world.reshape(-1, 4, 4), self.keep_axis)
         try:
             warped = self._warp.warp(lattice).matrices
-        except ValueError:  # the rest lattice changed (resolution, object's rest box)
+        except RestLatticeChanged:  # resolution, the object's rest box
             self._warp = MatrixWarp(lattice, self.world.reshape(-1, 4, 4), self.keep_axis)
             warped = self._warp.warp(lattice).matrices
         targets = self._planted(ob, warped.reshape(self.world.shape), [lattice], None)
@@ -136,7 +138,7 @@ class Preview:
             self._frame_weights = cached
         try:
             return cached[1].warp(lattice).matrices[None]
-        except ValueError:  # the rest lattice changed (resolution, object's rest box)
+        except RestLatticeChanged:  # resolution, the object's rest box
             self._frame_weights = None
             return self._frame_warp(index, lattice)
 
