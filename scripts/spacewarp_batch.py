@@ -503,7 +503,9 @@ def read_json(path: str, what: str):
     InputError (both exit 2) for anything that is not one, or whose objects
     repeat a key."""
     data = read_side_input(path, what)
-    from spacewarp_addon.kernel.errors import parse_json  # on sys.path: read_side_input
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    from spacewarp_addon.kernel.errors import parse_json
 
     return parse_json(data, f"{what}: {shown(path, path=True)}")
 
