@@ -16,6 +16,7 @@ import argparse
 import contextlib
 import dataclasses
 import errno
+import importlib.util
 import json
 import math
 import os
@@ -503,11 +504,29 @@ def read_json(path: str, what: str):
     InputError (both exit 2) for anything that is not one, or whose objects
     repeat a key."""
     data = read_side_input(path, what)
-    if str(ROOT) not in sys.path:
-        sys.path.insert(0, str(ROOT))
-    from spacewarp_addon.kernel.errors import parse_json
+    return _standalone_kernel("errors").parse_json(data, f"{what}: {shown(path, path=True)}")
 
-    return parse_json(data, f"{what}: {shown(path, path=True)}")
+
+def _standalone_kernel(name: str):
+    """The add-on's ``kernel/<name>.py`` for a module of the standard library
+    only (``messages``, ``errors``, which imports ``messages``), loaded under
+    its own name without the rest of the kernel: the jobs runner reads JSON
+    and quotes values without NumPy, whose threads must not run where it
+    forks the jobs. The kernel, imported later, uses these same modules."""
+    if name == "errors":
+        _standalone_kernel("messages")
+    full = f"spacewarp_addon.kernel.{name}"
+    if full not in sys.modules:
+        path = ROOT / "spacewarp_addon" / "kernel" / f"{name}.py"
+        spec = importlib.util.spec_from_file_location(full, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[full] = module
+        try:
+            spec.loader.exec_module(module)
+        except BaseException:
+            del sys.modules[full]
+            raise
+    return sys.modules[full]
 
 
 def shown(value, path: bool = False) -> str:
@@ -515,10 +534,9 @@ def shown(value, path: bool = False) -> str:
     file's ``path`` a little longer)."""
     if str(ROOT) not in sys.path:
         sys.path.insert(0, str(ROOT))
-    from spacewarp_addon.kernel.messages import PATH_LENGTH, SHOWN_LENGTH
-    from spacewarp_addon.kernel.messages import shown as quoted
-
-    return quoted(str(value) if path else value, PATH_LENGTH if path else SHOWN_LENGTH)
+    messages = _standalone_kernel("messages")
+    limit = messages.PATH_LENGTH if path else messages.SHOWN_LENGTH
+    return messages.shown(str(value) if path else value, limit)
 
 
 def one_line(text) -> str:
