@@ -259,3 +259,25 @@ def test_the_preview_prepares_its_weights_again_only_for_another_rest_lattice(
     with pytest.raises(ValueError, match="a bug"):
         preview.refresh(context)
     live.stop(context, lattice.name)
+
+
+def test_the_jobs_runner_reads_json_through_the_kernel_without_loading_numpy(tmp_path):
+    import subprocess
+
+    jobs = tmp_path / "jobs.json"
+    jobs.write_text('[{"input": "a.bvh", "output": "a.blend", "output": "b.blend"}]')
+    probe = (
+        "import sys\n"
+        f"sys.path.insert(0, {str(ROOT / 'scripts')!r})\n"
+        "import spacewarp_batch\n"
+        "try:\n"
+        f"    spacewarp_batch.read_jobs({str(jobs)!r})\n"
+        "except spacewarp_batch._refused() as error:\n"
+        "    print(error)\n"
+        "print('numpy' in sys.modules)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    said, numpy_loaded = result.stdout.splitlines()
+    assert said == f"--jobs: {str(jobs)!r} has a duplicate key 'output'"
+    assert numpy_loaded == "False"
