@@ -16,7 +16,7 @@ baked as a layer (``target='LAYER'``) against an ACTION bake, in Keep Keys and
 All Frames. Ratios are measured in
 the same run (these 2-core machines are noisy).
 
-Usage: .venv/bin/python scripts/bench_warp.py [--frames 1000] [--vertices 40000]
+Usage: .venv/bin/python scripts/bench_warp.py [--frames 1000] [--vertices 40000] [--no-layers]
        .venv/bin/python scripts/bench_warp.py --bvh CLIP.bvh [--frames 1000]
 """
 
@@ -42,7 +42,7 @@ from spacewarp_addon.scene import session
 from spacewarp_addon.scene.bake.action import BakeSettings
 from spacewarp_addon.scene.blender import compat
 from spacewarp_addon.scene.blender.controls import ControlRef
-from spacewarp_addon.scene.capture.samples import samples as capture_module
+from spacewarp_addon.scene.capture import samples as capture_module
 from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, write_points
 
 #: The world-space controls the paper warps: body, IK feet and hands.
@@ -228,9 +228,10 @@ def bvh_scene(path: str, frames: int):
     return rig, controls, min(frames, int(span[1]) - 1)
 
 
-def compare(label, rig, frames, controls):
+def compare(label, rig, frames, controls, layers=True):
     """Print one scene's figures: the product's path, the controls' capture
-    alone, the same path stepping every control, and ``nla.bake``."""
+    alone, the same path stepping every control, and ``nla.bake``; with
+    ``layers``, the LAYER bake against the ACTION bake too."""
     print(
         f"\n{label}: {len(rig.pose.bones)} bones, {len(controls)} controls, {frames} frames, "
         f"Spacewarp bake {BAKE_MODE[0]}"
@@ -248,7 +249,7 @@ def compare(label, rig, frames, controls):
     print(f"  {report.capture_summary()}")
     lattice_ob = bpy.data.objects[latest_lattice()]
     session.revert(lattice_ob)
-    for mode in ("KEEP_KEYS", "ALL_FRAMES"):
+    for mode in ("KEEP_KEYS", "ALL_FRAMES") if layers else ():
         action, layer = layer_against_action(lattice_ob, mode)
         print(
             f"  {mode}: ACTION bake {action:.3f} s, LAYER bake {layer:.3f} s; "
@@ -286,12 +287,17 @@ def main(argv=None):
         choices=("ALL_FRAMES", "KEEP_KEYS"),
         help="Spacewarp's bake mode (KEEP_KEYS also warps quarter frames, captured too)",
     )
+    parser.add_argument(
+        "--no-layers",
+        action="store_true",
+        help="skip the LAYER against ACTION bakes (most of the run's time)",
+    )
     args = parser.parse_args(argv)
     BAKE_MODE[0] = args.mode
     addon_utils.enable("spacewarp_addon", default_set=True)
     if args.bvh:
         rig, controls, frames = bvh_scene(args.bvh, args.frames)
-        compare(f"BVH clip {Path(args.bvh).name}", rig, frames, controls)
+        compare(f"BVH clip {Path(args.bvh).name}", rig, frames, controls, not args.no_layers)
         return
     for label, controls in (
         ("world-space controls", WORLD_CONTROLS),
@@ -304,6 +310,7 @@ def main(argv=None):
             rig,
             args.frames,
             controls,
+            not args.no_layers,
         )
 
 
