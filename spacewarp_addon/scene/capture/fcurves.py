@@ -625,7 +625,7 @@ class Chain:
         for j, name in enumerate(names):
             if name in set(plan.held):
                 i = held_reader.index[name]
-                pose[:, j] = held_reader.pose[0, i]
+                pose[:, j] = held_reader.pose_of(i)[0]
                 for k, w in TRANSFORMS.items():
                     values[k][:, j] = held_reader.channels[k][0, i * w : (i + 1) * w]
         sheared = curve_poses(ob, names, set(curves), pose, values)

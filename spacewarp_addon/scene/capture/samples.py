@@ -234,22 +234,18 @@ def skipping_unneeded_bones(armature_object, bone_names):
                 fcurve.mute = False
 
 
-def _read_matrices(collection, count: int) -> np.ndarray:
-    flat = np.empty(count * 16, dtype=np.float32)
-    collection.foreach_get("matrix", flat)
-    return flat.reshape(count, 4, 4).transpose(0, 2, 1)
-
-
 class _ArmatureReader:
     """Per-frame buffers of one armature object: every pose bone's pose matrix
-    and channels, filled by one ``foreach_get`` per attribute and frame."""
+    and channels, filled by one ``foreach_get`` per attribute and frame into
+    float32 rows (as Blender gives them), turned into matrices once, per bone
+    asked for, after the frame loop."""
 
     def __init__(self, ob, bone_names, frames: int):
         self.ob = ob
         self.count = len(ob.pose.bones)
         self.index = {b.name: i for i, b in enumerate(ob.pose.bones)}
         self.bones = bones_with_ancestors(ob, bone_names)
-        self.pose = np.empty((frames, self.count, 4, 4))
+        self.matrices = np.empty((frames, self.count * 16), np.float32)
         self.world = np.empty((frames, 4, 4))
         self.channels = {
             k: np.empty((frames, self.count * w), np.float32) for k, w in CHANNELS.items()
@@ -257,25 +253,20 @@ class _ArmatureReader:
 
     def read(self, i: int) -> None:
         bones = self.ob.pose.bones
-        self.pose[i] = _read_matrices(bones, self.count)
+        bones.foreach_get("matrix", self.matrices[i])
         self.world[i] = np.array(self.ob.matrix_world)
         for k, buffer in self.channels.items():
             bones.foreach_get(k, buffer[i])
 
-    def samples(self, extra_bones) -> ArmatureSamples:
-        idx = np.array([self.index[n] for n in self.bones])
-        f = len(self.world)
-        channels = {
-            k: self.channels[k].reshape(f, self.count, w)[:, idx].astype(float)
-            for k, w in CHANNELS.items()
-        }
-        extra = {
-            bone: self.pose[:, self.index[bone]].copy()
-            for bone in extra_bones
-            if bone in self.index
-        }
-        return ArmatureSamples(
-            self.ob.name, self.bones, self.world, self.pose[:, idx], channels, extra
+    def pose_of(self, i: int) -> np.ndarray:
+        """(F, 4, 4) pose matrices of pose bone number ``i``, armature space."""
+        f = len(self.matrices)
+        # foreach_get gives each matrix column by column.
+        return (
+            self.matrices[:, 16 * i : 16 * (i + 1)]
+            .reshape(f, 4, 4)
+            .transpose(0, 2, 1)
+            .astype(float)
         )
 
 
@@ -505,7 +496,7 @@ def _merged_armature(ob, control_bones, extra_bones, chain, reader, depsgraph) -
                 k: reader.channels[k].reshape(f, reader.count, w)[:, i].astype(float)
                 for k, w in CHANNELS.items()
             }
-            return reader.pose[:, i], channels
+            return reader.pose_of(i), channels
         j = column[name]
         return chain.pose[:, j], {k: chain.values[k][:, j].astype(float) for k in CHANNELS}
 

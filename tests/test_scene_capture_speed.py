@@ -1,0 +1,126 @@
+"""Frames stepped only where needed: a capture steps frames (one ``set_frame``
+per frame, for all that needs it at once) only for controls and extra bones
+whose chains hold something the F-curves cannot decide, and what it reads
+while stepping is Blender's own pose, bit for bit."""
+
+import numpy as np
+import pytest
+from scenes import chain_armature
+
+pytestmark = pytest.mark.blender
+
+FRAMES = range(1, 31)
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    """The number of frames a capture steps (``set_frame`` calls), as a list
+    that fills as they come."""
+    from spacewarp_addon.scene.capture import samples
+
+    calls = []
+    original = samples.set_frame
+
+    def counting(scene, frame):
+        calls.append(frame)
+        original(scene, frame)
+
+    monkeypatch.setattr(samples, "set_frame", counting)
+    return calls
+
+
+def _refs(ob, names):
+    from spacewarp_addon.scene.blender.controls import ControlRef
+
+    return [ControlRef(ob.name, name) for name in names]
+
+
+def _constrained_leaf(bpy, rng):
+    """A 3-bone keyed chain whose leaf follows a keyed empty (Copy Location)."""
+    ob = chain_armature(bpy, "rig", rng)
+    target = bpy.data.objects.new("target", None)
+    bpy.context.scene.collection.objects.link(target)
+    for frame, z in ((1, 0.0), (30, 1.0)):
+        target.location = (0.2, 0.1, z)
+        target.keyframe_insert("location", frame=frame)
+    con = ob.pose.bones["bone2"].constraints.new("COPY_LOCATION")
+    con.target = target
+    return ob
+
+
+def test_controls_their_curves_decide_step_no_frame(empty_scene, counted):
+    import bpy
+
+    from spacewarp_addon.scene.capture.samples import FROM_CURVES, capture_with_paths
+
+    ob = chain_armature(bpy, "rig", np.random.default_rng(3))
+    _, paths = capture_with_paths(bpy.context, _refs(ob, ["bone2"]), FRAMES)
+    assert paths == {"rig:bone2": FROM_CURVES}
+    assert counted == []
+
+
+def test_a_constraint_steps_each_frame_once_for_its_control_alone(empty_scene, counted):
+    import bpy
+
+    from spacewarp_addon.scene.capture.samples import FROM_CURVES, capture_with_paths
+
+    ob = _constrained_leaf(bpy, np.random.default_rng(4))
+    refs = _refs(ob, ["bone1", "bone2"])
+    samples, paths = capture_with_paths(bpy.context, refs, FRAMES)
+    assert paths == {"rig:bone1": FROM_CURVES, "rig:bone2": "frames (constraint on bone2)"}
+    assert counted == list(FRAMES)
+    # Stepped or not, the stepped control is the same as when everything steps.
+    counted.clear()
+    every, every_paths = capture_with_paths(bpy.context, refs, FRAMES, step_all=True)
+    assert set(every_paths.values()) == {"frames (asked to)"}
+    assert counted == list(FRAMES)
+    arm, all_stepped = samples.armatures["rig"], every.armatures["rig"]
+    leaf = arm.bones.index("bone2")
+    assert np.array_equal(arm.pose[:, leaf], all_stepped.pose[:, leaf])
+    for name, values in arm.channels.items():
+        assert np.array_equal(values[:, leaf], all_stepped.channels[name][:, leaf]), name
+
+
+def test_extra_bones_alone_step_frames_and_say_so(empty_scene, counted):
+    import bpy
+
+    from spacewarp_addon.scene.capture.samples import FROM_CURVES, capture_with_paths
+
+    ob = _constrained_leaf(bpy, np.random.default_rng(5))
+    samples, paths = capture_with_paths(
+        bpy.context, _refs(ob, ["bone1"]), FRAMES, extra_bones={"rig": ["bone2"]}
+    )
+    assert paths == {
+        "rig:bone1": FROM_CURVES,
+        "extra bones": "frames (constraint on bone2)",
+    }
+    assert counted == list(FRAMES)
+    assert set(samples.armatures["rig"].extra) == {"bone2"}
+
+
+def test_stepped_reads_are_blenders_pose_matrices(empty_scene):
+    """The stepped reader's float32 rows, turned into matrices after the frame
+    loop, are each bone's ``matrix`` at each frame, bit for bit."""
+    import bpy
+
+    from spacewarp_addon.scene.capture.samples import capture
+
+    ob = _constrained_leaf(bpy, np.random.default_rng(6))
+    samples = capture(
+        bpy.context, _refs(ob, ["bone2"]), FRAMES, extra_bones={"rig": ["bone1"]}, step_all=True
+    )
+    arm = samples.armatures["rig"]
+    scene = bpy.context.scene
+    for f, frame in enumerate(FRAMES):
+        scene.frame_set(frame)
+        for b, name in enumerate(arm.bones):
+            pb = ob.pose.bones[name]
+            expected = np.array(pb.matrix, np.float32).astype(float)
+            assert np.array_equal(arm.pose[f, b], expected), (frame, name)
+            assert np.array_equal(
+                arm.channels["location"][f, b], np.array(pb.location, np.float32)
+            ), (frame, name)
+        assert np.array_equal(
+            arm.extra["bone1"][f], np.array(ob.pose.bones["bone1"].matrix, np.float32)
+        )
+        assert np.array_equal(arm.world[f], np.array(ob.matrix_world))
