@@ -303,6 +303,15 @@ class BoneRules:
                 return f"{problem} on {name}"
         return None
 
+    def steady(self, path: str) -> bool:
+        """Whether property ``path`` of the armature object keeps its value at
+        every frame: nothing but the active action animates the object, no
+        F-curve of it keys the property, and its drivers read nothing that
+        changes."""
+        if path in self.animated or _animdata_problem(self.ob):
+            return False
+        return all(self._constant_driver(d) for d in self.drivers if d.data_path == path)
+
     def held(self, name: str) -> bool:
         """Whether the bone's pose depends on nothing animated (one evaluated
         frame gives it for all)."""

@@ -8,6 +8,7 @@ Spaces: world; armature (pose matrices); bone-local / object-local channels.
 from __future__ import annotations
 
 import contextlib
+import re
 from dataclasses import dataclass, field
 
 import bpy
@@ -164,6 +165,7 @@ def dependency_bones(armature_object, bone_names) -> set[str]:
     bones their constraints target and what drives those constraints, closed
     under the same rules. Everything else in the armature can be skipped."""
     pose = armature_object.pose.bones
+    rules = fcurve_capture.BoneRules(armature_object)
     drivers_by_bone: dict[str, list] = {}
     adt = armature_object.animation_data
     for fcurve in adt.drivers if adt else ():
@@ -180,8 +182,7 @@ def dependency_bones(armature_object, bone_names) -> set[str]:
         needed.update(added)
         for bone in added:
             for con in pose[bone].constraints:
-                targets = con.targets if con.type == "ARMATURE" else [con]
-                for target in targets:
+                for target in _targets_read(bone, con, rules):
                     if getattr(target, "target", None) == armature_object and target.subtarget:
                         pending.append(target.subtarget)
             for driver in drivers_by_bone.get(bone, ()):
@@ -194,6 +195,47 @@ def dependency_bones(armature_object, bone_names) -> set[str]:
                             if bone_name:
                                 pending.append(bone_name)
     return needed
+
+
+def _targets_read(bone: str, con, rules) -> list:
+    """The targets whose bones a constraint of ``bone`` reads: an Armature
+    constraint skips each target of weight 0 (Blender reads nothing of it)
+    whose weight stays 0 at every frame (``rules``: ``BoneRules``)."""
+    if con.type != "ARMATURE":
+        return [con]
+    escape = bpy.utils.escape_identifier
+    path = f'pose.bones["{escape(bone)}"].constraints["{escape(con.name)}"].targets'
+    return [
+        target
+        for i, target in enumerate(con.targets)
+        if target.weight > 0.0 or not rules.steady(f"{path}[{i}].weight")
+    ]
+
+
+#: A data path into the armature data's bones (B-Bone settings drivers drive).
+_DATA_BONE_PATH = re.compile(r'^bones\["((?:[^"\\]|\\.)*)"\]')
+
+
+def _unneeded_drivers(armature_object, needed: set[str]) -> list:
+    """The live drivers of the object's pose bones and of its armature data's
+    bones outside ``needed``: what they drive changes no needed bone."""
+    adt = armature_object.animation_data
+    drivers = [
+        fcurve
+        for fcurve in (adt.drivers if adt else ())
+        if not fcurve.mute
+        and (path_bone(fcurve.data_path) or "") not in needed
+        and fcurve.data_path.startswith("pose.bones[")
+    ]
+    data = armature_object.data
+    if data.users == 1 and data.library is None and data.animation_data is not None:
+        # Only an armature no other object shows: its drivers serve this one alone.
+        for fcurve in data.animation_data.drivers:
+            match = _DATA_BONE_PATH.match(fcurve.data_path)
+            if match and not fcurve.mute:
+                if bpy.utils.unescape_identifier(match.group(1)) not in needed:
+                    drivers.append(fcurve)
+    return drivers
 
 
 @contextlib.contextmanager
@@ -210,14 +252,7 @@ def skipping_unneeded_bones(armature_object, bone_names):
         for con in pb.constraints
         if con.enabled
     ]
-    adt = armature_object.animation_data
-    drivers = [
-        fcurve
-        for fcurve in (adt.drivers if adt else ())
-        if not fcurve.mute
-        and (path_bone(fcurve.data_path) or "") not in needed
-        and fcurve.data_path.startswith("pose.bones[")
-    ]
+    drivers = _unneeded_drivers(armature_object, needed)
     editable = armature_object.library is None
     if editable:
         for con in constraints:
