@@ -124,3 +124,86 @@ def test_stepped_reads_are_blenders_pose_matrices(empty_scene):
             arm.extra["bone1"][f], np.array(ob.pose.bones["bone1"].matrix, np.float32)
         )
         assert np.array_equal(arm.world[f], np.array(ob.matrix_world))
+
+
+def _switch_rig(bpy):
+    """Bones "a" and "b" keyed; "c" follows them through an Armature
+    constraint, "b" at weight 0; "b" follows a keyed empty (Copy Location)."""
+    data = bpy.data.armatures.new("rig")
+    ob = bpy.data.objects.new("rig", data)
+    bpy.context.scene.collection.objects.link(ob)
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.object.mode_set(mode="EDIT")
+    for i, name in enumerate("abc"):
+        eb = data.edit_bones.new(name)
+        eb.head, eb.tail = (i * 0.5, 0.0, 0.0), (i * 0.5, 0.4, 0.1)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    for frame, x in ((1, 0.0), (30, 1.0)):
+        for name in "ab":
+            ob.pose.bones[name].location = (x, x * (name == "b"), 0.5 * x)
+            ob.pose.bones[name].keyframe_insert("location", frame=frame)
+    empty = bpy.data.objects.new("empty", None)
+    bpy.context.scene.collection.objects.link(empty)
+    for frame, z in ((1, 0.0), (30, 2.0)):
+        empty.location = (0.3, 0.0, z)
+        empty.keyframe_insert("location", frame=frame)
+    ob.pose.bones["b"].constraints.new("COPY_LOCATION").target = empty
+    switch = ob.pose.bones["c"].constraints.new("ARMATURE")
+    for name, weight in (("a", 1.0), ("b", 0.0)):
+        target = switch.targets.new()
+        target.target, target.subtarget, target.weight = ob, name, weight
+    return ob
+
+
+def _pose_at(bpy, ob, bone, frames):
+    scene = bpy.context.scene
+    out = []
+    for frame in frames:
+        scene.frame_set(frame)
+        out.append(np.array(ob.pose.bones[bone].matrix))
+    return np.array(out)
+
+
+def test_an_armature_target_of_steady_weight_0_is_no_dependency(empty_scene):
+    """Blender skips such a target: switching off what it needs changes nothing."""
+    import bpy
+
+    from spacewarp_addon.scene.capture.samples import dependency_bones, skipping_unneeded_bones
+
+    ob = _switch_rig(bpy)
+    assert dependency_bones(ob, ["c"]) == {"a", "c"}
+    full = _pose_at(bpy, ob, "c", FRAMES)
+    with skipping_unneeded_bones(ob, ["c"]):
+        assert not ob.pose.bones["b"].constraints[0].enabled
+        skipped = _pose_at(bpy, ob, "c", FRAMES)
+    assert ob.pose.bones["b"].constraints[0].enabled
+    assert np.array_equal(skipped, full)
+    # A weight keyed somewhere may be more than 0 at another frame: a dependency.
+    ob.pose.bones["c"].constraints[0].targets[1].keyframe_insert("weight", frame=1)
+    assert dependency_bones(ob, ["c"]) == {"a", "b", "c"}
+
+
+def test_drivers_of_unneeded_bones_armature_data_are_muted_within(empty_scene):
+    import bpy
+
+    from spacewarp_addon.scene.capture.samples import skipping_unneeded_bones
+
+    ob = _switch_rig(bpy)
+    ob.data["ease"] = 0.5
+    drivers = {}
+    for name in "ab":
+        fcurve = ob.data.bones[name].driver_add("bbone_easein")
+        variable = fcurve.driver.variables.new()
+        variable.targets[0].id_type = "ARMATURE"
+        variable.targets[0].id = ob.data
+        variable.targets[0].data_path = '["ease"]'
+        fcurve.driver.expression = variable.name
+        drivers[name] = fcurve
+    with skipping_unneeded_bones(ob, ["c"]):
+        assert drivers["b"].mute and not drivers["a"].mute
+    assert not drivers["b"].mute
+    # Armature data another object shows too: its drivers may serve that one.
+    other = bpy.data.objects.new("other", ob.data)
+    bpy.context.scene.collection.objects.link(other)
+    with skipping_unneeded_bones(ob, ["c"]):
+        assert not drivers["b"].mute
