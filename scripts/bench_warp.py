@@ -17,6 +17,7 @@ All Frames. Ratios are measured in
 the same run (these 2-core machines are noisy).
 
 Usage: .venv/bin/python scripts/bench_warp.py [--frames 1000] [--vertices 40000] [--no-layers]
+       [--repeats N]
        .venv/bin/python scripts/bench_warp.py --bvh CLIP.bvh [--frames 1000]
 """
 
@@ -160,7 +161,26 @@ def spacewarp(rig, frames, controls, step_all=False):
         t2 = time.perf_counter()
         report = session.bake(context, lattice_ob, BakeSettings(mode=BAKE_MODE[0]))
         t3 = time.perf_counter()
-    return {"build": t1 - t0, "bake": t3 - t2, "capture": timer.seconds}, report
+    seconds = {"build": t1 - t0, "bake": t3 - t2, "capture": timer.seconds}
+    return {**seconds, "lattice": lattice_ob.name}, report
+
+
+def fastest_spacewarp(rig, frames, controls, repeats: int):
+    """``spacewarp``'s stages and report of the run fastest in total of
+    ``repeats``; every lattice but the first reverted and removed, the first
+    reverted (kept for the LAYER and ACTION bakes)."""
+    best, first = None, None
+    for run in range(repeats):
+        stages, report = spacewarp(rig, frames, controls)
+        lattice_ob = bpy.data.objects[stages["lattice"]]
+        session.revert(lattice_ob)
+        if run:
+            bpy.data.objects.remove(lattice_ob)
+        else:
+            first = lattice_ob.name
+        if best is None or stages["build"] + stages["bake"] < best[0]["build"] + best[0]["bake"]:
+            best = stages, report
+    return {**best[0], "lattice": first}, best[1]
 
 
 def controls_alone(rig, frames, controls) -> tuple[float, float]:
@@ -191,29 +211,28 @@ def layer_against_action(lattice_ob, mode: str, repeats: int = 3) -> tuple[float
     return min(seconds["ACTION"]), min(seconds["LAYER"])
 
 
-def latest_lattice() -> str:
-    """The latest Spacewarp lattice's name."""
-    return [ob.name for ob in bpy.data.objects if ob.type == "LATTICE"][-1]
-
-
-def blender_bake(rig, frames, controls):
+def blender_bake(rig, frames, controls, repeats: int = 1):
+    """Seconds of ``nla.bake`` of the controls, the fastest of ``repeats``
+    (each after the first bakes the motion the one before keyed: the same)."""
     context = bpy.context
     context.view_layer.objects.active = rig
     bpy.ops.object.mode_set(mode="POSE")
     for pb in rig.pose.bones:
         compat.set_bone_selected(pb, pb.name in controls)
-    t0 = time.perf_counter()
-    bpy.ops.nla.bake(
-        frame_start=1,
-        frame_end=frames,
-        only_selected=True,
-        visual_keying=True,
-        bake_types={"POSE"},
-        use_current_action=True,
-    )
-    seconds = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        bpy.ops.nla.bake(
+            frame_start=1,
+            frame_end=frames,
+            only_selected=True,
+            visual_keying=True,
+            bake_types={"POSE"},
+            use_current_action=True,
+        )
+        times.append(time.perf_counter() - t0)
     bpy.ops.object.mode_set(mode="OBJECT")
-    return seconds
+    return min(times)
 
 
 def bvh_scene(path: str, frames: int):
@@ -228,15 +247,16 @@ def bvh_scene(path: str, frames: int):
     return rig, controls, min(frames, int(span[1]) - 1)
 
 
-def compare(label, rig, frames, controls, layers=True):
+def compare(label, rig, frames, controls, layers=True, repeats=1):
     """Print one scene's figures: the product's path, the controls' capture
     alone, the same path stepping every control, and ``nla.bake``; with
-    ``layers``, the LAYER bake against the ACTION bake too."""
+    ``layers``, the LAYER bake against the ACTION bake too. The product's path
+    and ``nla.bake`` each the fastest of ``repeats`` runs."""
     print(
         f"\n{label}: {len(rig.pose.bones)} bones, {len(controls)} controls, {frames} frames, "
         f"Spacewarp bake {BAKE_MODE[0]}"
     )
-    stages, report = spacewarp(rig, frames, controls)
+    stages, report = fastest_spacewarp(rig, frames, controls, repeats)
     total = stages["build"] + stages["bake"]
     print(
         f"  Spacewarp (session.build_lattice + session.bake): build {stages['build']:.3f} s, "
@@ -247,8 +267,7 @@ def compare(label, rig, frames, controls, layers=True):
         f"{report.curve_position_error:.1e}"
     )
     print(f"  {report.capture_summary()}")
-    lattice_ob = bpy.data.objects[latest_lattice()]
-    session.revert(lattice_ob)
+    lattice_ob = bpy.data.objects[stages["lattice"]]
     for mode in ("KEEP_KEYS", "ALL_FRAMES") if layers else ():
         action, layer = layer_against_action(lattice_ob, mode)
         print(
@@ -263,12 +282,15 @@ def compare(label, rig, frames, controls, layers=True):
     )
     stepped, _ = spacewarp(rig, frames, controls, step_all=True)
     stepped_total = stepped["build"] + stepped["bake"]
+    # nla.bake of the source motion, no Spacewarp lattice left to react to its frames.
+    session.revert(bpy.data.objects[stepped["lattice"]])
+    bpy.data.objects.remove(bpy.data.objects[stepped["lattice"]])
     print(
         f"  the same, every control captured by stepping frames (as before): total "
         f"{stepped_total:.3f} s, capture {stepped['capture']:.3f} s "
         f"({stepped['capture'] / stepped_total:.0%})"
     )
-    bake = blender_bake(rig, frames, controls)
+    bake = blender_bake(rig, frames, controls, repeats)
     print(f"  Blender nla.bake (visual keying): {bake:.3f} s")
     print(
         f"  ratio (Blender / Spacewarp): {bake / total:.2f}x (stepping every control: "
@@ -292,12 +314,25 @@ def main(argv=None):
         action="store_true",
         help="skip the LAYER against ACTION bakes (most of the run's time)",
     )
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="time Spacewarp's path and nla.bake each this many times, the fastest counts",
+    )
     args = parser.parse_args(argv)
     BAKE_MODE[0] = args.mode
     addon_utils.enable("spacewarp_addon", default_set=True)
     if args.bvh:
         rig, controls, frames = bvh_scene(args.bvh, args.frames)
-        compare(f"BVH clip {Path(args.bvh).name}", rig, frames, controls, not args.no_layers)
+        compare(
+            f"BVH clip {Path(args.bvh).name}",
+            rig,
+            frames,
+            controls,
+            not args.no_layers,
+            args.repeats,
+        )
         return
     for label, controls in (
         ("world-space controls", WORLD_CONTROLS),
@@ -311,6 +346,7 @@ def main(argv=None):
             args.frames,
             controls,
             not args.no_layers,
+            args.repeats,
         )
 
 
