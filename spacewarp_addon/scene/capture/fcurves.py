@@ -297,6 +297,15 @@ class BoneRules:
                 return f"{problem} on {name}"
         return None
 
+    def steady(self, path: str) -> bool:
+        """Whether property ``path`` of the armature object keeps its value at
+        every frame: nothing but the active action animates the object, no
+        F-curve of it keys the property, and its drivers read nothing that
+        changes."""
+        if path in self.animated or _animdata_problem(self.ob):
+            return False
+        return all(self._constant_driver(d) for d in self.drivers if d.data_path == path)
+
     def held(self, name: str) -> bool:
         """Whether the bone's pose depends on nothing animated (one evaluated
         frame gives it for all)."""
@@ -619,7 +628,7 @@ class Chain:
         for j, name in enumerate(names):
             if name in set(plan.held):
                 i = held_reader.index[name]
-                pose[:, j] = held_reader.pose[0, i]
+                pose[:, j] = held_reader.pose_of(i)[0]
                 for k, w in TRANSFORMS.items():
                     values[k][:, j] = held_reader.channels[k][0, i * w : (i + 1) * w]
         sheared = curve_poses(ob, names, set(curves), pose, values)

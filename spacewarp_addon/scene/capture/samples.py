@@ -8,6 +8,7 @@ Spaces: world; armature (pose matrices); bone-local / object-local channels.
 from __future__ import annotations
 
 import contextlib
+import re
 from dataclasses import dataclass, field
 
 import bpy
@@ -158,6 +159,7 @@ def dependency_bones(armature_object, bone_names) -> set[str]:
     bones their constraints target and what drives those constraints, closed
     under the same rules. Everything else in the armature can be skipped."""
     pose = armature_object.pose.bones
+    rules = fcurve_capture.BoneRules(armature_object)
     drivers_by_bone: dict[str, list] = {}
     adt = armature_object.animation_data
     for fcurve in adt.drivers if adt else ():
@@ -174,8 +176,7 @@ def dependency_bones(armature_object, bone_names) -> set[str]:
         needed.update(added)
         for bone in added:
             for con in pose[bone].constraints:
-                targets = con.targets if con.type == "ARMATURE" else [con]
-                for target in targets:
+                for target in _targets_read(bone, con, rules):
                     if getattr(target, "target", None) == armature_object and target.subtarget:
                         pending.append(target.subtarget)
             for driver in drivers_by_bone.get(bone, ()):
@@ -188,6 +189,47 @@ def dependency_bones(armature_object, bone_names) -> set[str]:
                             if bone_name:
                                 pending.append(bone_name)
     return needed
+
+
+def _targets_read(bone: str, con, rules) -> list:
+    """The targets whose bones a constraint of ``bone`` reads: an Armature
+    constraint skips each target of weight 0 (Blender reads nothing of it)
+    whose weight stays 0 at every frame (``rules``: ``BoneRules``)."""
+    if con.type != "ARMATURE":
+        return [con]
+    escape = bpy.utils.escape_identifier
+    path = f'pose.bones["{escape(bone)}"].constraints["{escape(con.name)}"].targets'
+    return [
+        target
+        for i, target in enumerate(con.targets)
+        if target.weight > 0.0 or not rules.steady(f"{path}[{i}].weight")
+    ]
+
+
+#: A data path into the armature data's bones (B-Bone settings drivers drive).
+_DATA_BONE_PATH = re.compile(r'^bones\["((?:[^"\\]|\\.)*)"\]')
+
+
+def _unneeded_drivers(armature_object, needed: set[str]) -> list:
+    """The live drivers of the object's pose bones and of its armature data's
+    bones outside ``needed``: what they drive changes no needed bone."""
+    adt = armature_object.animation_data
+    drivers = [
+        fcurve
+        for fcurve in (adt.drivers if adt else ())
+        if not fcurve.mute
+        and (path_bone(fcurve.data_path) or "") not in needed
+        and fcurve.data_path.startswith("pose.bones[")
+    ]
+    data = armature_object.data
+    if data.users == 1 and data.library is None and data.animation_data is not None:
+        # Only an armature no other object shows: its drivers serve this one alone.
+        for fcurve in data.animation_data.drivers:
+            match = _DATA_BONE_PATH.match(fcurve.data_path)
+            if match and not fcurve.mute:
+                if bpy.utils.unescape_identifier(match.group(1)) not in needed:
+                    drivers.append(fcurve)
+    return drivers
 
 
 @contextlib.contextmanager
@@ -204,14 +246,7 @@ def skipping_unneeded_bones(armature_object, bone_names):
         for con in pb.constraints
         if con.enabled
     ]
-    adt = armature_object.animation_data
-    drivers = [
-        fcurve
-        for fcurve in (adt.drivers if adt else ())
-        if not fcurve.mute
-        and (path_bone(fcurve.data_path) or "") not in needed
-        and fcurve.data_path.startswith("pose.bones[")
-    ]
+    drivers = _unneeded_drivers(armature_object, needed)
     editable = armature_object.library is None
     if editable:
         for con in constraints:
@@ -228,22 +263,18 @@ def skipping_unneeded_bones(armature_object, bone_names):
                 fcurve.mute = False
 
 
-def _read_matrices(collection, count: int) -> np.ndarray:
-    flat = np.empty(count * 16, dtype=np.float32)
-    collection.foreach_get("matrix", flat)
-    return flat.reshape(count, 4, 4).transpose(0, 2, 1)
-
-
 class _ArmatureReader:
     """Per-frame buffers of one armature object: every pose bone's pose matrix
-    and channels, filled by one ``foreach_get`` per attribute and frame."""
+    and channels, filled by one ``foreach_get`` per attribute and frame into
+    float32 rows (as Blender gives them), turned into matrices once, per bone
+    asked for, after the frame loop."""
 
     def __init__(self, ob, bone_names, frames: int):
         self.ob = ob
         self.count = len(ob.pose.bones)
         self.index = {b.name: i for i, b in enumerate(ob.pose.bones)}
         self.bones = bones_with_ancestors(ob, bone_names)
-        self.pose = np.empty((frames, self.count, 4, 4))
+        self.matrices = np.empty((frames, self.count * 16), np.float32)
         self.world = np.empty((frames, 4, 4))
         self.channels = {
             k: np.empty((frames, self.count * w), np.float32) for k, w in CHANNELS.items()
@@ -251,25 +282,20 @@ class _ArmatureReader:
 
     def read(self, i: int) -> None:
         bones = self.ob.pose.bones
-        self.pose[i] = _read_matrices(bones, self.count)
+        bones.foreach_get("matrix", self.matrices[i])
         self.world[i] = np.array(self.ob.matrix_world)
         for k, buffer in self.channels.items():
             bones.foreach_get(k, buffer[i])
 
-    def samples(self, extra_bones) -> ArmatureSamples:
-        idx = np.array([self.index[n] for n in self.bones])
-        f = len(self.world)
-        channels = {
-            k: self.channels[k].reshape(f, self.count, w)[:, idx].astype(float)
-            for k, w in CHANNELS.items()
-        }
-        extra = {
-            bone: self.pose[:, self.index[bone]].copy()
-            for bone in extra_bones
-            if bone in self.index
-        }
-        return ArmatureSamples(
-            self.ob.name, self.bones, self.world, self.pose[:, idx], channels, extra
+    def pose_of(self, i: int) -> np.ndarray:
+        """(F, 4, 4) pose matrices of pose bone number ``i``, armature space."""
+        f = len(self.matrices)
+        # foreach_get gives each matrix column by column.
+        return (
+            self.matrices[:, 16 * i : 16 * (i + 1)]
+            .reshape(f, 4, 4)
+            .transpose(0, 2, 1)
+            .astype(float)
         )
 
 
@@ -499,7 +525,7 @@ def _merged_armature(ob, control_bones, extra_bones, chain, reader, depsgraph) -
                 k: reader.channels[k].reshape(f, reader.count, w)[:, i].astype(float)
                 for k, w in CHANNELS.items()
             }
-            return reader.pose[:, i], channels
+            return reader.pose_of(i), channels
         j = column[name]
         return chain.pose[:, j], {k: chain.values[k][:, j].astype(float) for k in CHANNELS}
 
