@@ -164,10 +164,10 @@ def _distance_to(points: np.ndarray, path: np.ndarray) -> np.ndarray:
 def walk_run(bpy, controls: str, frames: range, kind: str) -> dict:
     """Follow one path with the scene as it is (the clip loaded), the lattice
     built around ``controls`` (labels by ";", the root first): the goals' figures."""
-    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.bake.curves import BakeSettings
     from spacewarp_addon.scene.blender.controls import ControlRef
     from spacewarp_addon.scene.feet.plants import stored_contacts
-    from spacewarp_addon.scene.lattice.pins import follow_path
+    from spacewarp_addon.scene.lattice.paths import follow_path
     from spacewarp_addon.scene.session import LatticeOptions, bake, build_lattice
 
     context = bpy.context

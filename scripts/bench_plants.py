@@ -40,7 +40,7 @@ import addon_utils
 import numpy as np
 
 from spacewarp_addon.kernel.preset import Preset
-from spacewarp_addon.scene.bake.action import BakeSettings
+from spacewarp_addon.scene.bake.curves import BakeSettings
 from spacewarp_addon.scene.blender.controls import ControlRef, default_controls
 from spacewarp_addon.scene.capture.samples import capture
 from spacewarp_addon.scene.feet.plants import plant_setup_of, stored_contacts

@@ -39,7 +39,7 @@ sys.path.insert(0, str(ROOT / "tests"))  # the test scenes double as benchmark s
 from scenes import rigify_basic_human
 
 from spacewarp_addon.scene import session
-from spacewarp_addon.scene.bake.action import BakeSettings
+from spacewarp_addon.scene.bake.curves import BakeSettings
 from spacewarp_addon.scene.blender import compat
 from spacewarp_addon.scene.blender.controls import ControlRef
 from spacewarp_addon.scene.capture import samples as capture_module

@@ -1012,7 +1012,7 @@ def warp(args, checked: Checked, refs, frames, stages: Stages):
     import bpy
 
     from spacewarp_addon.kernel import StretchThresholds
-    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.bake.curves import BakeSettings
     from spacewarp_addon.scene.session import bake
     from spacewarp_addon.scene.variations import make_variations
 
@@ -1067,14 +1067,8 @@ def _solve_pins(context, args, checked: Checked, refs, frames, lattice):
     from spacewarp_addon.kernel.errors import InputError
     from spacewarp_addon.scene.blender.controls import ControlRef
     from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
-    from spacewarp_addon.scene.lattice.pins import (
-        Pin,
-        curve_points,
-        follow_path,
-        solve_lattice,
-        store_pins,
-        stored_pins,
-    )
+    from spacewarp_addon.scene.lattice.paths import curve_points, follow_path
+    from spacewarp_addon.scene.lattice.pins import Pin, solve_lattice, store_pins, stored_pins
 
     preset_pins = stored_pins(lattice.spacewarp)  # a preset's, solved with it
     if not (checked.pins or args.follow or checked.path_points is not None):
@@ -1326,7 +1320,7 @@ def _stretch_warnings(kernel_lattice, refs, lattice_ob) -> list[dict]:
     on the source, as the lattice's own are found."""
     from spacewarp_addon.kernel import StretchThresholds
     from spacewarp_addon.scene.capture.samples import stored_samples
-    from spacewarp_addon.scene.diagnostics.overlay import stretch_warnings
+    from spacewarp_addon.scene.diagnostics.warnings import stretch_warnings
 
     return stretch_warnings(
         kernel_lattice, lattice_ob, stored_samples(lattice_ob), StretchThresholds()
@@ -1955,7 +1949,7 @@ def report_warnings(lattice, report, refs) -> list[dict]:
     import bpy
 
     from spacewarp_addon.kernel import StretchThresholds
-    from spacewarp_addon.scene.diagnostics.overlay import control_warnings
+    from spacewarp_addon.scene.diagnostics.warnings import control_warnings
 
     warnings = control_warnings(bpy.context, lattice, StretchThresholds())
     for control in report.controls:
@@ -1967,7 +1961,7 @@ def report_warnings(lattice, report, refs) -> list[dict]:
 
 def _unplanted_feet(lattice, refs) -> list[dict]:
     """A warning per armature with legs that stand but whose feet are not kept
-    planted (the feet ``scene.feet.find_legs`` finds, less those planted): its
+    planted (the feet ``scene.feet.legs.find_legs`` finds, less those planted): its
     "bones" are the feet left free."""
     from spacewarp_addon.scene.feet.legs import control_above, find_legs
     from spacewarp_addon.scene.feet.plants import plant_setup_of

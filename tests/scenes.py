@@ -269,7 +269,7 @@ def fail_write_at(monkeypatch, addon, call: int) -> list:
     at its ``call``-th call (1-based). Returns the list its calls append to."""
     import sys
 
-    bake_module = sys.modules[addon.__name__ + ".scene.bake.action"]
+    bake_module = sys.modules[addon.__name__ + ".scene.bake.curves"]
     original = bake_module.write_solutions
     calls = []
 

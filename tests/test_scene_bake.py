@@ -185,7 +185,7 @@ def test_whole_rotations_meet_the_tolerance_whatever_the_components_allow(
 
     # Per-component tolerances far too loose for the rotation they make: the
     # bake must still check and tighten the rotation as a whole.
-    settings_class = sys.modules[addon.__name__ + ".scene.bake.action"].BakeSettings
+    settings_class = sys.modules[addon.__name__ + ".scene.bake.curves"].BakeSettings
     component = settings_class.tolerance
 
     def loose(settings, name, index):
@@ -321,7 +321,7 @@ def test_cancelling_a_bake_midway_restores_every_action(rigify_cycle, addon):
     lattice = _build(bpy, [f"rig:{n}" for n in CYCLE_CONTROLS])
     bend_lattice(lattice, np.random.default_rng(50), amount=0.3)
     session = sys.modules[addon.__name__ + ".scene.session"]
-    bake = sys.modules[addon.__name__ + ".scene.bake.action"]
+    bake = sys.modules[addon.__name__ + ".scene.bake.curves"]
     steps = session.start_bake(bpy.context, lattice, bake.BakeSettings())
     next(steps)
     next(steps)
@@ -340,7 +340,7 @@ def test_keep_keys_on_mocap_sets_the_values_of_its_keys_on_every_frame(empty_sce
     only a cubic through the same samples)."""
     import bpy
 
-    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.bake.curves import BakeSettings
     from spacewarp_addon.scene.session import bake
 
     bpy.ops.import_anim.bvh(filepath=str(ROOT / "tests" / "data" / "cmu_12_03_walk.bvh"))
@@ -410,7 +410,7 @@ def test_followers_of_a_control_are_predicted_where_the_source_shows_how(
 ):
     import bpy
 
-    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.bake.curves import BakeSettings
     from spacewarp_addon.scene.session import bake
 
     _follower_rig(bpy, constraint, rotate_leader)
@@ -439,7 +439,7 @@ def test_followers_below_blending_constraints_are_modeled_without_a_second_pass(
     result as exact as the correction pass makes it."""
     import bpy
 
-    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.bake.curves import BakeSettings
     from spacewarp_addon.scene.session import bake
 
     _follower_rig(bpy, constraint, True, **options)
@@ -469,7 +469,7 @@ def test_refine_adds_no_turning_point_on_a_channel_whose_target_has_none(rigify_
     from spacewarp_addon.scene.blender.actions import evaluate
 
     session = sys.modules[addon.__name__ + ".scene.session"]
-    bake = sys.modules[addon.__name__ + ".scene.bake.action"]
+    bake = sys.modules[addon.__name__ + ".scene.bake.curves"]
     lattice = _build(bpy, [f"rig:{n}" for n in CYCLE_CONTROLS])
     rest = kernel_lattice(lattice)
     grid, size = rest.rest_points, rest.box_size

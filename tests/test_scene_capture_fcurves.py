@@ -401,7 +401,7 @@ def _size(bpy) -> float:
 def test_rigify_walk_bakes_the_same_through_either_capture(rigify_walk_file):
     import bpy
 
-    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.bake.curves import BakeSettings
 
     controls = [f"rig:{n}" for n in (*RIGIFY_CONTROLS, RIGIFY_FK_ARM[0])]
 
@@ -422,7 +422,7 @@ def test_rigify_walk_bakes_the_same_through_either_capture(rigify_walk_file):
 def test_bvh_clip_bakes_the_same_through_either_capture(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.bake.curves import BakeSettings
 
     def make_lattice():
         bpy.ops.wm.read_homefile(use_empty=True)

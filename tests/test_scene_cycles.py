@@ -110,7 +110,7 @@ def test_refitted_keys_keep_their_automatic_handles_where_the_curve_allows(rigif
     within tolerance with them (before, every refitted key became Aligned)."""
     import bpy
 
-    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.bake.curves import BakeSettings
     from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, write_points
     from spacewarp_addon.scene.session import bake
 

@@ -158,26 +158,6 @@ def test_unmodeled_is_no_input_error_and_non_finite_keys_is_one(addon):
     assert issubclass(NonFiniteKeys, InputError)
 
 
-def test_points_file_reads_through_the_one_json_reader(tmp_path, addon):
-    from spacewarp_addon.kernel.errors import InputError
-    from spacewarp_addon.scene.lattice.pins import points_file
-
-    good = tmp_path / "good.json"
-    good.write_text("[[0, 0, 0], [1, 2, 3]]")
-    np.testing.assert_array_equal(points_file(str(good)), [[0, 0, 0], [1, 2, 3]])
-    for text, message in (
-        ("[[0, 0, 0], {'x': 1}]", "the points file is not valid JSON (Expecting property name"),
-        ('[[0, 0, 0], {"x": 1, "x": 2}]', "the points file has a duplicate key 'x'"),
-        ("[[0, 0, 0], [1, 2]]", "the points file must be a list of finite [x, y, z]"),
-    ):
-        (tmp_path / "bad.json").write_text(text)
-        with pytest.raises(InputError) as error:
-            points_file(str(tmp_path / "bad.json"))
-        assert str(error.value).startswith(message), str(error.value)
-    with pytest.raises(InputError, match=r"^cannot read the points file: "):
-        points_file(str(tmp_path / "missing.json"))
-
-
 #: The batch with the layer bake replaced: it raises an InputError deep in the
 #: scene (``input``) or a plain ValueError, as a bug would (``bug``).
 _BATCH_WITH_DEEP_ERROR = textwrap.dedent(

@@ -352,7 +352,7 @@ def _object_world(bpy, ob, frames) -> np.ndarray:
 def test_a_prop_layer_fades_keys_cancels_and_refuses_what_it_cannot_layer(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.bake.curves import BakeSettings
     from spacewarp_addon.scene.lattice.lattice_object import write_points
     from spacewarp_addon.scene.session import start_bake
 
@@ -521,7 +521,7 @@ def test_apply_layer_under_or_over_another_keeps_the_stack_and_revert_gives_the_
 ):
     import bpy
 
-    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.bake.curves import BakeSettings
     from spacewarp_addon.scene.bake.layer import apply_layer
 
     rig = rigify_walk

@@ -53,7 +53,7 @@ def test_a_variations_warnings_are_found_as_the_lattices_own(empty_scene):
     from conftest import ROOT, WALK
 
     from spacewarp_addon.kernel import StretchThresholds
-    from spacewarp_addon.scene.diagnostics.overlay import control_warnings
+    from spacewarp_addon.scene.diagnostics.warnings import control_warnings
     from spacewarp_addon.scene.feet.plants import plant_setup_of
     from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice, write_points
 

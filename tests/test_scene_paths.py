@@ -240,7 +240,7 @@ def test_pin_and_contact_operators_work_from_the_rig(empty_scene):
 def test_a_bevelled_curve_is_followed_along_its_centre_line(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.lattice.pins import curve_points
+    from spacewarp_addon.scene.lattice.paths import curve_points
 
     path = _arc(np.zeros(3), np.array([1.0, 0.0, 0.0]), 61.6, np.pi / 2)
     tube = _curve_object(bpy, "Tube", path, bevel=2.0)

@@ -389,7 +389,7 @@ def test_feet_stay_planted_along_a_followed_path(empty_scene):
     path = _quarter_circle(source) * [1.0, 1.0, 0.0] + [0.0, 0.0, source[0, 2]]
     feet = [leg.label for leg in plant_setup_of(lattice).legs]
     before = {foot: _positions(bpy, foot, frames) for foot in feet}
-    from spacewarp_addon.scene.lattice.pins import follow_path
+    from spacewarp_addon.scene.lattice.paths import follow_path
 
     report = follow_path(bpy.context, lattice, path)
     assert report.met

@@ -140,7 +140,7 @@ def test_warning_geometry_and_warnings_of_a_stretched_warp(empty_scene):
 
     from spacewarp_addon.kernel import StretchThresholds
     from spacewarp_addon.kernel.overlay import BEYOND, DEFAULT_COLORS
-    from spacewarp_addon.scene.diagnostics.overlay import warning_geometry, warnings
+    from spacewarp_addon.scene.diagnostics.warnings import warning_geometry, warnings
     from spacewarp_addon.scene.lattice.lattice_object import write_points
 
     _, _, lattice = _scene(bpy)
@@ -253,7 +253,7 @@ def test_ik_over_reach_is_warned(empty_scene):
     import bpy
 
     from spacewarp_addon.kernel import StretchThresholds
-    from spacewarp_addon.scene.diagnostics.overlay import warning_geometry, warnings
+    from spacewarp_addon.scene.diagnostics.warnings import warning_geometry, warnings
     from spacewarp_addon.scene.lattice.lattice_object import write_points
 
     bpy.context.scene.frame_end = 40
@@ -279,7 +279,7 @@ def test_fk_feet_sliding_under_a_warped_root_are_warned_unless_planted(empty_sce
     from conftest import ROOT
 
     from spacewarp_addon.kernel import StretchThresholds
-    from spacewarp_addon.scene.diagnostics.overlay import warnings
+    from spacewarp_addon.scene.diagnostics.warnings import warnings
     from spacewarp_addon.scene.lattice.lattice_object import write_points
 
     bpy.ops.import_anim.bvh(filepath=str(ROOT / "tests" / "data" / "cmu_12_03_walk.bvh"))
@@ -349,7 +349,7 @@ def test_warped_paths_follow_the_lattices_outside_mode(empty_scene):
     import bpy
 
     from spacewarp_addon.kernel import StretchThresholds
-    from spacewarp_addon.scene.diagnostics.overlay import warning_geometry
+    from spacewarp_addon.scene.diagnostics.warnings import warning_geometry
     from spacewarp_addon.scene.session import warp_of
 
     _, _, lattice = _scene(bpy)

@@ -23,7 +23,7 @@ def test_the_report_is_the_error_of_the_written_curves(rigify_cycle, addon):
     import bpy
 
     session = sys.modules[addon.__name__ + ".scene.session"]
-    bake = sys.modules[addon.__name__ + ".scene.bake.action"]
+    bake = sys.modules[addon.__name__ + ".scene.bake.curves"]
     lattice = build_spacewarp(bpy, RIGIFY_CONTROLS)
     bend_lattice(lattice, np.random.default_rng(70), amount=0.35)
     settings = bake.BakeSettings(location_tolerance=0.004)
@@ -57,7 +57,7 @@ def test_the_report_is_the_error_of_the_written_curves(rigify_cycle, addon):
 def test_warnings_from_the_cache_are_the_callers_own(rigify_cycle, addon):
     import bpy
 
-    overlay_data = sys.modules[addon.__name__ + ".scene.diagnostics.overlay"]
+    overlay_data = sys.modules[addon.__name__ + ".scene.diagnostics.warnings"]
     kernel = sys.modules[addon.__name__ + ".kernel"]
     lattice = build_spacewarp(bpy, RIGIFY_CONTROLS)
     bend_lattice(lattice, np.random.default_rng(71), amount=0.6)
@@ -74,7 +74,7 @@ def test_every_frame_bakes_say_they_were_measured_at_frames(rigify_cycle, addon)
     import bpy
 
     session = sys.modules[addon.__name__ + ".scene.session"]
-    bake = sys.modules[addon.__name__ + ".scene.bake.action"]
+    bake = sys.modules[addon.__name__ + ".scene.bake.curves"]
     lattice = build_spacewarp(bpy, RIGIFY_CONTROLS)
     bend_lattice(lattice, np.random.default_rng(72), amount=0.35)
     report = session.bake(bpy.context, lattice, bake.BakeSettings(mode="ALL_FRAMES"))

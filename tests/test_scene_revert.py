@@ -350,7 +350,7 @@ def test_a_bake_that_changes_nothing_says_why(empty_scene):
 
     from scenes import keyed_empty
 
-    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.bake.curves import BakeSettings
     from spacewarp_addon.scene.session import bake
 
     keyed_empty(bpy, "prop", [(1, (0, 0, 0), (0, 0, 0)), (20, (2, 1, 1), (0.5, 0.2, 1.0))])
@@ -450,7 +450,7 @@ def _walk_baked_at_scale(bpy, scale: float):
     """The CMU walk (frames 1..40) at object ``scale`` under the demo preset, baked:
     {(data path, index): (K, 2) keys} and the report."""
     from spacewarp_addon.kernel.preset import Preset
-    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.bake.curves import BakeSettings
     from spacewarp_addon.scene.blender.actions import channelbag, key_values
     from spacewarp_addon.scene.blender.controls import ControlRef
     from spacewarp_addon.scene.lattice.presets import apply_preset

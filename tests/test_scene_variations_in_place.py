@@ -25,7 +25,7 @@ def _assert_same(a: dict, b: dict) -> None:
 
 
 def _variations(bpy, lattice, tag):
-    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.bake.curves import BakeSettings
     from spacewarp_addon.scene.variations import make_variations
 
     made = make_variations(bpy.context, lattice, 2, seed=3, amount=0.05, settings=BakeSettings())
@@ -42,7 +42,7 @@ def test_variations_from_sources_in_place_equal_those_restored_first(empty_scene
 
     from spacewarp_addon.scene import session, variations
     from spacewarp_addon.scene.bake import sources
-    from spacewarp_addon.scene.bake.action import BakeSettings
+    from spacewarp_addon.scene.bake.curves import BakeSettings
 
     rig = chain_armature(bpy, "rig", np.random.default_rng(4), keys=(1, 9, 17, 25))
     bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 25

@@ -13,7 +13,7 @@ from ..kernel import Lattice, polar_rotation
 from ..kernel.errors import InputError
 from ..kernel.preset import check_point_count, check_resolution
 from .bake import layer
-from .bake.action import (
+from .bake.curves import (
     BakeReport,
     BakeSettings,
     bake_steps,

@@ -14,7 +14,7 @@ import numpy as np
 from ..kernel import StretchThresholds
 from ..kernel.errors import InputError
 from ..kernel.variations import draw_variation
-from .bake.action import BakeReport, BakeSettings
+from .bake.curves import BakeReport, BakeSettings
 from .bake.sources import ensure_sources, forget_sources, restore_poses, sources_in_place
 from .blender.controls import ControlRef
 from .capture.samples import has_samples, stored_samples

@@ -18,7 +18,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 from ..kernel import cell_stretch
 from ..kernel.errors import InputError
 from ..kernel.preset import Preset
-from ..scene.bake.action import BakeSettings
+from ..scene.bake.curves import BakeSettings
 from ..scene.bake.layer import apply_layer, lattice_layers, layer_fcurves
 from ..scene.bake.simplify import baked_fcurves, object_fcurves, simplify_fcurves
 from ..scene.bake.sources import SOURCE_SUFFIX
@@ -31,14 +31,8 @@ from ..scene.lattice.lattice_object import (
     select_points_of_cells,
     warp_options,
 )
-from ..scene.lattice.pins import (
-    add_pin,
-    curve_points,
-    follow_path,
-    remove_pin,
-    solve_lattice,
-    solve_live,
-)
+from ..scene.lattice.paths import curve_points, follow_path
+from ..scene.lattice.pins import add_pin, remove_pin, solve_lattice, solve_live
 from ..scene.lattice.presets import apply_preset, keyed_preset
 from ..scene.session import LatticeOptions, bake, build_lattice, revert, start_bake
 from .properties import (

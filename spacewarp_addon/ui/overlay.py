@@ -4,7 +4,7 @@ registered in background mode, where ``gpu`` is unavailable."""
 
 import bpy
 
-from ..scene.diagnostics.overlay import warning_geometry
+from ..scene.diagnostics.warnings import warning_geometry
 from ..scene.lattice.lattice_object import is_spacewarp_lattice
 from .properties import overlay_colors, stretch_thresholds
 

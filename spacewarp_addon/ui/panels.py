@@ -4,7 +4,7 @@ import bpy
 
 from ..scene.bake.layer import lattice_layers, slide_note
 from ..scene.capture.samples import has_samples
-from ..scene.diagnostics.overlay import warnings
+from ..scene.diagnostics.warnings import warnings
 from ..scene.feet.plants import feet_rows
 from ..scene.lattice.lattice_object import is_spacewarp_lattice
 from .properties import stretch_thresholds

@@ -4,7 +4,7 @@ without a second evaluation of the rig.
 A Rigify head hangs from MCH bones that Copy Rotation and Copy Transforms
 (with influences between 0 and 1) carry with the torso and chest; an FK arm
 from a shoulder that Copy Transforms its control. Where the constraints on
-the way are ones ``constraint_model`` follows, the parent's warped pose is
+the way are ones ``_constraint_model`` follows, the parent's warped pose is
 modeled from the warped controls' poses as Blender evaluates it; else, where
 over the whole captured source the parent moves rigidly with exactly one
 warped control (its pose in that control's space is constant), it is

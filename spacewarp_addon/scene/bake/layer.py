@@ -52,7 +52,7 @@ from ..blender.actions import copy_cycles, enum_value, evaluate, is_cyclic, read
 from ..blender.controls import TRANSFORM_CHANNELS
 from ..feet.plants import plant_setup_of
 from ._keyfit import keep_keys, new_channel, write_every_frame
-from .action import BakeReport, BakeSettings, bake_steps
+from .curves import BakeReport, BakeSettings, bake_steps
 from .sources import ensure_sources
 
 #: On a layer action: the Spacewarp lattice object whose warp it holds.
@@ -1110,7 +1110,7 @@ def _conjugated(owner, track, data_path, frames, source, merged) -> np.ndarray:
 @contextlib.contextmanager
 def sources_active(objects):
     """Each of ``objects`` that plays its source under layers has it as its
-    active action (as ``sources.py`` expects) while the block runs."""
+    active action (as ``sources`` expects) while the block runs."""
     set_now = []
     for owner in objects:
         track = source_track(owner) if owner is not None else None

@@ -8,7 +8,7 @@ from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
 from ..blender import compat
 from ..blender.actions import copy_cycles, read_keys, same_keys, write_keys
-from .pose_values import control_names, pose_from_text, pose_to_text, put_back_pose, unkeyed_pose
+from ._pose_values import control_names, pose_from_text, pose_to_text, put_back_pose, unkeyed_pose
 
 SOURCE_SUFFIX = ".spacewarp_source"
 

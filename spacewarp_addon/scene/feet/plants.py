@@ -1,6 +1,6 @@
 """Feet kept planted through a warp.
 
-At capture, the legs of every warped character are found (``feet``) and their
+At capture, the legs of every warped character are found (``legs``) and their
 bones captured with the controls; the source motion gives each foot's
 contacts (heel and toe of FK feet, the control of IK feet), stored on the
 lattice where the animator can edit them. After the warp, before the channel

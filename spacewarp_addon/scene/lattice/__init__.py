@@ -1,3 +1,3 @@
 """The lattice: Blender lattice objects to kernel lattices at each frame and
-back (lattice_object), solved to meet pins or lay the motion along a path
-(pins), from and to warp presets (presets)."""
+back (lattice_object), solved to meet pins (pins) or to lay the motion along a
+path (paths), from and to warp presets (presets)."""

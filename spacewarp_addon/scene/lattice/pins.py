@@ -1,6 +1,6 @@
 """Pins: "at frame f this control goes there", stored on a Spacewarp lattice,
-and the lattice solved to meet them (``kernel.pins``); a path to follow turned
-into pins along it.
+and the lattice solved to meet them (``kernel.pins``). A path to follow is
+turned into pins along it in ``paths``.
 
 A pin's source point is the control's captured world position at its frame.
 One still lattice meets every pin it can; pins it cannot meet together (one
@@ -16,28 +16,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import bpy
-
 import numpy as np
 from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
-from ...kernel import Lattice
-from ...kernel.errors import InputError, parse_json
-from ...kernel.paths import (
-    BentLattice,
-    PathMap,
-    Travel,
-    bend_lattice,
-    points_along,
-    travel_lattice,
-)
+from ...kernel.errors import InputError
 from ...kernel.pins import Pins, PinSolution, solve_pins
 from ...kernel.rotation import matrix_to_quaternion, quaternion_to_matrix
 from ...kernel.stretch import cell_folds
 from ..blender.controls import ControlRef
 from ..blender.lists import remove_item
 from ..capture.samples import SampleSet, stored_samples
-from ..feet.plants import plant_setup_of
 from .lattice_object import kernel_lattice, warp_options, write_points
 
 #: Pins closer to their targets than this (scene units) are met exactly: only
@@ -45,7 +33,6 @@ from .lattice_object import kernel_lattice, warp_options, write_points
 PIN_TOLERANCE = 1e-4
 #: A pin may miss by this share of the lattice's diagonal unless told otherwise.
 TOLERANCE_SHARE = 0.01
-
 
 #: A followed path's narrowing below this share is a warning: the feet's
 #: spacing shrinks with it while a stride's swing across does not, so below
@@ -466,174 +453,3 @@ def add_pin(
     _source(samples, pin, samples.world_matrices())  # checks it
     store_pins(lattice_object.spacewarp, [*stored_pins(lattice_object.spacewarp), pin])
     return pin
-
-
-def path_step(frame_count: int, resolution) -> int:
-    """Frames between path pins: a pin for every other point of the lattice
-    along its longest axis (the travel's). The lattice is already fitted to the
-    path: its pins are corrections, and as many pins as it has points along the
-    travel would leave no freedom for other pins (nor for any detail but by
-    shearing across it)."""
-    pins = max(resolution) // 2 + 1
-    return max(int(np.ceil((frame_count - 1) / max(pins - 1, 1))), 1)
-
-
-def _user_positions(lattice_object, samples: SampleSet) -> np.ndarray:
-    """(N, 3) world positions of the controls the user warps (the legs captured
-    only for planting left out), every frame: what the lattice encloses."""
-    added = set(plant_setup_of(lattice_object).added)
-    chosen = [c for c, ref in enumerate(samples.controls) if ref.label not in added]
-    return samples.world_matrices()[:, chosen or slice(None), :3, 3].reshape(-1, 3)
-
-
-def relay_lattice(lattice_object, lattice: Lattice) -> None:
-    """Give the Blender lattice object ``lattice``'s box, resolution and points
-    (its earlier shape and point keys replaced); interpolation kept."""
-    data = lattice_object.data
-    clear_point_keys(data)
-    data.points_u, data.points_v, data.points_w = lattice.resolution
-    local = np.eye(4)
-    local[:3, :3] = np.diag(lattice.box_extent_local)
-    local[:3, 3] = lattice.grid_start + lattice.box_extent_local / 2.0
-    # The resized data's rest grid spans -0.5..0.5 (as create_lattice_object's).
-    lattice_object.matrix_world = (lattice.matrix_world @ local).T.tolist()
-    lattice_object.spacewarp.resolution = lattice.resolution
-    write_points(lattice_object, lattice)
-
-
-def _path_lattice(lattice_object, samples: SampleSet, path_map: PathMap) -> BentLattice:
-    """The lattice laid along the path: oriented along the travel, as many
-    points along it as the path's turning needs, every point placed by the
-    path's map (``kernel.paths.bend_lattice``)."""
-    data = lattice_object.data
-    settings = lattice_object.spacewarp
-    counts = (data.points_u, data.points_v, data.points_w)
-    across = min(counts)
-    enclosed = _user_positions(lattice_object, samples)
-    options = {**warp_options(settings), "padding": settings.padding}
-    box = travel_lattice(path_map.travel, enclosed, (across, 2, across), **options)
-    along = points_along(path_map, float(box.box_size[0]), least=max(counts))
-    rest = travel_lattice(path_map.travel, enclosed, (across, along, across), **options)
-    return bend_lattice(rest, path_map)
-
-
-def follow_path(
-    context, lattice_object, path: np.ndarray, control: str = "", step=None, tolerance=None
-):
-    """Lay the motion along ``path`` (N, 3) as Blender's Curve modifier bends a
-    mesh: the lattice is re-laid along the travel of ``control`` (default the
-    lattice's first) and bent along the path (``kernel.paths``), then the
-    control is pinned on the path every ``step`` frames (default
-    ``path_step``; replacing earlier path pins) and those pins, with the
-    others, solved as small corrections (``tolerance`` as ``solve_lattice``'s);
-    the PinReport (``narrowing`` below 1 where the path turns tighter than the
-    lattice is wide)."""
-    samples = stored_samples(lattice_object)
-    labels = [ref.label for ref in samples.controls]
-    control = control or lattice_object.spacewarp.controls[0].label
-    if control not in labels:
-        raise InputError(f"{control}: not a control of '{lattice_object.name}'")
-    source = samples.world_matrices()[:, labels.index(control), :3, 3]
-    path_map = PathMap.of(Travel.of(source), path)
-    bent = _path_lattice(lattice_object, samples, path_map)
-    # Positions only: the bent lattice turns the control with the path.
-    targets = bent.path_map.apply(source)
-    count = len(samples.frames)
-    if step is None or step <= 0:
-        step = path_step(count, bent.lattice.resolution)
-    indices = sorted({*range(0, count, int(step)), count - 1})
-    settings = lattice_object.spacewarp
-    kept = [p for p in stored_pins(settings) if not p.path]
-    made = [
-        Pin(control, int(samples.frames[i]), tuple(float(v) for v in targets[i]), path=True)
-        for i in indices
-    ]
-    relay_lattice(lattice_object, bent.lattice)
-    store_pins(settings, kept + made)
-    report = solve_lattice(context, lattice_object, tolerance=tolerance)
-    report.narrowing = bent.path_map.narrowing
-    # Past the path's end the lattice only runs straight on: a miss of the path.
-    past = path_map.travel.coordinates(source)[:, 0] - path_map.length
-    report.path_length = path_map.length
-    report.past_end = max(float(past.max()), 0.0)
-    report.past_end_frames = [int(f) for f in samples.frames[past > report.tolerance]]
-    return report
-
-
-def curve_points(curve_object) -> np.ndarray:
-    """World points (N, 3) along the centre line of a curve object's first
-    spline, as Blender evaluates it (at its own resolution): a bevelled or
-    extruded curve's tube is left out (a copy without them is evaluated)."""
-    if curve_object is None or curve_object.type != "CURVE":
-        what = "nothing" if curve_object is None else f"'{curve_object.name}'"
-        raise InputError(f"follow: expected a curve object, not {what}")
-    centre = curve_object.data.copy()
-    centre.bevel_depth, centre.extrude, centre.bevel_mode = 0.0, 0.0, "ROUND"
-    centre.bevel_object = centre.taper_object = None
-    if centre.dimensions == "2D":
-        centre.fill_mode = "NONE"
-    line = bpy.data.objects.new(f".{curve_object.name}.centre", centre)
-    line.matrix_world = curve_object.matrix_world
-    bpy.context.scene.collection.objects.link(line)
-    try:
-        local = _evaluated_line(line, curve_object.name)
-    finally:
-        bpy.data.objects.remove(line)
-        bpy.data.curves.remove(centre)
-    matrix = np.array(curve_object.matrix_world, dtype=float)
-    return local @ matrix[:3, :3].T + matrix[:3, 3]
-
-
-def _evaluated_line(curve_object, name: str) -> np.ndarray:
-    """Local points (N, 3) of the evaluated mesh of an unbevelled curve object,
-    in order along its first spline."""
-    depsgraph = bpy.context.evaluated_depsgraph_get()
-    depsgraph.update()
-    evaluated = curve_object.evaluated_get(depsgraph)
-    mesh = evaluated.to_mesh()
-    try:
-        count = len(mesh.vertices)
-        if count < 2:
-            raise InputError(f"'{name}' has fewer than two points")
-        flat = np.empty(count * 3)
-        mesh.vertices.foreach_get("co", flat)
-        local = flat.reshape(-1, 3)
-        edges = np.empty(len(mesh.edges) * 2, dtype=int)
-        mesh.edges.foreach_get("vertices", edges)
-    finally:
-        evaluated.to_mesh_clear()
-    return local[_chain(edges.reshape(-1, 2), count)]
-
-
-def _chain(edges: np.ndarray, count: int) -> np.ndarray:
-    """Vertex order along a polyline given by its edges (the first spline): from
-    an end (any vertex of a closed one), each step to a neighbour not yet visited."""
-    if not len(edges):
-        return np.arange(count)
-    neighbours: dict[int, list[int]] = {}
-    for a, b in edges:
-        neighbours.setdefault(int(a), []).append(int(b))
-        neighbours.setdefault(int(b), []).append(int(a))
-    start = next((v for v, n in neighbours.items() if len(n) == 1), int(edges[0, 0]))
-    order, visited = [start], {start}
-    while nxt := [v for v in neighbours[order[-1]] if v not in visited]:
-        order.append(nxt[0])
-        visited.add(nxt[0])
-    return np.array(order)
-
-
-def points_file(path: str) -> np.ndarray:
-    """World points (N, 3) from a JSON list of [x, y, z]."""
-    try:
-        with open(path, "rb") as handle:
-            document = handle.read()
-    except OSError as error:
-        raise InputError(f"cannot read the points file: {error}") from None
-    data = parse_json(document, "the points file")
-    try:
-        points = np.array(data, dtype=float)
-    except (TypeError, ValueError, OverflowError, RecursionError):
-        points = None  # not numbers, ragged, or an integer no float holds
-    if points is None or points.ndim != 2 or points.shape[1] != 3 or not np.isfinite(points).all():
-        raise InputError("the points file must be a list of finite [x, y, z]")
-    return points

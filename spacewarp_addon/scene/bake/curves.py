@@ -238,7 +238,7 @@ class BakeSettings:
     CHANNEL, tolerances in scene units (already divided by the unit scale) and
     degrees, whether ALL_FRAMES simplifies what it bakes, and ``target``: ACTION
     writes into the active actions, LAYER onto NLA layer tracks over them
-    (``layer.py``)."""
+    (``layer``)."""
 
     mode: str = "KEEP_KEYS"
     fallback: str = "REFINE"
