@@ -354,7 +354,7 @@ def _bake_both_ways(bpy, make_lattice, settings):
     value in channels the bake gave new F-curves, see the report.)"""
     from spacewarp_addon.scene import session
     from spacewarp_addon.scene.capture.samples import SAMPLES_KEY, SampleSet, capture
-    from spacewarp_addon.scene.diagnostics.skate_risks import RISKS_KEY, extra_bones
+    from spacewarp_addon.scene.feet.skate_bones import RISKS_KEY, extra_bones
 
     snapshots, reports = [], []
     for step_all in (False, True):

@@ -99,8 +99,8 @@ def test_bones_at_a_feet_level_are_found_where_the_object_stands_them(empty_scen
 
     from conftest import WALK
 
-    from spacewarp_addon.scene.diagnostics.skate_risks import risk_bones
     from spacewarp_addon.scene.feet.legs import find_legs
+    from spacewarp_addon.scene.feet.skate_bones import risk_bones
 
     bpy.ops.import_anim.bvh(filepath=str(WALK))
     upright = bpy.context.active_object
@@ -151,8 +151,8 @@ def test_ik_feet_are_the_chains_that_end_low_where_the_object_stands_them(empty_
     space: the leg, not the arm (judged along the armature's own Z, both were)."""
     import bpy
 
-    from spacewarp_addon.scene.diagnostics.skate_risks import risk_bones
     from spacewarp_addon.scene.feet.legs import find_ik_feet
+    from spacewarp_addon.scene.feet.skate_bones import risk_bones
 
     rig = _y_up_limbs(bpy)
     controls = {"root", "foot_ik", "hand_ik"}

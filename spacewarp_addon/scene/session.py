@@ -33,7 +33,6 @@ from .capture.samples import (
     stored_samples,
     unwarpable_controls,
 )
-from .diagnostics.skate_risks import RISKS_KEY, describe, extra_bones
 from .feet.plants import (
     PLANTS_KEY,
     PlantSetup,
@@ -48,6 +47,7 @@ from .feet.plants import (
     stored_contacts,
     with_leg_controls,
 )
+from .feet.skate_bones import RISKS_KEY, extra_bones, risk_bones_by_armature
 from .lattice.lattice_object import (
     BLENDER_TO_KERNEL,
     create_lattice_object,
@@ -168,7 +168,7 @@ class _Capture:
 def _captured(context, refs, start: int, end: int, options: LatticeOptions, progress=None):
     """The controls' samples, foot-skate risk bones and feet over start..end."""
     refs = _checked_controls(refs, start, end)
-    risks = describe(refs)
+    risks = risk_bones_by_armature(refs)
     setup = plant_setup(refs, parse_feet(options.feet))
     with layer.sources_only():  # a layer's warp is of the source, not of other layers
         samples, paths = capture_with_paths(

@@ -2,8 +2,9 @@
 corrections): the frame and subframe pair, evaluating only what is needed, and
 the "no live preview reacts" state those loops hold.
 
-Every module with a frame loop imports this one; the live preview only reads
-``is_suspended``. Nothing here imports another Spacewarp module.
+Every module with a frame loop imports this one; the live preview reads
+``suspended``, its handlers ``is_suspended``. Nothing here imports another
+Spacewarp module.
 """
 
 from __future__ import annotations

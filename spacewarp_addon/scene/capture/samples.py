@@ -1,5 +1,5 @@
 """Sample sets: the controls' motion as Blender evaluates it. Where their
-F-curves decide it, from the F-curves, all frames at once (``fcurve_capture``);
+F-curves decide it, from the F-curves, all frames at once (``fcurves``);
 elsewhere one depsgraph evaluation per frame, read in bulk with ``foreach_get``.
 
 Spaces: world; armature (pose matrices); bone-local / object-local channels.
@@ -18,7 +18,7 @@ import numpy as np
 from ..blender.actions import path_bone
 from ..blender.controls import CHANNEL_WIDTHS, ControlRef, bones_by_armature, object_controls
 from ..blender.frames import evaluating_only, set_frame, suspended
-from . import fcurves as fcurve_capture
+from . import fcurves
 
 #: The key under which a Spacewarp lattice object keeps its captured source motion.
 SAMPLES_KEY = "_spacewarp_samples"
@@ -159,7 +159,7 @@ def dependency_bones(armature_object, bone_names) -> set[str]:
     bones their constraints target and what drives those constraints, closed
     under the same rules. Everything else in the armature can be skipped."""
     pose = armature_object.pose.bones
-    rules = fcurve_capture.BoneRules(armature_object)
+    rules = fcurves.BoneRules(armature_object)
     drivers_by_bone: dict[str, list] = {}
     adt = armature_object.animation_data
     for fcurve in adt.drivers if adt else ():
@@ -324,7 +324,7 @@ def capture(context, controls: list[ControlRef], frames, **options) -> SampleSet
     numbers), after constraints and drivers, as Blender shows it.
 
     Controls whose F-curves decide their motion are evaluated from them, all
-    frames at once (``fcurve_capture``); for the others, one ``frame_set`` per
+    frames at once (``fcurves``); for the others, one ``frame_set`` per
     frame serves them all, per armature one ``foreach_get`` of all pose matrices
     and of each channel. ``options`` as ``capture_with_paths`` takes them
     (``extra_visible``, ``progress(i, n)`` as frames are done, ``extra_bones``
@@ -351,7 +351,7 @@ def capture_with_paths(
     "frames (why)"}); the extra bones stepped, if any, under "extra bones"."""
     extra_bones = extra_bones or {}
     frames = np.asarray(list(frames), dtype=float)
-    times = fcurve_capture.scene_times(context.scene, frames)
+    times = fcurves.scene_times(context.scene, frames)
     by_armature = bones_by_armature(controls)
     plans, object_plans = _plans(context.scene, controls, extra_bones, step_all)
     visible = [
@@ -363,7 +363,7 @@ def capture_with_paths(
         evaluation = _Evaluation(stack, context.scene, visible)
         held = _read_held(evaluation, frames, plans)
         chains = {
-            name: fcurve_capture.Chain.of(bpy.data.objects[name], plan, held.get(name), times)
+            name: fcurves.Chain.of(bpy.data.objects[name], plan, held.get(name), times)
             for name, plan in plans.items()
             if plan.curves or plan.held
         }
@@ -392,7 +392,7 @@ def capture_with_paths(
         if problem is None:
             ob = bpy.data.objects[name]
             samples.objects[name] = ObjectSamples(
-                name, *fcurve_capture.object_from_curves(ob, times, depsgraph)
+                name, *fcurves.object_from_curves(ob, times, depsgraph)
             )
         else:
             samples.objects[name] = stepped["objects"][name].samples()
@@ -408,14 +408,12 @@ def _plans(scene, controls, extra_bones, step_all: bool):
         wanted = list(dict.fromkeys(bones + extra_bones.get(name, [])))
         wanted = [b for b in wanted if b in ob.pose.bones]
         plans[name] = (
-            fcurve_capture.ArmaturePlan(stepped=dict.fromkeys(wanted, "asked to"))
+            fcurves.ArmaturePlan(stepped=dict.fromkeys(wanted, "asked to"))
             if step_all
-            else fcurve_capture.plan_armature(ob, scene, wanted)
+            else fcurves.plan_armature(ob, scene, wanted)
         )
     object_plans = {
-        name: "asked to"
-        if step_all
-        else fcurve_capture.object_problem(bpy.data.objects[name], scene)
+        name: "asked to" if step_all else fcurves.object_problem(bpy.data.objects[name], scene)
         for name in object_controls(controls)
     }
     return plans, object_plans

@@ -14,74 +14,16 @@ from ...kernel import deform, warp_matrices
 from ...kernel.footskate import plants, reach_ratio, reach_severity, slide_severity, slide_speed
 from ...kernel.overlay import DEFAULT_COLORS, OverlayGeometry
 from ...kernel.rotation import affine_inverse
-from ..blender.controls import bones_by_armature
 from ..capture.samples import has_samples, stored_samples
-from ..feet.legs import (
-    at_foot_level,
-    character_height,
-    constrained,
-    control_above,
-    ik_chains,
-    world_scale,
-)
 from ..feet.plants import plant_setup_of
+from ..feet.skate_bones import RISKS_KEY
 from ..lattice.lattice_object import kernel_lattice, warp_options
-
-RISKS_KEY = "_spacewarp_risks"
 
 #: A planted foot moves less than this share of the character's height per frame
 #: (and a warped one sliding more than that warns), and is within this share of
 #: its lowest point.
 PLANT_STEP = 0.005
 PLANT_HEIGHT = 0.07
-
-
-def risk_bones(armature_object, control_bones) -> dict:
-    """IK chains whose target is or hangs from a control ({control, target bone,
-    root bone, chain length}: on Rigify the constraint's target is an MCH bone
-    below ``foot_ik``) and FK end effectors below a control ({control, bone}):
-    low leaf bones whose chain from the control has no constraint."""
-    pose = armature_object.pose.bones
-    bones = armature_object.data.bones
-    controls = set(control_bones)
-    scale = world_scale(armature_object)
-    ik = [
-        {
-            "control": chain.control,
-            "target": chain.target,
-            "root": chain.bones[-1].name,
-            "length": chain.length * scale,
-        }
-        for chain in ik_chains(armature_object, controls)
-    ]
-    height = character_height(armature_object)
-    low = at_foot_level(armature_object, [b.head_local for b in bones])
-    fk = []
-    for bone, at_foot in zip(bones, low, strict=True):
-        if bone.children or bone.name in controls or not at_foot:
-            continue
-        owner = control_above(bone, controls)
-        if not owner:
-            continue
-        # Bones between the control and the effector that follow constraints (an
-        # IK chain, Rigify's ORG/DEF bones) do not carry it rigidly.
-        path = [bone.name, *(p.name for p in bone.parent_recursive)]
-        between = path[: path.index(owner)]
-        if any(constrained(pose[name]) for name in between):
-            continue
-        fk.append({"control": owner, "bone": bone.name, "height": height})
-    return {"ik": ik, "fk": fk}
-
-
-def extra_bones(risks_by_armature: dict) -> dict[str, list[str]]:
-    return {
-        name: sorted(
-            {r["root"] for r in risks["ik"]}
-            | {r["target"] for r in risks["ik"]}
-            | {r["bone"] for r in risks["fk"]}
-        )
-        for name, risks in risks_by_armature.items()
-    }
 
 
 def footskate(context, lattice_object) -> dict:
@@ -203,11 +145,3 @@ def footskate_warnings(result: dict) -> list[dict]:
                 }
             )
     return out
-
-
-def describe(refs) -> dict:
-    """Risk bones of every armature among the controls."""
-    return {
-        name: risk_bones(bpy.data.objects[name], bones)
-        for name, bones in bones_by_armature(refs).items()
-    }
