@@ -365,7 +365,7 @@ def _ease(name, easing, time, begin, change, duration, back, amplitude, period):
     auto_out = name in ("BACK", "BOUNCE", "ELASTIC")
     mode = np.where(easing == 0, _EASE_OUT if auto_out else _EASE_IN, easing)
     out = np.empty(len(time), dtype=F32)
-    for code, which in ((_EASE_IN, "in"), (_EASE_OUT, "out"), (_EASE_IN_OUT, "in_out")):
+    for code, function in zip((_EASE_IN, _EASE_OUT, _EASE_IN_OUT), _EASE[name], strict=True):
         m = mode == code
         if not m.any():
             continue
@@ -375,7 +375,7 @@ def _ease(name, easing, time, begin, change, duration, back, amplitude, period):
         elif name == "ELASTIC":
             args += [amplitude[m], period[m]]
         with np.errstate(all="ignore"):
-            out[m] = _EASE[name, which](*(a.astype(F32) for a in args))
+            out[m] = function(*(a.astype(F32) for a in args))
     return out
 
 
@@ -609,35 +609,16 @@ def _elastic_in_out(t, b, c, d, amplitude, period):
     return np.where(t == 0, b, np.where(end, b + c, value))
 
 
+#: Each easing's (ease in, ease out, ease in and out) functions, by interpolation name.
 _EASE = {
-    ("BACK", "in"): _back_in,
-    ("BACK", "out"): _back_out,
-    ("BACK", "in_out"): _back_in_out,
-    ("BOUNCE", "in"): _bounce_in,
-    ("BOUNCE", "out"): _bounce_out,
-    ("BOUNCE", "in_out"): _bounce_in_out,
-    ("CIRC", "in"): _circ_in,
-    ("CIRC", "out"): _circ_out,
-    ("CIRC", "in_out"): _circ_in_out,
-    ("CUBIC", "in"): _power_in(3),
-    ("CUBIC", "out"): _cubic_out,
-    ("CUBIC", "in_out"): _cubic_in_out,
-    ("ELASTIC", "in"): _elastic_in,
-    ("ELASTIC", "out"): _elastic_out,
-    ("ELASTIC", "in_out"): _elastic_in_out,
-    ("EXPO", "in"): _expo_in,
-    ("EXPO", "out"): _expo_out,
-    ("EXPO", "in_out"): _expo_in_out,
-    ("QUAD", "in"): _power_in(2),
-    ("QUAD", "out"): _quad_out,
-    ("QUAD", "in_out"): _quad_in_out,
-    ("QUART", "in"): _power_in(4),
-    ("QUART", "out"): _quart_out,
-    ("QUART", "in_out"): _quart_in_out,
-    ("QUINT", "in"): _power_in(5),
-    ("QUINT", "out"): _quint_out,
-    ("QUINT", "in_out"): _quint_in_out,
-    ("SINE", "in"): _sine_in,
-    ("SINE", "out"): _sine_out,
-    ("SINE", "in_out"): _sine_in_out,
+    "BACK": (_back_in, _back_out, _back_in_out),
+    "BOUNCE": (_bounce_in, _bounce_out, _bounce_in_out),
+    "CIRC": (_circ_in, _circ_out, _circ_in_out),
+    "CUBIC": (_power_in(3), _cubic_out, _cubic_in_out),
+    "ELASTIC": (_elastic_in, _elastic_out, _elastic_in_out),
+    "EXPO": (_expo_in, _expo_out, _expo_in_out),
+    "QUAD": (_power_in(2), _quad_out, _quad_in_out),
+    "QUART": (_power_in(4), _quart_out, _quart_in_out),
+    "QUINT": (_power_in(5), _quint_out, _quint_in_out),
+    "SINE": (_sine_in, _sine_out, _sine_in_out),
 }
