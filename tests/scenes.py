@@ -29,32 +29,71 @@ def rigify_basic_human(bpy, frames: int):
     return bpy.data.objects["rig"]
 
 
-def make_rigify_walk(bpy, path: str, frames: int = 48) -> None:
-    """Rigify's basic human with a two-step walk keyed on its torso, IK feet and
-    hands and the left FK arm (a few keys per control, Bezier), saved to ``path``."""
+#: Frames a foot takes from one plant to the next in the hand-keyed Rigify walks:
+#: half of it planted, half swinging; the right foot half a stride behind.
+STRIDE = 24
+
+
+def torso_walking(frame: int, step: float) -> tuple:
+    """Rigify's torso control's location (its local axes are the world's: X to
+    the character's left, -Y forward, Z up) at ``frame`` of a walk of ``step``
+    metres a step: travelling with the feet, a little lower than standing (the
+    legs reach the feet a half step ahead and behind), highest when one foot
+    passes the other, swaying over the standing foot."""
+    phase = 2 * np.pi * (frame - 1) / STRIDE
+    return (
+        0.02 * np.sin(phase),
+        -step * (frame - 1) / (STRIDE / 2),
+        -0.04 + 0.01 * np.cos(2 * phase),
+    )
+
+
+def foot_walking(frame: int, step: float, side: str) -> tuple:
+    """An IK foot control's location at ``frame`` (local axes as the torso's):
+    on the ground, still, from half a step ahead of the hips to half a step
+    behind them, then swinging two steps on, lifted 0.1 m at mid swing."""
+    offset = 0 if side == "L" else STRIDE // 2
+    time = frame - 1 - offset
+    stride, part = divmod(time, STRIDE)
+    planted = -step / 2 - step * offset / (STRIDE / 2) - 2 * step * stride
+    if part <= STRIDE // 2:
+        return (0.0, planted, 0.0)
+    swing = (part - STRIDE // 2) / (STRIDE / 2)
+    return (0.0, planted - 2 * step * swing, 0.1 * np.sin(np.pi * swing))
+
+
+def hand_walking(frame: int, step: float, side: str) -> tuple:
+    """An IK hand control's location at ``frame``: travelling with the torso,
+    swinging forward as the other side's foot does."""
+    phase = 2 * np.pi * (frame - 1) / STRIDE
+    sign = 1.0 if side == "L" else -1.0
+    along = -step * (frame - 1) / (STRIDE / 2) + sign * 0.2 * np.cos(phase)
+    return (0.0, along, 0.03 * np.sin(phase))
+
+
+def make_rigify_walk(bpy, path: str, frames: int = 49) -> None:
+    """Rigify's basic human walking 0.5 m a step along -Y (``torso_walking``,
+    ``foot_walking``, ``hand_walking``), its torso, IK feet and hands, hands'
+    rotations and the left FK arm keyed every 6 frames (Bezier), from one
+    double support (both feet on the ground) to another two strides on; saved
+    to ``path``."""
     rig = rigify_basic_human(bpy, frames)
     bpy.context.view_layer.objects.active = rig
     bpy.ops.object.mode_set(mode="POSE")
     bones = rig.pose.bones
-    step = 0.7  # metres per step; Rigify's character faces -Y
+    step = 0.5
     for f in range(1, frames + 1, 6):
-        phase = (f - 1) / frames * 2 * np.pi * 2
-        progress = (f - 1) / frames * 4 * step
-        bones["torso"].location = (0.0, 0.02 * np.sin(2 * phase), -progress)  # bone Y is up
+        phase = 2 * np.pi * (f - 1) / STRIDE
+        bones["torso"].location = torso_walking(f, step)
         bones["torso"].keyframe_insert("location", frame=f)
         for side, sign in (("L", 1.0), ("R", -1.0)):
-            lift = max(0.0, np.sin(phase * sign)) * 0.12
             foot = bones[f"foot_ik.{side}"]
-            foot.location = (0.0, -progress - sign * 0.25 * np.cos(phase), lift)
+            foot.location = foot_walking(f, step, side)
             foot.keyframe_insert("location", frame=f)
             hand = bones[f"hand_ik.{side}"]
-            hand.location = (0.0, -progress + sign * 0.2 * np.cos(phase), 0.03 * np.sin(phase))
-            hand.rotation_quaternion = (
-                np.cos(0.2 * np.sin(phase)),
-                np.sin(0.2 * np.sin(phase)),
-                0,
-                0,
-            )
+            hand.location = hand_walking(f, step, side)
+            turn = 0.2 * np.sin(phase * sign)
+            hand.rotation_quaternion = (np.cos(turn), np.sin(turn), 0, 0)
             hand.keyframe_insert("location", frame=f)
             hand.keyframe_insert("rotation_quaternion", frame=f)
         for i, name in enumerate(RIGIFY_FK_ARM):
@@ -292,30 +331,28 @@ def build_spacewarp(bpy, bones, armature: str = "rig"):
 
 
 def make_rigify_steps(bpy, path: str, frames: int = 49) -> None:
-    """Rigify's basic human walking with planted IK feet, keyed by hand: the
-    torso travels 0.35 m a step; each foot stands still for half of its
-    24-frame stride (two equal keys) and swings forward 0.7 m, lifted, in the
-    other half; the right foot half a stride behind. Saved to ``path``."""
+    """Rigify's basic human walking 0.35 m a step with planted IK feet, keyed by
+    hand: the torso and hands keyed every 6 frames (``torso_walking``,
+    ``hand_walking``); each foot stands still for half of its 24-frame stride
+    (two equal keys) and swings 0.7 m forward, lifted, in the other half (a key
+    at mid swing), the right foot half a stride behind. Saved to ``path``."""
     rig = rigify_basic_human(bpy, frames)
     bpy.context.view_layer.objects.active = rig
     bpy.ops.object.mode_set(mode="POSE")
     bones = rig.pose.bones
-    step = 0.35  # Rigify's character faces -Y; its foot controls' Y is forward, Z up
+    step = 0.35
     for f in range(1, frames + 1, 6):
-        bones["torso"].location = (0.0, 0.0, -step * (f - 1) / 12)  # bone Y is up
+        bones["torso"].location = torso_walking(f, step)
         bones["torso"].keyframe_insert("location", frame=f)
-    for side, offset in (("L", 0), ("R", 12)):
+        for side in "LR":
+            bones[f"hand_ik.{side}"].location = hand_walking(f, step, side)
+            bones[f"hand_ik.{side}"].keyframe_insert("location", frame=f)
+    for side, offset in (("L", 1), ("R", 1 + STRIDE // 2)):
         foot = bones[f"foot_ik.{side}"]
-        for stride in range(-1, frames // 24 + 2):
-            plant = stride * 24 + offset + 1
-            forward = -2 * step * stride
-            for f, y, lift in (
-                (plant, forward, 0.0),
-                (plant + 12, forward, 0.0),
-                (plant + 18, forward - step, 0.1),
-            ):
+        for plant in range(offset - STRIDE, frames + 1, STRIDE):
+            for f in (plant, plant + STRIDE // 2, plant + STRIDE * 3 // 4):
                 if 1 <= f <= frames:
-                    foot.location = (0.0, y, lift)
+                    foot.location = foot_walking(f, step, side)
                     foot.keyframe_insert("location", frame=f)
     bpy.ops.object.mode_set(mode="OBJECT")
     bpy.ops.wm.save_as_mainfile(filepath=path)
@@ -378,3 +415,51 @@ def travel_cycle(rig, distance=1.4) -> None:
         fcurve.update()
         cycles = fcurve.modifiers[0]
         cycles.mode_before = cycles.mode_after = "REPEAT_OFFSET"
+
+
+#: BVH clips of tests/data: (file, the up axis that stands it, its left leg's
+#: (thigh, shin, foot) bones; the right one's is mirrored by name).
+BVH_CLIPS = [
+    ("cmu_12_03_walk.bvh", "Y", ("LeftUpLeg", "LeftLeg", "LeftFoot")),
+    ("cmu_10_01_soccer_kick.bvh", "Y", ("LeftHip", "LeftKnee", "LeftAnkle")),
+    ("mh_walk1.bvh", "Z", ("UpLeg_L", "LoLeg_L", "Foot_L")),
+    ("mh_zombieWalk1.bvh", "Z", ("UpLeg_L", "LoLeg_L", "Foot_L")),
+    ("fair_zombie_trim.bvh", "Z", ("LeftUpLeg", "LeftLeg", "LeftFoot")),
+    ("rokoko_dance_trim.bvh", "Y", ("LeftUpLeg", "LeftLeg", "LeftFoot")),
+    ("boxing_toes_trim.bvh", "Y", ("LeftHip", "LeftKnee", "LeftAnkle")),
+    ("boxing_toes_1_600.bvh", "Y", ("LeftHip", "LeftKnee", "LeftAnkle")),
+]
+#: Rigify's basic human: its legs' (thigh, shin, foot) bones, left then right.
+RIGIFY_LEGS = [(f"ORG-thigh.{s}", f"ORG-shin.{s}", f"ORG-foot.{s}") for s in ("L", "R")]
+
+
+def mirrored(leg) -> tuple:
+    """The right side's names of a left leg's bones."""
+    return tuple(
+        n.replace("Left", "Right").replace("_L", "_R").replace("left", "right") for n in leg
+    )
+
+
+def hips_and_feet(bpy, rig, legs, frames) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """World positions read after frame_set at each of ``frames``: the hips
+    (F, 3) (the middle of the thigh heads) and the foot bones' heads (F, L, 3),
+    each leg's lowest foot point's height (F, L) (world Z, of the heads and tails
+    of the foot and the bones below it), scene units; and the legs' mean length
+    at rest (thigh plus shin)."""
+    bones = rig.pose.bones
+    below = [[b.name for b in [bones[foot], *bones[foot].children_recursive]] for *_, foot in legs]
+    world = np.array(rig.matrix_world)
+
+    def points(names, ends=("head",)):
+        local = [(*getattr(bones[n], end), 1.0) for n in names for end in ends]
+        return (np.array(local) @ world.T)[:, :3]
+
+    hips, heads, lowest = [], [], []
+    for frame in frames:
+        bpy.context.scene.frame_set(int(frame))
+        hips.append(points([thigh for thigh, *_ in legs]).mean(axis=0))
+        heads.append(points([foot for *_, foot in legs]))
+        lowest.append([points(names, ("head", "tail"))[:, 2].min() for names in below])
+    scale = np.linalg.norm(world[:3, :3], axis=0).mean()
+    length = np.mean([rig.data.bones[t].length + rig.data.bones[s].length for t, s, _ in legs])
+    return np.array(hips), np.array(heads), np.array(lowest), float(length * scale)

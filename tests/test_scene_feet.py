@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scenes import BVH_CLIPS, mirrored
 
 pytestmark = pytest.mark.blender
 
@@ -25,26 +26,13 @@ def _import(bpy, name, up="Y"):
     return rig
 
 
-FAMILIES = [
-    # (clip, up axis that stands it, the feet's (thigh, shin, foot) per side)
-    ("cmu_12_03_walk.bvh", "Y", [("LeftUpLeg", "LeftLeg", "LeftFoot")]),
-    ("cmu_10_01_soccer_kick.bvh", "Y", [("LeftHip", "LeftKnee", "LeftAnkle")]),
-    ("mh_walk1.bvh", "Z", [("UpLeg_L", "LoLeg_L", "Foot_L")]),
-    ("fair_zombie_trim.bvh", "Z", [("LeftUpLeg", "LeftLeg", "LeftFoot")]),
-    ("rokoko_dance_trim.bvh", "Y", [("LeftUpLeg", "LeftLeg", "LeftFoot")]),
-    ("boxing_toes_trim.bvh", "Y", [("LeftHip", "LeftKnee", "LeftAnkle")]),
-]
+#: (clip, up axis that stands it, the feet's (thigh, shin, foot) of the left side)
+FAMILIES = [(clip, up, [leg]) for clip, up, leg in BVH_CLIPS]
 
 
 def _mirrored(names):
-    out = []
-    for left in names:
-        out.append(left)
-        right = tuple(
-            n.replace("Left", "Right").replace("_L", "_R").replace("left", "right") for n in left
-        )
-        out.append(right)
-    return sorted(out)
+    """Each left leg's names and its right leg's, sorted."""
+    return sorted(side for left in names for side in (left, mirrored(left)))
 
 
 @pytest.mark.parametrize(
