@@ -125,8 +125,9 @@ def pytest_sessionfinish(session, exitstatus):
 BATCH = ROOT / "scripts" / "spacewarp_batch.py"
 #: The batch command with test hooks (failures, stalls) around its steps.
 WITH = ROOT / "tests" / "blender_jobs" / "batch_with.py"
-WALK = ROOT / "tests" / "data" / "cmu_12_03_walk.bvh"
-KICK = ROOT / "tests" / "data" / "cmu_10_01_soccer_kick.bvh"
+DATA = ROOT / "tests" / "data"
+WALK = DATA / "cmu_12_03_walk.bvh"
+KICK = DATA / "cmu_10_01_soccer_kick.bvh"
 PRESET = ROOT / "demo" / "curve_walk.json"
 
 
@@ -143,6 +144,64 @@ def batch(*args, script=BATCH, timeout=600, **options):
         stdin=subprocess.DEVNULL,
         **options,
     )
+
+
+def walk_baked_to_fbx(folder, *options):
+    """The walk's frames 2 to 24 baked by the batch with the demo preset and
+    ``options``, saved to ``folder``/walk.blend with ``--export-fbx``
+    ``folder``/walk.fbx, which must succeed; the .blend opened. Returns its
+    armature and the FBX's path."""
+    import bpy
+
+    out, exported = Path(folder) / "walk.blend", Path(folder) / "walk.fbx"
+    args = [WALK, "--preset", PRESET, "--frames", "2:24", *options, "-o", out]
+    result = batch(*args, "--export-fbx", exported)
+    assert result.returncode == 0, result.stderr[-3000:]
+    bpy.ops.wm.open_mainfile(filepath=str(out), load_ui=False, use_scripts=False)
+    return next(ob for ob in bpy.data.objects if ob.type == "ARMATURE"), exported
+
+
+def reported_batch(report, *args, **options) -> dict:
+    """The batch command run with ``--report report``, which must succeed: the
+    report it wrote, read back."""
+    import json
+
+    result = batch(*args, "--report", report, **options)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return json.loads(Path(report).read_text())
+
+
+def start_batch(*args, script=BATCH, **options):
+    """The batch command (``script``) started as a pipeline starts it: its own
+    process, no standard input, output piped as text. Returns the Popen."""
+    import subprocess
+
+    return subprocess.Popen(
+        [sys.executable, str(script), *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+        text=True,
+        **options,
+    )
+
+
+def write_jobs(folder, jobs) -> Path:
+    """``jobs`` (a list of job dicts) written to ``folder``/jobs.json; its path."""
+    import json
+
+    path = Path(folder) / "jobs.json"
+    path.write_text(json.dumps(jobs))
+    return path
+
+
+def lines_until_stalled(process) -> list[str]:
+    """The lines a ``stall-commit`` run prints up to its ``STALLED`` (the
+    summary, the feet; at most 5, "" where the output ended first)."""
+    lines = [process.stdout.readline().strip()]
+    while lines[-1] not in ("STALLED", "") and len(lines) < 5:
+        lines.append(process.stdout.readline().strip())
+    return lines
 
 
 def one_line_bad_input(result) -> str:
@@ -212,13 +271,34 @@ SHORT = ("--preset", PRESET, "--frames", "2:20")
 
 
 @pytest.fixture
-def clip(tmp_path):
-    """A copy of the walk clip in the test's folder, and its bytes."""
-    import shutil
-
+def walk(tmp_path):
+    """A copy of the walk clip in the test's folder (``walk.bvh``)."""
     path = tmp_path / "walk.bvh"
     shutil.copy(WALK, path)
-    return path, path.read_bytes()
+    return path
+
+
+@pytest.fixture
+def clip(walk):
+    """A copy of the walk clip in the test's folder, and its bytes."""
+    return walk, walk.read_bytes()
+
+
+def batch_module():
+    """The batch command's module (``scripts/spacewarp_batch.py``), imported."""
+    if str(ROOT / "scripts") not in sys.path:
+        sys.path.insert(0, str(ROOT / "scripts"))
+    import spacewarp_batch
+
+    return spacewarp_batch
+
+
+def processes_with(marker) -> str:
+    """The ids of the running processes whose command line holds ``marker``
+    (``pgrep -f``), one a line; "" for none."""
+    import subprocess
+
+    return subprocess.run(["pgrep", "-f", str(marker)], capture_output=True, text=True).stdout
 
 
 def trimmed_walk(tmp_path, frames=20, frame_time=None, value=None, name="walk.bvh"):

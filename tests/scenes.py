@@ -13,6 +13,15 @@ RIGIFY_CONTROLS = ("torso", "foot_ik.L", "foot_ik.R", "hand_ik.L", "hand_ik.R")
 RIGIFY_FK_ARM = ("upper_arm_fk.L", "forearm_fk.L", "hand_fk.L")
 
 
+def rigify_to_key(bpy, frames: int):
+    """``rigify_basic_human`` active and in Pose Mode, for its controls to be
+    keyed. Returns the rig."""
+    rig = rigify_basic_human(bpy, frames)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="POSE")
+    return rig
+
+
 def rigify_basic_human(bpy, frames: int):
     """A new empty file with Rigify's basic human rig generated headless from its
     metarig (the metarig removed), scene range 1..frames. Returns the rig."""
@@ -77,9 +86,7 @@ def make_rigify_walk(bpy, path: str, frames: int = 49) -> None:
     rotations and the left FK arm keyed every 6 frames (Bezier), from one
     double support (both feet on the ground) to another two strides on; saved
     to ``path``."""
-    rig = rigify_basic_human(bpy, frames)
-    bpy.context.view_layer.objects.active = rig
-    bpy.ops.object.mode_set(mode="POSE")
+    rig = rigify_to_key(bpy, frames)
     bones = rig.pose.bones
     step = 0.5
     for f in range(1, frames + 1, 6):
@@ -122,13 +129,20 @@ def keyed_empty(bpy, name: str, keys, rotation_mode="XYZ"):
     return ob
 
 
-def chain_armature(bpy, name: str, rng, bones=3, rotation_mode="QUATERNION", keys=(1, 20, 40)):
-    """An armature with a chain of ``bones`` bones, every bone keyed at ``keys``."""
+def armature_in_edit_mode(bpy, name: str):
+    """A new armature object ``name`` linked to the scene, active, in Edit Mode
+    for its bones to be added: (object, armature data)."""
     data = bpy.data.armatures.new(name)
     ob = bpy.data.objects.new(name, data)
     bpy.context.scene.collection.objects.link(ob)
     bpy.context.view_layer.objects.active = ob
     bpy.ops.object.mode_set(mode="EDIT")
+    return ob, data
+
+
+def chain_armature(bpy, name: str, rng, bones=3, rotation_mode="QUATERNION", keys=(1, 20, 40)):
+    """An armature with a chain of ``bones`` bones, every bone keyed at ``keys``."""
+    ob, data = armature_in_edit_mode(bpy, name)
     parent = None
     for i in range(bones):
         eb = data.edit_bones.new(f"bone{i}")
@@ -252,9 +266,7 @@ def make_rigify_cycle(bpy, path: str, length: int = 48) -> None:
     first, and a Cycles modifier on every F-curve. Saved to ``path``."""
     from spacewarp_addon.scene.blender.actions import channelbag
 
-    rig = rigify_basic_human(bpy, length + 1)
-    bpy.context.view_layer.objects.active = rig
-    bpy.ops.object.mode_set(mode="POSE")
+    rig = rigify_to_key(bpy, length + 1)
     bones = rig.pose.bones
     for f in range(1, length + 2, 12):
         phase = (f - 1) / length * 2 * np.pi
@@ -336,9 +348,7 @@ def make_rigify_steps(bpy, path: str, frames: int = 49) -> None:
     ``hand_walking``); each foot stands still for half of its 24-frame stride
     (two equal keys) and swings 0.7 m forward, lifted, in the other half (a key
     at mid swing), the right foot half a stride behind. Saved to ``path``."""
-    rig = rigify_basic_human(bpy, frames)
-    bpy.context.view_layer.objects.active = rig
-    bpy.ops.object.mode_set(mode="POSE")
+    rig = rigify_to_key(bpy, frames)
     bones = rig.pose.bones
     step = 0.35
     for f in range(1, frames + 1, 6):
@@ -390,6 +400,25 @@ def world_now(bpy, refs) -> np.ndarray:
             out.append(np.array(ob.matrix_world) @ np.array(ob.pose.bones[ref.bone_name].matrix))
         else:
             out.append(np.array(ob.matrix_world))
+    return np.array(out)
+
+
+def played_matrices(bpy, ob, frames) -> np.ndarray:
+    """(F, 4, 4) world matrices of the object ``ob`` as Blender plays them at ``frames``."""
+    out = []
+    for frame in frames:
+        bpy.context.scene.frame_set(frame)
+        out.append(np.array(ob.matrix_world))
+    return np.array(out)
+
+
+def played_heads(bpy, rig, frames, names) -> np.ndarray:
+    """(F, B, 3) world positions of the heads of ``rig``'s bones ``names`` as
+    Blender plays them at ``frames``."""
+    out = []
+    for frame in frames:
+        bpy.context.scene.frame_set(frame)
+        out.append([np.array(rig.matrix_world @ rig.pose.bones[n].head) for n in names])
     return np.array(out)
 
 

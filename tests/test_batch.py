@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import BATCH, KICK, PRESET, ROOT, WALK, batch
+from conftest import BATCH, KICK, PRESET, ROOT, WALK, batch, batch_module, reported_batch
 from scenes import same_document
 
 pytestmark = pytest.mark.blender
@@ -61,21 +61,8 @@ def test_a_bvh_clip_with_a_preset(tmp_path, addon):
     import bpy
 
     out = tmp_path / "walk.blend"
-    result = batch(
-        WALK,
-        "--preset",
-        PRESET,
-        "--frames",
-        "2:120",
-        "-o",
-        out,
-        "--report",
-        tmp_path / "report.json",
-        "--export-bvh",
-        tmp_path / "walk.bvh",
-    )
-    assert result.returncode == 0, result.stderr[-3000:]
-    report = json.loads((tmp_path / "report.json").read_text())
+    args = [WALK, "--preset", PRESET, "--frames", "2:120", "-o", out]
+    report = reported_batch(tmp_path / "report.json", *args, "--export-bvh", tmp_path / "walk.bvh")
     assert report["settings"]["controls"] == ["cmu_12_03_walk:Hips"]
     assert report["settings"]["frames"] == [2, 120]
     control = report["controls"][0]
@@ -247,8 +234,7 @@ def test_bad_input_exits_2_and_writes_nothing(tmp_path, case, message):
     "field", ["version", "resolution", "interpolation", "padding", "orientation", "offsets"]
 )
 def test_each_missing_preset_field_is_bad_input(tmp_path, field):
-    sys.path.insert(0, str(ROOT / "scripts"))
-    import spacewarp_batch
+    spacewarp_batch = batch_module()
 
     data = json.loads(PRESET.read_text())
     del data[field]
@@ -302,22 +288,10 @@ def test_jobs_in_parallel_give_the_files_of_the_jobs_one_by_one(tmp_path, addon)
     result = batch("--jobs", tmp_path / "jobs.json", "--workers", 2)
     assert result.returncode == 0, result.stdout + result.stderr[-3000:]
     for i, job in enumerate(jobs):
-        single = batch(
-            job["input"],
-            "--preset",
-            job["preset"],
-            "--frames",
-            job["frames"],
-            "--bake",
-            "all-frames",
-            "-o",
-            tmp_path / f"single{i}.blend",
-            "--report",
-            tmp_path / f"single{i}.json",
-        )
-        assert single.returncode == 0, single.stderr[-3000:]
+        args = [job["input"], "--preset", job["preset"], "--frames", job["frames"]]
+        args += ["--bake", "all-frames", "-o", tmp_path / f"single{i}.blend"]
+        b = reported_batch(tmp_path / f"single{i}.json", *args)
         a = json.loads((tmp_path / f"parallel{i}.json").read_text())
-        b = json.loads((tmp_path / f"single{i}.json").read_text())
         assert same_document(_comparable(a), _comparable(b))
         keys_a = _hips_keys(bpy, tmp_path / f"parallel{i}.blend")
         keys_b = _hips_keys(bpy, tmp_path / f"single{i}.blend")
@@ -334,19 +308,8 @@ def test_an_fbx_clip(tmp_path, addon):
     bpy.ops.import_anim.bvh(filepath=str(KICK), update_scene_duration=True)
     clip = tmp_path / "kick.fbx"
     assert bpy.ops.export_scene.fbx(filepath=str(clip), bake_anim=True) == {"FINISHED"}
-    result = batch(
-        clip,
-        "--preset",
-        PRESET,
-        "--frames",
-        "2:60",
-        "-o",
-        tmp_path / "kick.blend",
-        "--report",
-        tmp_path / "kick.json",
-    )
-    assert result.returncode == 0, result.stderr[-3000:]
-    report = json.loads((tmp_path / "kick.json").read_text())
+    args = [clip, "--preset", PRESET, "--frames", "2:60", "-o", tmp_path / "kick.blend"]
+    report = reported_batch(tmp_path / "kick.json", *args)
     assert report["controls"] and report["controls"][0]["keys_after"] > 0
 
 
@@ -370,23 +333,9 @@ def test_a_plain_lattice_bone_collections_and_exports(tmp_path, addon):
         point.co_deform = np.array(point.co) + rng.uniform(-0.05, 0.05, 3)
     clip = tmp_path / "rig.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(clip))
-    result = batch(
-        clip,
-        "--controls",
-        "Rig:@Controls",
-        "--lattice",
-        "Cage",
-        "--bake",
-        "all-frames",
-        "-o",
-        tmp_path / "out.blend",
-        "--report",
-        tmp_path / "r.json",
-        "--export-fbx",
-        tmp_path / "out.fbx",
-    )
-    assert result.returncode == 0, result.stderr[-3000:]
-    report = json.loads((tmp_path / "r.json").read_text())
+    args = [clip, "--controls", "Rig:@Controls", "--lattice", "Cage", "--bake", "all-frames"]
+    args += ["-o", tmp_path / "out.blend", "--export-fbx", tmp_path / "out.fbx"]
+    report = reported_batch(tmp_path / "r.json", *args)
     assert report["settings"]["controls"] == ["Rig:bone1", "Rig:bone2"]
     assert report["settings"]["lattice"] == "Cage"
     assert report["settings"]["interpolation"] == "BSPLINE"  # the lattice's own type
@@ -403,13 +352,10 @@ def test_feet_planted_by_default_and_left_alone_with_plants_off(tmp_path, addon)
     runs = {}
     for plants in ("on", "off"):
         out = tmp_path / f"{plants}.blend"
-        report = tmp_path / f"{plants}.json"
-        result = batch(
-            WALK, "--preset", PRESET, "--frames", "2:120", "--bake", "all-frames",
-            "--plants", plants, "--feet", "cmu_12_03_walk:*Foot", "-o", out, "--report", report,
-        )  # fmt: skip
-        assert result.returncode == 0, result.stderr[-3000:]
-        runs[plants] = (_hips_keys(bpy, out), json.loads(report.read_text())["plants"])
+        args = [WALK, "--preset", PRESET, "--frames", "2:120", "--bake", "all-frames"]
+        args += ["--plants", plants, "--feet", "cmu_12_03_walk:*Foot", "-o", out]
+        report = reported_batch(tmp_path / f"{plants}.json", *args)
+        runs[plants] = (_hips_keys(bpy, out), report["plants"])
     bpy.ops.wm.read_homefile(use_empty=True)
     bpy.ops.import_anim.bvh(filepath=str(WALK))
     from spacewarp_addon.scene.blender.actions import channelbag, key_values

@@ -15,17 +15,19 @@ import time
 import numpy as np
 import pytest
 from conftest import (
-    BATCH,
     HOSTILE,
     PRESET,
     ROOT,
     SHORT,
     WALK,
-    WITH,
     batch,
     files_in,
     one_line_bad_input,
+    processes_with,
+    walk_baked_to_fbx,
+    write_jobs,
 )
+from scenes import played_heads
 from test_farm import OPENJD, TEMPLATE, needs_openjd
 
 pytestmark = pytest.mark.blender
@@ -67,36 +69,22 @@ def test_an_output_may_not_be_the_preset(tmp_path, clip):
     assert preset.read_bytes() == before
 
 
-def _world_heads(bpy, rig, frames, names):
-    """(F, B, 3) world positions of the named bones' heads at the frames."""
-    out = []
-    for frame in frames:
-        bpy.context.scene.frame_set(frame)
-        out.append([rig.matrix_world @ rig.pose.bones[name].head for name in names])
-    return np.array(out)
-
-
 def test_the_fbx_export_holds_the_result_only(tmp_path, addon):
     """One take, the baked motion: not the hidden ``.spacewarp_source`` copy."""
     import bpy
 
-    out, exported = tmp_path / "w.blend", tmp_path / "w.fbx"
-    args = [WALK, "--preset", PRESET, "--frames", "2:24", "--bake", "all-frames", "-o", out]
-    result = batch(*args, "--export-fbx", exported)
-    assert result.returncode == 0, result.stderr[-3000:]
+    baked, exported = walk_baked_to_fbx(tmp_path, "--bake", "all-frames")
     frames = [2, 13, 24]
-    bpy.ops.wm.open_mainfile(filepath=str(out), load_ui=False, use_scripts=False)
     assert any(a.name.endswith(".spacewarp_source") for a in bpy.data.actions)  # in the .blend
-    baked = next(ob for ob in bpy.data.objects if ob.type == "ARMATURE")
     names = [pb.name for pb in baked.pose.bones]
-    expected = _world_heads(bpy, baked, frames, names)
+    expected = played_heads(bpy, baked, frames, names)
     bpy.ops.wm.read_homefile(use_empty=True)
     assert bpy.ops.import_scene.fbx(filepath=str(exported)) == {"FINISHED"}
     takes = [a.name for a in bpy.data.actions]
     assert len(takes) == 1 and "spacewarp_source" not in takes[0], takes
     again = next(ob for ob in bpy.data.objects if ob.type == "ARMATURE")
     assert set(names) <= {pb.name for pb in again.pose.bones}  # and the importer's end bones
-    np.testing.assert_allclose(_world_heads(bpy, again, frames, names), expected, atol=2e-3)
+    np.testing.assert_allclose(played_heads(bpy, again, frames, names), expected, atol=2e-3)
 
 
 def test_the_fbx_export_of_variations_holds_the_variations(tmp_path, addon):
@@ -147,9 +135,8 @@ def test_the_farm_template_runs_no_shell_text_from_its_paths(tmp_path):
     folder.mkdir()
     shutil.copy(WALK, folder / "walk.bvh")
     jobs = [{"input": "walk.bvh", "preset": str(PRESET), "frames": "2:12", "output": "w.blend"}]
-    (folder / "jobs.json").write_text(json.dumps(jobs))
     params = {
-        "Jobs": str(folder / "jobs.json"),
+        "Jobs": str(write_jobs(folder, jobs)),
         "JobCount": 1,
         "Checkout": str(checkout),
         "Python": f"'{sys.executable}' -X \"utf8\"",  # quoted words, as xargs reads them
@@ -170,39 +157,37 @@ def test_the_farm_template_runs_no_shell_text_from_its_paths(tmp_path):
 # -- jobs that overwrite each other --------------------------------------------------------
 
 
+#: (case, what it changes in job 1 and in job 2, the refusal's words)
+OVERWRITES = [
+    ("same-output", {}, {"output": "x.blend"}, "also job 1's output"),
+    ("same-output-through-a-link", {}, {"output": "sub/x.blend"}, "also job 1's output"),
+    ("swapped", {"output": "b.blend"}, {"output": "a.blend"}, "job 2's input"),
+    ("report-is-another-input", {}, {"report": "sub/a.blend"}, "job 1's input"),
+    (
+        "output-is-another-preset",
+        {"preset": "walk.bvh"},
+        {"export_bvh": "walk.bvh"},
+        "job 1's input",
+    ),
+    ("report-is-the-jobs-file", {}, {"report": "jobs.json"}, "the jobs file itself"),
+]
+
+
 @pytest.mark.parametrize(
-    ("case", "message"),
-    [
-        ("same-output", "also job 1's output"),
-        ("same-output-through-a-link", "also job 1's output"),
-        ("swapped", "job 2's input"),
-        ("report-is-another-input", "job 1's input"),
-        ("output-is-another-preset", "job 1's input"),
-        ("report-is-the-jobs-file", "the jobs file itself"),
-    ],
+    ("case", "first", "second", "message"), OVERWRITES, ids=[row[0] for row in OVERWRITES]
 )
-def test_jobs_that_write_over_each_other_are_refused_and_nothing_runs(tmp_path, case, message):
+def test_jobs_that_write_over_each_other_are_refused_and_nothing_runs(
+    tmp_path, case, first, second, message
+):
     for name in ("a.blend", "b.blend"):
         (tmp_path / name).write_bytes(b"an input " + name.encode())
     shutil.copy(PRESET, tmp_path / "p.json")
     (tmp_path / "sub").symlink_to(tmp_path, target_is_directory=True)
-    one = {"input": "a.blend", "output": "x.blend", "preset": "p.json"}
-    two = {"input": "b.blend", "output": "y.blend", "preset": "p.json"}
-    if case == "same-output":
-        two["output"] = "x.blend"
-    elif case == "same-output-through-a-link":
-        two["output"] = "sub/x.blend"
-    elif case == "swapped":
-        one["output"], two["output"] = "b.blend", "a.blend"
-    elif case == "report-is-another-input":
-        two["report"] = "sub/a.blend"
-    elif case == "report-is-the-jobs-file":
-        two["report"] = "jobs.json"
-    elif case == "output-is-another-preset":
-        one["preset"], two["export_bvh"] = "walk.bvh", "walk.bvh"
+    one = {"input": "a.blend", "output": "x.blend", "preset": "p.json", **first}
+    two = {"input": "b.blend", "output": "y.blend", "preset": "p.json", **second}
+    if "walk.bvh" in one.values():
         shutil.copy(WALK, tmp_path / "walk.bvh")
-    path = tmp_path / "jobs.json"
-    path.write_text(json.dumps([one, two]))
+    path = write_jobs(tmp_path, [one, two])
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()}
     # Run, printed for a farm, or one job of it: refused all the same.
     for extra in ([], ["--print-jobs"], ["--job-index", 1]) if case == "swapped" else ([],):
@@ -216,18 +201,13 @@ def test_jobs_that_write_over_each_other_are_refused_and_nothing_runs(tmp_path, 
 def test_workers_are_capped_with_a_clear_message(tmp_path, clip):
     source, _ = clip
     jobs = [{"input": str(source), "output": str(tmp_path / "o.blend"), "preset": str(PRESET)}]
-    (tmp_path / "jobs.json").write_text(json.dumps(jobs))
     cap = (os.cpu_count() or 1) * 4
-    line = one_line_bad_input(batch("--jobs", tmp_path / "jobs.json", "--workers", cap + 1))
+    line = one_line_bad_input(batch("--jobs", write_jobs(tmp_path, jobs), "--workers", cap + 1))
     assert f"at most {cap}" in line and "CPU" in line
     assert files_in(tmp_path) == ["jobs.json", "walk.bvh"]
 
 
 # -- children never outlive the run ------------------------------------------------------------
-
-
-def _children(marker) -> str:
-    return subprocess.run(["pgrep", "-f", str(marker)], capture_output=True, text=True).stdout
 
 
 def test_a_job_that_cannot_start_stops_the_others_in_one_line(tmp_path):
@@ -254,37 +234,10 @@ sys.exit(spacewarp_batch._run_processes([sleeper] * 20, workers=20))
         assert len(lines) == 1 and "could not start job" in lines[0], lines
         assert "Too many open files" in lines[0]
         time.sleep(0.3)
-        assert _children(marker) == ""
+        assert processes_with(marker) == ""
     finally:  # the test's own sleepers, by id, should any be left
-        for pid in _children(marker).split():
+        for pid in processes_with(marker).split():
             os.kill(int(pid), signal.SIGKILL)
-
-
-def test_jobs_stop_their_children_on_sighup(tmp_path, clip):
-    source, _ = clip
-    jobs = [
-        {"input": str(source), "preset": str(PRESET), "bake": "all-frames",
-         "output": str(tmp_path / f"job{i}.blend")}
-        for i in range(3)
-    ]  # fmt: skip
-    (tmp_path / "jobs.json").write_text(json.dumps(jobs))
-    process = subprocess.Popen(
-        [sys.executable, str(BATCH), "--jobs", str(tmp_path / "jobs.json"), "--workers", "2"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        stdin=subprocess.DEVNULL,
-    )
-    try:
-        time.sleep(1.5)
-        assert _children(tmp_path / "job0.blend").strip()  # the first job runs
-        process.send_signal(signal.SIGHUP)
-        assert process.wait(timeout=15) == 129
-        time.sleep(0.3)
-        assert _children(tmp_path) == ""
-    finally:
-        process.kill()
-        process.wait()
-    assert not [name for name in files_in(tmp_path) if name.startswith(".spacewarp-")]
 
 
 # -- signals at every stage ------------------------------------------------------------------
@@ -311,29 +264,6 @@ def test_a_signal_inside_blenders_importer_or_exporter_is_an_interruption(
         f"spacewarp_batch: interrupted ({name.split(':')[0]}): nothing written"
     )
     assert files_in(tmp_path) == ["walk.bvh"] and source.read_bytes() == original
-
-
-@pytest.mark.parametrize(("signum", "status"), [(signal.SIGHUP, 129), (signal.SIGQUIT, 131)])
-def test_sighup_and_sigquit_during_the_write_leave_no_temporary(tmp_path, clip, signum, status):
-    source, _ = clip
-    command = [sys.executable, str(WITH), "stall-commit", str(source), *map(str, SHORT)]
-    command += ["-o", str(tmp_path / "out.blend"), "--export-bvh", str(tmp_path / "o.bvh")]
-    process = subprocess.Popen(
-        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True
-    )
-    try:
-        lines = [process.stdout.readline().strip()]
-        while lines[-1] not in ("STALLED", "") and len(lines) < 5:  # the summary, the feet
-            lines.append(process.stdout.readline().strip())
-        assert lines[-1] == "STALLED", lines
-        assert len([n for n in files_in(tmp_path) if n.startswith(".spacewarp-")]) == 2
-        process.send_signal(signum)
-        assert process.wait(timeout=10) == status
-    finally:
-        process.kill()
-        process.wait()
-    assert "interrupted" in process.stderr.read()
-    assert files_in(tmp_path) == ["walk.bvh"]
 
 
 def test_help_gives_the_exit_codes_of_every_signal_and_the_worker_cap():
@@ -363,19 +293,19 @@ spacewarp_batch._run_processes([sleeper] * 3, workers=2)
     runner = subprocess.Popen([sys.executable, "-c", driver], stdin=subprocess.DEVNULL)
     try:
         for _ in range(100):
-            if len(_children(marker).split()) == 2:
+            if len(processes_with(marker).split()) == 2:
                 break
             time.sleep(0.05)
-        assert len(_children(marker).split()) == 2  # both jobs run
+        assert len(processes_with(marker).split()) == 2  # both jobs run
         runner.kill()
         runner.wait()
         for _ in range(40):
-            if _children(marker) == "":
+            if processes_with(marker) == "":
                 break
             time.sleep(0.05)
-        assert _children(marker) == ""
+        assert processes_with(marker) == ""
     finally:  # the test's own sleepers, by id, should any be left
         runner.kill()
         runner.wait()
-        for pid in _children(marker).split():
+        for pid in processes_with(marker).split():
             os.kill(int(pid), signal.SIGKILL)

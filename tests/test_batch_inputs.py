@@ -8,10 +8,10 @@ import json
 import os
 import re
 import signal
-import sys
 
 import pytest
-from conftest import KICK, PRESET, ROOT, WALK, batch, one_line_bad_input, trimmed_walk
+from conftest import KICK, PRESET, ROOT, WALK, batch, batch_module, one_line_bad_input, trimmed_walk
+from scenes import armature_in_edit_mode
 
 pytestmark = pytest.mark.blender
 
@@ -101,8 +101,7 @@ def test_help_and_readme_document_strict_and_exit_3():
 
 
 def test_reports_never_hold_a_bare_nan():
-    sys.path.insert(0, str(ROOT / "scripts"))
-    import spacewarp_batch
+    spacewarp_batch = batch_module()
 
     assert json.loads(spacewarp_batch.report_json({"error": 0.5}))["error"] == 0.5
     with pytest.raises(ValueError):
@@ -227,8 +226,7 @@ def test_the_plot_draws_the_cage_as_one_artist(tmp_path, addon):
     )
     assert result.returncode == 0, result.stderr[-2000:]
     bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "o.blend"), load_ui=False, use_scripts=False)
-    sys.path.insert(0, str(ROOT / "scripts"))
-    import spacewarp_batch
+    spacewarp_batch = batch_module()
 
     figure = spacewarp_batch.plot_figure(bpy.context, bpy.data.objects["Spacewarp"])
     for axis in figure.axes[:2]:
@@ -344,11 +342,7 @@ def _quadruped(bpy, path):
     """A four-legged armature walking along X: a body and four three-bone legs
     whose feet stand on the ground."""
     bpy.ops.wm.read_homefile(use_empty=True)
-    data = bpy.data.armatures.new("Dog")
-    rig = bpy.data.objects.new("Dog", data)
-    bpy.context.scene.collection.objects.link(rig)
-    bpy.context.view_layer.objects.active = rig
-    bpy.ops.object.mode_set(mode="EDIT")
+    rig, data = armature_in_edit_mode(bpy, "Dog")
     body = data.edit_bones.new("Body")
     body.head, body.tail = (0, -0.5, 1.0), (0, 0.5, 1.0)
     for side, x in (("L", 0.2), ("R", -0.2)):

@@ -6,17 +6,15 @@ subprocess."""
 import importlib.util
 import json
 import os
-import shutil
-import sys
 
 import pytest
 from conftest import (
+    DATA,
     PRESET,
-    ROOT,
     SHORT,
-    WALK,
     WITH,
     batch,
+    batch_module,
     files_in,
     one_line_bad_input,
     trimmed_walk,
@@ -25,13 +23,6 @@ from conftest import (
 pytestmark = pytest.mark.blender
 
 HAVE_MATPLOTLIB = importlib.util.find_spec("matplotlib") is not None
-
-
-@pytest.fixture
-def walk(tmp_path):
-    path = tmp_path / "walk.bvh"
-    shutil.copy(WALK, path)
-    return path
 
 
 # -- C: a side output on a full disk ----------------------------------------------------
@@ -122,12 +113,9 @@ def test_a_bvh_holding_one_frame_more_than_it_says_is_read(tmp_path):
     assert "captured 20 frames" in result.stdout, result.stdout
 
 
-@pytest.mark.parametrize(
-    "path", sorted((ROOT / "tests" / "data").glob("*.bvh")), ids=lambda p: p.name
-)
+@pytest.mark.parametrize("path", sorted(DATA.glob("*.bvh")), ids=lambda p: p.name)
 def test_every_test_clip_says_no_more_frames_than_it_holds(path):
-    sys.path.insert(0, str(ROOT / "scripts"))
-    import spacewarp_batch
+    spacewarp_batch = batch_module()
 
     spacewarp_batch._check_bvh(path)  # BadInput if not
 

@@ -8,12 +8,24 @@ import os
 import shutil
 import signal
 import stat
-import subprocess
 import sys
 import time
 
 import pytest
-from conftest import BATCH, PRESET, ROOT, WALK, WITH, batch, files_in, one_line_bad_input
+from conftest import (
+    PRESET,
+    SHORT,
+    WALK,
+    WITH,
+    batch,
+    batch_module,
+    files_in,
+    lines_until_stalled,
+    one_line_bad_input,
+    processes_with,
+    start_batch,
+    write_jobs,
+)
 
 pytestmark = pytest.mark.blender
 
@@ -86,21 +98,34 @@ def test_a_failed_step_writes_nothing_and_keeps_what_was_there(tmp_path, clip, m
 def test_a_signal_stops_the_run_cleans_up_and_says_so(tmp_path, clip, signum, status):
     source, _ = clip
     out = tmp_path / "out.blend"
-    command = [sys.executable, str(WITH), "stall-commit", str(source), "--preset", str(PRESET)]
-    command += ["--frames", "2:30", "-o", str(out), "--report", str(tmp_path / "r.json")]
-    process = subprocess.Popen(
-        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True
-    )
+    args = ["stall-commit", source, "--preset", PRESET, "--frames", "2:30", "-o", out]
+    process = start_batch(*args, "--report", tmp_path / "r.json", script=WITH)
     try:
-        lines = [process.stdout.readline().strip()]
-        while lines[-1] not in ("STALLED", "") and len(lines) < 5:  # the summary, the feet
-            lines.append(process.stdout.readline().strip())
+        lines = lines_until_stalled(process)
         assert lines[0].startswith("spacewarp_batch: captured") and lines[-1] == "STALLED"
         assert any(name.startswith(".spacewarp-") for name in files_in(tmp_path))
         sent = time.perf_counter()
         process.send_signal(signum)
         assert process.wait(timeout=10) == status
         assert time.perf_counter() - sent < 3.0
+    finally:
+        process.kill()
+        process.wait()
+    assert "interrupted" in process.stderr.read()
+    assert files_in(tmp_path) == ["walk.bvh"]
+
+
+@pytest.mark.parametrize(("signum", "status"), [(signal.SIGHUP, 129), (signal.SIGQUIT, 131)])
+def test_sighup_and_sigquit_during_the_write_leave_no_temporary(tmp_path, clip, signum, status):
+    source, _ = clip
+    args = ["stall-commit", source, *SHORT, "-o", tmp_path / "out.blend"]
+    process = start_batch(*args, "--export-bvh", tmp_path / "o.bvh", script=WITH)
+    try:
+        lines = lines_until_stalled(process)
+        assert lines[-1] == "STALLED", lines
+        assert len([n for n in files_in(tmp_path) if n.startswith(".spacewarp-")]) == 2
+        process.send_signal(signum)
+        assert process.wait(timeout=10) == status
     finally:
         process.kill()
         process.wait()
@@ -115,23 +140,37 @@ def test_jobs_stop_their_children_on_sigterm(tmp_path, clip):
          "output": str(tmp_path / f"job{i}.blend"), "export_fbx": str(tmp_path / f"job{i}.fbx")}
         for i in range(4)
     ]  # fmt: skip
-    (tmp_path / "jobs.json").write_text(json.dumps(jobs))
-    process = subprocess.Popen(
-        [sys.executable, str(BATCH), "--jobs", str(tmp_path / "jobs.json"), "--workers", "1"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        stdin=subprocess.DEVNULL,
-    )
+    process = start_batch("--jobs", write_jobs(tmp_path, jobs), "--workers", 1)
     time.sleep(1.5)
     process.send_signal(signal.SIGTERM)
     assert process.wait(timeout=15) == 143
     time.sleep(0.5)
-    children = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True)
-    assert children.stdout.strip() == ""
+    assert processes_with(tmp_path).strip() == ""
     # At most the jobs that ended before the signal wrote their files; nothing half.
     left = files_in(tmp_path)
     assert not [name for name in left if name.startswith(".spacewarp-")]
     assert len([name for name in left if name.endswith(".blend")]) < len(jobs)
+
+
+def test_jobs_stop_their_children_on_sighup(tmp_path, clip):
+    source, _ = clip
+    jobs = [
+        {"input": str(source), "preset": str(PRESET), "bake": "all-frames",
+         "output": str(tmp_path / f"job{i}.blend")}
+        for i in range(3)
+    ]  # fmt: skip
+    process = start_batch("--jobs", write_jobs(tmp_path, jobs), "--workers", 2)
+    try:
+        time.sleep(1.5)
+        assert processes_with(tmp_path / "job0.blend").strip()  # the first job runs
+        process.send_signal(signal.SIGHUP)
+        assert process.wait(timeout=15) == 129
+        time.sleep(0.3)
+        assert processes_with(tmp_path) == ""
+    finally:
+        process.kill()
+        process.wait()
+    assert not [name for name in files_in(tmp_path) if name.startswith(".spacewarp-")]
 
 
 @pytest.mark.parametrize("umask", [0o022, 0o077])
@@ -287,12 +326,6 @@ def test_help_shows_defaults_exit_codes_jobs_and_an_example():
     assert text.splitlines()[0].startswith("usage: spacewarp_batch.py INPUT -o OUT.blend")
 
 
-def _jobs(tmp_path, jobs):
-    path = tmp_path / "jobs.json"
-    path.write_text(json.dumps(jobs))
-    return path
-
-
 @pytest.mark.parametrize(
     ("job", "message"),
     [
@@ -303,7 +336,7 @@ def _jobs(tmp_path, jobs):
     ],
 )
 def test_a_malformed_jobs_file_is_bad_input(tmp_path, job, message):
-    line = one_line_bad_input(batch("--jobs", _jobs(tmp_path, [job])))
+    line = one_line_bad_input(batch("--jobs", write_jobs(tmp_path, [job])))
     assert message in line
 
 
@@ -313,7 +346,7 @@ def test_jobs_resolve_paths_from_their_folder_and_no_value_becomes_a_flag(tmp_pa
     shutil.copy(PRESET, folder / "p.json")
     good = {"input": "../walk.bvh", "output": "a.blend", "preset": "p.json", "frames": "2:20"}
     flag = {"input": "--help", "output": "b.blend", "preset": "p.json"}
-    path = _jobs(folder, [good, flag])
+    path = write_jobs(folder, [good, flag])
     printed = batch("--jobs", path, "--print-jobs", cwd="/")
     assert printed.returncode == 0
     lines = printed.stdout.strip().splitlines()
@@ -334,8 +367,7 @@ def test_jobs_resolve_paths_from_their_folder_and_no_value_becomes_a_flag(tmp_pa
 
 
 def test_a_job_killed_by_a_signal_fails_the_whole_run(capsys):
-    sys.path.insert(0, str(ROOT / "scripts"))
-    import spacewarp_batch
+    spacewarp_batch = batch_module()
 
     killed = [sys.executable, "-c", "import os, signal; os.kill(os.getpid(), signal.SIGKILL)"]
     fine = [sys.executable, "-c", "print('fine')"]

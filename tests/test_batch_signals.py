@@ -11,7 +11,18 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import BATCH, HOSTILE, PRESET, ROOT, SHORT, batch, files_in, one_line_bad_input
+from conftest import (
+    BATCH,
+    HOSTILE,
+    PRESET,
+    ROOT,
+    SHORT,
+    batch,
+    files_in,
+    one_line_bad_input,
+    start_batch,
+    write_jobs,
+)
 
 pytestmark = pytest.mark.blender
 
@@ -57,11 +68,8 @@ def test_a_signal_from_outside_as_bpy_is_imported_is_an_interruption(
     """A signal sent from outside, ``delay`` seconds after ``import bpy`` began:
     it arrives through any of the process's threads (NumPy's among them)."""
     source, _ = clip
-    command = [sys.executable, str(SIGNALS), "announce-import", "bpy", str(source)]
-    command += [*map(str, SHORT), "-o", str(tmp_path / "o.blend")]
-    process = subprocess.Popen(
-        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True
-    )
+    args = ["announce-import", "bpy", source, *SHORT, "-o", tmp_path / "o.blend"]
+    process = start_batch(*args, script=SIGNALS)
     try:
         assert process.stdout.readline().strip() == "IMPORTING"
         time.sleep(delay)
@@ -70,7 +78,7 @@ def test_a_signal_from_outside_as_bpy_is_imported_is_an_interruption(
     finally:
         process.kill()
         process.wait()
-    result = subprocess.CompletedProcess(command, process.returncode, out, err)
+    result = subprocess.CompletedProcess(process.args, process.returncode, out, err)
     _interrupted(result, signal.Signals(signum).name, status)
     assert files_in(tmp_path) == ["walk.bvh"]
 
@@ -190,11 +198,7 @@ def test_jobs_interrupted_print_a_done_line_for_every_output_there(tmp_path, cli
          "frames": "2:12" if n == 1 else "2:200", "bake": "all-frames"}
         for n in range(1, 4)
     ]  # fmt: skip
-    (tmp_path / "jobs.json").write_text(json.dumps(jobs))
-    command = [sys.executable, str(BATCH), "--jobs", str(tmp_path / "jobs.json"), "--workers", "2"]
-    process = subprocess.Popen(
-        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True
-    )
+    process = start_batch("--jobs", write_jobs(tmp_path, jobs), "--workers", 2)
     try:
         first = process.stdout.readline().strip()
         process.send_signal(signal.SIGINT)

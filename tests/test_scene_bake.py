@@ -5,6 +5,7 @@ import pytest
 from conftest import ROOT
 from scenes import (
     RIGIFY_CONTROLS,
+    armature_in_edit_mode,
     assert_bake_matches_warp,
     assert_same_snapshot,
     bend_lattice,
@@ -363,11 +364,7 @@ def _follower_rig(bpy, constraint: str, rotate_leader: bool, **options):
     """An armature: ``leader`` (a control), ``mch`` that follows it through a
     ``constraint`` (a type, or several joined by "+", each with ``options``),
     ``follower`` (a control) parented to ``mch``; keyed over 40 frames."""
-    data = bpy.data.armatures.new("Follow")
-    ob = bpy.data.objects.new("Follow", data)
-    bpy.context.scene.collection.objects.link(ob)
-    bpy.context.view_layer.objects.active = ob
-    bpy.ops.object.mode_set(mode="EDIT")
+    ob, data = armature_in_edit_mode(bpy, "Follow")
     for name, head in (("leader", (0, 0, 1)), ("mch", (0, 0, 1)), ("follower", (0, 0.3, 1.2))):
         bone = data.edit_bones.new(name)
         bone.head, bone.tail = head, (head[0], head[1] + 0.3, head[2])

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scenes import armature_in_edit_mode
 
 from spacewarp_addon.kernel.channels import (
     INHERIT_SCALE_MODES,
@@ -23,11 +24,7 @@ pytestmark = pytest.mark.blender
 def _armature(bpy, settings):
     """A chain root -> b1 -> b2 ... with per-bone (inherit_rotation, inherit_scale,
     local_location, connected); returns the armature object."""
-    data = bpy.data.armatures.new("Chain")
-    ob = bpy.data.objects.new("Chain", data)
-    bpy.context.scene.collection.objects.link(ob)
-    bpy.context.view_layer.objects.active = ob
-    bpy.ops.object.mode_set(mode="EDIT")
+    ob, data = armature_in_edit_mode(bpy, "Chain")
     rng = np.random.default_rng(len(settings))
     previous = None
     head = np.zeros(3)
@@ -207,11 +204,7 @@ def test_one_batch_of_siblings_with_every_inherit_setting_reproduces_blender(emp
 
     from spacewarp_addon.kernel.channels import BoneGroup, with_offsets
 
-    data = bpy.data.armatures.new("Fan")
-    ob = bpy.data.objects.new("Fan", data)
-    bpy.context.scene.collection.objects.link(ob)
-    bpy.context.view_layer.objects.active = ob
-    bpy.ops.object.mode_set(mode="EDIT")
+    ob, data = armature_in_edit_mode(bpy, "Fan")
     rng = np.random.default_rng(11)
     hub = data.edit_bones.new("hub")
     hub.head, hub.tail, hub.roll = (0, 0, 0), (0.2, 0.3, 1.0), 0.4

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scenes import BVH_CLIPS, mirrored
+from scenes import BVH_CLIPS, armature_in_edit_mode, mirrored
 
 pytestmark = pytest.mark.blender
 
@@ -101,11 +101,7 @@ def test_a_clip_lying_down_has_no_feet_and_the_report_says_how_to_name_them(empt
 
 def _armature(bpy, name, bones):
     """An armature object from (name, parent, head, tail[, deform]) rows (metres, Z up)."""
-    data = bpy.data.armatures.new(name)
-    ob = bpy.data.objects.new(name, data)
-    bpy.context.scene.collection.objects.link(ob)
-    bpy.context.view_layer.objects.active = ob
-    bpy.ops.object.mode_set(mode="EDIT")
+    ob, data = armature_in_edit_mode(bpy, name)
     for row in bones:
         bone_name, parent, head, tail = row[:4]
         eb = data.edit_bones.new(bone_name)

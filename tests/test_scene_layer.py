@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import PanelRecorder
-from scenes import RIGIFY_CONTROLS, bend_lattice, build_spacewarp, keyed_empty
+from scenes import RIGIFY_CONTROLS, bend_lattice, build_spacewarp, keyed_empty, played_matrices
 
 from spacewarp_addon.scene.blender.actions import read_keys
 from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
@@ -341,35 +341,42 @@ def _layer_fcurves(ob) -> list:
     return list(compat.channelbag_for_slot(strip.action, strip.action_slot).fcurves)
 
 
-def _object_world(bpy, ob, frames) -> np.ndarray:
-    out = []
-    for frame in frames:
-        bpy.context.scene.frame_set(frame)
-        out.append(np.array(ob.matrix_world))
-    return np.array(out)
+def _keyed_prop(bpy, scene):
+    """A prop keyed at frames 1, 10 and 20 (location only) in a 1..20 scene, its
+    rotation set (0.3 rad about Z) and never keyed."""
+    scene.frame_start, scene.frame_end = 1, 20
+    keys = [(1, (0, 0, 0), None), (10, (1, 0.5, 0), None), (20, (2, 0, 0.3), None)]
+    prop = keyed_empty(bpy, "Prop", keys)
+    prop.rotation_euler = (0.0, 0.0, 0.3)
+    return prop
+
+
+def _turned_lattice(bpy, angle, offset):
+    """A lattice built around the Prop, its points turned ``angle`` radians about
+    Z around their centre and moved ``offset``: (lattice, centre (3,), turn (3, 3))."""
+    from spacewarp_addon.scene.lattice.lattice_object import write_points
+
+    assert bpy.ops.spacewarp.build_lattice(controls="Prop") == {"FINISHED"}
+    lattice = bpy.context.active_object
+    rest = kernel_lattice(lattice)
+    centre = rest.rest_points.reshape(-1, 3).mean(axis=0)
+    c, s = np.cos(angle), np.sin(angle)
+    turn = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    moved = (rest.rest_points - centre) @ turn.T + centre + np.asarray(offset)
+    write_points(lattice, rest.with_points(moved))
+    return lattice, centre, turn
 
 
 def test_a_prop_layer_fades_keys_cancels_and_refuses_what_it_cannot_layer(empty_scene):
     import bpy
 
     from spacewarp_addon.scene.bake.action import BakeSettings
-    from spacewarp_addon.scene.lattice.lattice_object import write_points
     from spacewarp_addon.scene.session import start_bake
 
-    scene = empty_scene
-    scene.frame_start, scene.frame_end = 1, 20
     frames = range(1, 21)
-    keys = [(1, (0, 0, 0), None), (10, (1, 0.5, 0), None), (20, (2, 0, 0.3), None)]
-    prop = keyed_empty(bpy, "Prop", keys)
-    prop.rotation_euler = (0.0, 0.0, 0.3)  # never keyed: a base keeps it under the layer
-    assert bpy.ops.spacewarp.build_lattice(controls="Prop") == {"FINISHED"}
-    lattice = bpy.context.active_object
-    rest = kernel_lattice(lattice)
-    centre = rest.rest_points.reshape(-1, 3).mean(axis=0)
-    turn = np.array([[np.cos(0.2), -np.sin(0.2), 0], [np.sin(0.2), np.cos(0.2), 0], [0, 0, 1]])
-    moved = (rest.rest_points - centre) @ turn.T + centre + np.array([0.0, 0.4, 0.2])
-    write_points(lattice, rest.with_points(moved))
-    source = _object_world(bpy, prop, frames)
+    prop = _keyed_prop(bpy, empty_scene)  # its rotation never keyed: a base keeps it
+    lattice, centre, turn = _turned_lattice(bpy, 0.2, (0.0, 0.4, 0.2))
+    source = played_matrices(bpy, prop, frames)
     adt = prop.animation_data
     action = adt.action
 
@@ -381,26 +388,26 @@ def test_a_prop_layer_fades_keys_cancels_and_refuses_what_it_cannot_layer(empty_
     assert not any(a.name.endswith("spacewarp_work") for a in bpy.data.actions)
 
     assert bpy.ops.spacewarp.bake(lattice=lattice.name, target="LAYER") == {"FINISHED"}
-    warped = _object_world(bpy, prop, frames)
+    warped = played_matrices(bpy, prop, frames)
     expected = (source[:, :3, 3] - centre) @ turn.T + centre + np.array([0.0, 0.4, 0.2])
     np.testing.assert_allclose(warped[:, :3, 3], expected, atol=1e-5)
     assert "rotation_euler" in {fc.data_path for fc in _layer_fcurves(prop)}
     strip = adt.nla_tracks["Spacewarp"].strips[0]
     strip.influence = 0.5  # a still lattice: halfway positions at one half
-    half = _object_world(bpy, prop, frames)
+    half = played_matrices(bpy, prop, frames)
     np.testing.assert_allclose(half[:, :3, 3], (source + warped)[:, :3, 3] / 2, atol=1e-6)
     strip.influence = 0.0
-    np.testing.assert_allclose(_object_world(bpy, prop, frames), source, atol=1e-6)
+    np.testing.assert_allclose(played_matrices(bpy, prop, frames), source, atol=1e-6)
     strip.influence = 1.0
     adt.nla_tracks["Spacewarp"].mute = True
-    np.testing.assert_allclose(_object_world(bpy, prop, frames), source, atol=1e-6)
+    np.testing.assert_allclose(played_matrices(bpy, prop, frames), source, atol=1e-6)
     adt.nla_tracks["Spacewarp"].mute = False
     strip.influence = 0.0
     # The influence can be keyed: the warp fades in.
     strip.keyframe_insert("influence", frame=1)
     strip.influence = 1.0
     strip.keyframe_insert("influence", frame=20)
-    faded = _object_world(bpy, prop, frames)
+    faded = played_matrices(bpy, prop, frames)
     np.testing.assert_allclose(faded[0], source[0], atol=1e-6)
     np.testing.assert_allclose(faded[-1], warped[-1], atol=1e-6)
 
@@ -595,39 +602,22 @@ def test_simplify_baked_channels_reduces_the_layers_keys_and_leaves_the_source(r
 def test_a_base_track_only_where_it_holds_something_over_the_source(empty_scene):
     import bpy
 
-    from spacewarp_addon.scene.lattice.lattice_object import write_points
-
-    scene = empty_scene
-    scene.frame_start, scene.frame_end = 1, 20
     frames = range(1, 21)
-    keys = [(1, (0, 0, 0), None), (10, (1, 0.5, 0), None), (20, (2, 0, 0.3), None)]
-    prop = keyed_empty(bpy, "Prop", keys)
-    prop.rotation_euler = (0.0, 0.0, 0.3)  # never keyed
+    prop = _keyed_prop(bpy, empty_scene)
     adt = prop.animation_data
     action = adt.action
-    source = _object_world(bpy, prop, frames)
+    source = played_matrices(bpy, prop, frames)
     actions_before = set(bpy.data.actions)
 
-    def lattice_moved(turn_angle, offset):
-        assert bpy.ops.spacewarp.build_lattice(controls="Prop") == {"FINISHED"}
-        lattice = bpy.context.active_object
-        rest = kernel_lattice(lattice)
-        centre = rest.rest_points.reshape(-1, 3).mean(axis=0)
-        c, s = np.cos(turn_angle), np.sin(turn_angle)
-        turn = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-        moved = (rest.rest_points - centre) @ turn.T + centre + np.asarray(offset)
-        write_points(lattice, rest.with_points(moved))
-        return lattice
-
     # A translation changes the keyed location only: no base under the layer.
-    slide = lattice_moved(0.0, (0.0, 0.4, 0.2))
+    slide, _, _ = _turned_lattice(bpy, 0.0, (0.0, 0.4, 0.2))
     assert bpy.ops.spacewarp.bake(lattice=slide.name, target="LAYER") == {"FINISHED"}
     assert [t.name for t in adt.nla_tracks] == ["Spacewarp Source", "Spacewarp"]
-    slid = _object_world(bpy, prop, frames)
+    slid = played_matrices(bpy, prop, frames)
     np.testing.assert_allclose(slid[:, :3, 3], source[:, :3, 3] + [0.0, 0.4, 0.2], atol=1e-5)
 
     # A turn animates the rotation the source never keyed: its base, right over the source.
-    turn = lattice_moved(0.2, (0.0, 0.0, 0.0))
+    turn, _, _ = _turned_lattice(bpy, 0.2, (0.0, 0.0, 0.0))
     assert bpy.ops.spacewarp.bake(lattice=turn.name, target="LAYER") == {"FINISHED"}
     names = [t.name for t in adt.nla_tracks]
     assert names == [
@@ -640,18 +630,18 @@ def test_a_base_track_only_where_it_holds_something_over_the_source(empty_scene)
     assert {fc.data_path for fc in base.layers[0].strips[0].channelbags[0].fcurves} == {
         "rotation_euler"
     }
-    turned = _object_world(bpy, prop, frames)
+    turned = played_matrices(bpy, prop, frames)
     assert np.abs(turned - slid).max() > 1e-2
     adt.nla_tracks[f"Spacewarp {turn.name}"].mute = True
-    np.testing.assert_allclose(_object_world(bpy, prop, frames), slid, atol=1e-6)
+    np.testing.assert_allclose(played_matrices(bpy, prop, frames), slid, atol=1e-6)
     adt.nla_tracks[f"Spacewarp {slide.name}"].mute = True
-    np.testing.assert_allclose(_object_world(bpy, prop, frames), source, atol=1e-6)
+    np.testing.assert_allclose(played_matrices(bpy, prop, frames), source, atol=1e-6)
 
     for lattice in (slide, turn):
         assert bpy.ops.spacewarp.revert(lattice=lattice.name) == {"FINISHED"}
     assert len(adt.nla_tracks) == 0 and adt.action == action
     assert set(bpy.data.actions) == actions_before
-    np.testing.assert_allclose(_object_world(bpy, prop, frames), source, atol=1e-6)
+    np.testing.assert_allclose(played_matrices(bpy, prop, frames), source, atol=1e-6)
 
 
 def test_the_batch_refuses_variations_as_layers_saying_why(tmp_path):
@@ -691,14 +681,14 @@ def test_an_all_frames_layer_over_a_noise_modifier_plays_the_action_bake(empty_s
     lattice = bpy.context.active_object
     rest = kernel_lattice(lattice)
     write_points(lattice, rest.with_points(rest.rest_points * 1.2 + [0.0, 0.3, 0.0]))
-    source = _object_world(bpy, prop, frames)
+    source = played_matrices(bpy, prop, frames)
 
     bake = bpy.ops.spacewarp.bake
     assert bake(lattice=lattice.name, target="LAYER", mode="ALL_FRAMES") == {"FINISHED"}
-    layered = _object_world(bpy, prop, frames)
+    layered = played_matrices(bpy, prop, frames)
     assert not any(len(fc.modifiers) for fc in _layer_fcurves(prop))  # noise plays once
     prop.animation_data.nla_tracks["Spacewarp"].mute = True
-    np.testing.assert_allclose(_object_world(bpy, prop, frames), source, atol=1e-6)
+    np.testing.assert_allclose(played_matrices(bpy, prop, frames), source, atol=1e-6)
     assert bpy.ops.spacewarp.revert(lattice=lattice.name) == {"FINISHED"}
     assert bake(lattice=lattice.name, mode="ALL_FRAMES") == {"FINISHED"}
-    np.testing.assert_allclose(layered, _object_world(bpy, prop, frames), atol=1e-5)
+    np.testing.assert_allclose(layered, played_matrices(bpy, prop, frames), atol=1e-5)

@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 import pytest
-from conftest import PRESET, WALK, batch
+from conftest import PRESET, WALK, batch, walk_baked_to_fbx
+from scenes import played_heads, played_matrices
 
 pytestmark = pytest.mark.blender
 
@@ -37,15 +38,6 @@ def _two_lattice_scene(bpy):
     return ctl, first, second
 
 
-def _played(bpy, ob, frames) -> np.ndarray:
-    """(F, 4, 4) world matrices of ``ob`` as Blender plays them."""
-    out = []
-    for frame in frames:
-        bpy.context.scene.frame_set(frame)
-        out.append(np.array(ob.matrix_world))
-    return np.array(out)
-
-
 def _layer_strip(ob, lattice):
     from spacewarp_addon.scene.bake.layer import find_layer
 
@@ -57,25 +49,25 @@ def test_a_second_layer_is_its_own_warp_whatever_the_first_ones_influence(empty_
 
     ctl, first, second = _two_lattice_scene(bpy)
     frames = range(1, 61)
-    source = _played(bpy, ctl, frames)
+    source = played_matrices(bpy, ctl, frames)
     assert bpy.ops.spacewarp.bake(lattice=second.name) == {"FINISHED"}
-    alone = _played(bpy, ctl, frames)  # the Action bake of the second lattice alone
+    alone = played_matrices(bpy, ctl, frames)  # the Action bake of the second lattice alone
     assert bpy.ops.spacewarp.revert(lattice=second.name) == {"FINISHED"}
     assert bpy.ops.spacewarp.bake(lattice=first.name, target="LAYER") == {"FINISHED"}
-    first_only = _played(bpy, ctl, frames)
+    first_only = played_matrices(bpy, ctl, frames)
 
     _layer_strip(ctl, first).influence = 1.0  # baked over a first layer at full influence
     assert bpy.ops.spacewarp.bake(lattice=second.name, target="LAYER") == {"FINISHED"}
     report = second.spacewarp.report
     assert "this layer alone over the source" in report, report
     _layer_strip(ctl, first).influence = 0.0
-    got = _played(bpy, ctl, frames)
+    got = played_matrices(bpy, ctl, frames)
     np.testing.assert_allclose(got[:, :3, 3], alone[:, :3, 3], atol=1e-4)
     np.testing.assert_allclose(got[:, :3, :3], alone[:, :3, :3], atol=1e-4)
 
     # Locations add: the first at one half plus the second.
     _layer_strip(ctl, first).influence = 0.5
-    both = _played(bpy, ctl, frames)
+    both = played_matrices(bpy, ctl, frames)
     half = source + (first_only - source) / 2
     expected = half[:, :3, 3] + alone[:, :3, 3] - source[:, :3, 3]
     np.testing.assert_allclose(both[:, :3, 3], expected, atol=1e-4)
@@ -150,24 +142,15 @@ def test_outside_the_baked_frames_a_layer_plays_the_source_as_an_action_bake(emp
         x, y, z = point.co
         point.co_deform = (x + 0.2 * (1 - 4 * y * y), y + 0.1 * x, z + 0.1 * (1 - 4 * x * x))
     frames = range(1, 61)
-    source = _played(bpy, ctl, frames)
+    source = played_matrices(bpy, ctl, frames)
     assert bpy.ops.spacewarp.bake(lattice=lattice.name) == {"FINISHED"}
-    action = _played(bpy, ctl, frames)
+    action = played_matrices(bpy, ctl, frames)
     assert bpy.ops.spacewarp.revert(lattice=lattice.name) == {"FINISHED"}
     assert bpy.ops.spacewarp.bake(lattice=lattice.name, target="LAYER") == {"FINISHED"}
-    layered = _played(bpy, ctl, frames)
+    layered = played_matrices(bpy, ctl, frames)
     assert np.abs(layered[:30] - source[:30]).max() > 0.05  # warped inside
     np.testing.assert_allclose(layered[30:], source[30:], atol=1e-6)
     np.testing.assert_allclose(layered, action, atol=1e-4)
-
-
-def _heads(bpy, rig, frames, names) -> np.ndarray:
-    """(F, B, 3) world positions of the named bones' heads."""
-    out = []
-    for frame in frames:
-        bpy.context.scene.frame_set(frame)
-        out.append([np.array(rig.matrix_world @ rig.pose.bones[n].head) for n in names])
-    return np.array(out)
 
 
 def test_the_fbx_export_of_a_layer_bake_holds_what_plays(tmp_path, addon):
@@ -175,23 +158,18 @@ def test_the_fbx_export_of_a_layer_bake_holds_what_plays(tmp_path, addon):
     change read as a pose."""
     import bpy
 
-    out, exported = tmp_path / "l.blend", tmp_path / "l.fbx"
-    args = [WALK, "--preset", PRESET, "--frames", "2:24", "--target", "layer", "-o", out]
-    result = batch(*args, "--export-fbx", exported)
-    assert result.returncode == 0, result.stderr[-3000:]
+    rig, exported = walk_baked_to_fbx(tmp_path, "--target", "layer")
     frames = [2, 13, 24]
-    bpy.ops.wm.open_mainfile(filepath=str(out), load_ui=False, use_scripts=False)
-    rig = next(ob for ob in bpy.data.objects if ob.type == "ARMATURE")
     names = [pb.name for pb in rig.pose.bones]
-    expected = _heads(bpy, rig, frames, names)
+    expected = played_heads(bpy, rig, frames, names)
     rig.animation_data.nla_tracks["Spacewarp"].mute = True
-    assert np.abs(_heads(bpy, rig, frames, names) - expected).max() > 0.01  # a real warp
+    assert np.abs(played_heads(bpy, rig, frames, names) - expected).max() > 0.01  # a real warp
     bpy.ops.wm.read_homefile(use_empty=True)
     assert bpy.ops.import_scene.fbx(filepath=str(exported)) == {"FINISHED"}
     takes = [a.name for a in bpy.data.actions]
     assert len(takes) == 1, takes
     again = next(ob for ob in bpy.data.objects if ob.type == "ARMATURE")
-    np.testing.assert_allclose(_heads(bpy, again, frames, names), expected, atol=2e-3)
+    np.testing.assert_allclose(played_heads(bpy, again, frames, names), expected, atol=2e-3)
 
 
 def test_the_batch_on_its_own_layer_output_refuses_a_second_warp_or_replaces_its_own(
@@ -218,5 +196,5 @@ def test_the_batch_on_its_own_layer_output_refuses_a_second_warp_or_replaces_its
         # One layer, over the source (a base only where the source leaves a channel unkeyed).
         assert tracks[-2:] == ["Spacewarp Source", "Spacewarp"], tracks
         assert tracks[:-2] in ([], ["Spacewarp Base"]), tracks
-        heads[path] = _heads(bpy, rig, [2, 13, 24], names)
+        heads[path] = played_heads(bpy, rig, [2, 13, 24], names)
     np.testing.assert_allclose(heads[rebaked], heads[first], atol=1e-5)

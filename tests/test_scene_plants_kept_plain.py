@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import PRESET, ROOT, batch
+from conftest import PRESET, ROOT, batch, batch_module
 
 pytestmark = pytest.mark.blender
 
@@ -81,15 +81,13 @@ def test_a_contact_kept_on_the_plain_warp_ends_as_plants_off_leaves_it(empty_sce
 def test_the_summary_says_no_contact_was_held_when_none_was(empty_scene, tmp_path):
     """The lines of a bake that planted the legs yet held no contact (every one
     kept on the plain warp): the leg bones are not said to keep feet planted."""
-    import sys
     from types import SimpleNamespace
 
     import bpy
 
     from spacewarp_addon.scene.feet.plants import PlantReport, plant_setup_of
 
-    sys.path.insert(0, str(ROOT / "scripts"))
-    import spacewarp_batch
+    spacewarp_batch = batch_module()
 
     blend = tmp_path / "k.blend"
     result = batch(BOXING, "-o", blend, "--preset", PRESET, "--frames", "1:40")

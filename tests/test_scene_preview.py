@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from conftest import PanelRecorder
 from scenes import (
+    armature_in_edit_mode,
     bend_lattice,
     chain_armature,
     fcurve_snapshot,
@@ -228,11 +229,7 @@ def test_save_and_load_preset_between_clips_of_different_size(empty_scene, tmp_p
 def _leg(bpy, rng):
     """A two-bone leg (hip at 1 m) with an IK constraint on the shin that follows
     an unparented ``foot_ik`` control, walked back and forth."""
-    data = bpy.data.armatures.new("Leg")
-    ob = bpy.data.objects.new("Leg", data)
-    bpy.context.scene.collection.objects.link(ob)
-    bpy.context.view_layer.objects.active = ob
-    bpy.ops.object.mode_set(mode="EDIT")
+    ob, data = armature_in_edit_mode(bpy, "Leg")
     thigh = data.edit_bones.new("thigh")
     thigh.head, thigh.tail = (0, 0, 1.0), (0, 0.05, 0.5)
     shin = data.edit_bones.new("shin")

@@ -39,7 +39,7 @@ def test_rigify_walk_ik_torso_and_fk_arm(rigify_walk):
     lattice = _build(bpy, controls)
     settings = lattice.spacewarp
     assert all(c.label.startswith("rig:") for c in settings.controls)
-    assert (settings.frame_start, settings.frame_end) == (1, 48)
+    assert (settings.frame_start, settings.frame_end) == (1, 49)
     # Every control, every frame, inside the built box.
     samples = source_samples(lattice)
     kernel = kernel_lattice(lattice)
