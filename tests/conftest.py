@@ -264,6 +264,13 @@ class PanelRecorder:
         self.layout = RecordingLayout(self.calls)
 
 
+#: The farm template, and the openjd command that checks and runs it.
+TEMPLATE = ROOT / "scripts" / "openjd" / "spacewarp-batch.yaml"
+OPENJD = shutil.which("openjd", path=str(Path(sys.executable).parent)) or shutil.which("openjd")
+needs_openjd = pytest.mark.skipif(
+    OPENJD is None, reason="the openjd command (package openjd-cli) is not installed"
+)
+
 #: The batch command with hooks that send signals or swap folders at chosen steps.
 HOSTILE = ROOT / "tests" / "blender_jobs" / "batch_hostile.py"
 #: A short batch run: enough frames for a real warp and bake, done in seconds.

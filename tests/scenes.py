@@ -390,6 +390,15 @@ def same_document(a, b) -> bool:
     return a == b
 
 
+def comparable_report(report: dict) -> dict:
+    """A batch report without what differs between two runs of the same job
+    (its timings, output and input paths; each must be there)."""
+    report = dict(report)
+    for key in ("timings", "output", "input"):
+        report.pop(key)
+    return report
+
+
 def world_now(bpy, refs) -> np.ndarray:
     """(C, 4, 4) world matrices of the controls ``refs`` as Blender shows them now."""
     bpy.context.view_layer.update()

@@ -8,20 +8,12 @@ import sys
 import numpy as np
 import pytest
 from conftest import BATCH, KICK, PRESET, ROOT, WALK, batch, batch_module, reported_batch
-from scenes import same_document
+from scenes import comparable_report, same_document
 
 pytestmark = pytest.mark.blender
 
 #: --plot needs matplotlib, an optional dependency of the batch command only.
 HAVE_MATPLOTLIB = importlib.util.find_spec("matplotlib") is not None
-
-
-def _comparable(report: dict) -> dict:
-    report = dict(report)
-    report.pop("timings")
-    report.pop("output")
-    report.pop("input")
-    return report
 
 
 def _hips_keys(bpy, path):
@@ -137,7 +129,7 @@ def test_blender_and_the_wheel_give_the_same_result(tmp_path, addon):
     assert as_blender.returncode == 0, as_blender.stderr[-3000:]
     a = json.loads((tmp_path / "a.json").read_text())
     b = json.loads((tmp_path / "b.json").read_text())
-    assert same_document(_comparable(a), _comparable(b))
+    assert same_document(comparable_report(a), comparable_report(b))
     keys_a, keys_b = _hips_keys(bpy, tmp_path / "a.blend"), _hips_keys(bpy, tmp_path / "b.blend")
     assert keys_a.keys() == keys_b.keys()
     for key in keys_a:
@@ -292,7 +284,7 @@ def test_jobs_in_parallel_give_the_files_of_the_jobs_one_by_one(tmp_path, addon)
         args += ["--bake", "all-frames", "-o", tmp_path / f"single{i}.blend"]
         b = reported_batch(tmp_path / f"single{i}.json", *args)
         a = json.loads((tmp_path / f"parallel{i}.json").read_text())
-        assert same_document(_comparable(a), _comparable(b))
+        assert same_document(comparable_report(a), comparable_report(b))
         keys_a = _hips_keys(bpy, tmp_path / f"parallel{i}.blend")
         keys_b = _hips_keys(bpy, tmp_path / f"single{i}.blend")
         for key in keys_a:

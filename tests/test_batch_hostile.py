@@ -16,19 +16,21 @@ import numpy as np
 import pytest
 from conftest import (
     HOSTILE,
+    OPENJD,
     PRESET,
     ROOT,
     SHORT,
+    TEMPLATE,
     WALK,
     batch,
     files_in,
+    needs_openjd,
     one_line_bad_input,
     processes_with,
     walk_baked_to_fbx,
     write_jobs,
 )
 from scenes import played_heads
-from test_farm import OPENJD, TEMPLATE, needs_openjd
 
 pytestmark = pytest.mark.blender
 

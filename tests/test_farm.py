@@ -2,26 +2,15 @@
 JOBS.json, checked and run locally with the openjd command-line tool."""
 
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
-from conftest import BATCH, KICK, PRESET, ROOT, WALK
-from scenes import same_document
+from conftest import BATCH, KICK, OPENJD, PRESET, ROOT, TEMPLATE, WALK, needs_openjd
+from scenes import comparable_report, same_document
 
 pytestmark = pytest.mark.blender
-
-TEMPLATE = ROOT / "scripts" / "openjd" / "spacewarp-batch.yaml"
-OPENJD = shutil.which("openjd", path=str(Path(sys.executable).parent)) or shutil.which("openjd")
-needs_openjd = pytest.mark.skipif(
-    OPENJD is None, reason="the openjd command (package openjd-cli) is not installed"
-)
-
-
-def _comparable(report: dict) -> dict:
-    return {k: v for k, v in report.items() if k not in ("timings", "output", "input")}
 
 
 @needs_openjd
@@ -71,7 +60,7 @@ def test_the_template_runs_each_job_as_the_batch_command_does(tmp_path, addon):
         assert by_hand.returncode == 0, by_hand.stderr[-2000:]
         farm = json.loads((tmp_path / job["report"]).read_text())
         hand = json.loads((tmp_path / f"{name}-hand.json").read_text())
-        assert same_document(_comparable(farm), _comparable(hand)), (farm, hand)
+        assert same_document(comparable_report(farm), comparable_report(hand)), (farm, hand)
         keys = []
         for path in (tmp_path / job["output"], tmp_path / f"{name}-hand.blend"):
             bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False, use_scripts=False)
