@@ -7,11 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import DATA
 from scenes import BVH_CLIPS, armature_in_edit_mode, mirrored
 
 pytestmark = pytest.mark.blender
-
-DATA = Path(__file__).resolve().parent / "data"
 
 
 def _import(bpy, name, up="Y"):

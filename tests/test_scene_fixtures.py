@@ -3,15 +3,13 @@ feet, the feet stand on the ground and step, the torso travels with them. Every
 hand-keyed Rigify scene of scenes.py and every BVH clip of tests/data, read in
 Blender (world matrices after frame_set) at every frame."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from conftest import DATA
 from scenes import BVH_CLIPS, RIGIFY_LEGS, hips_and_feet, mirrored
 
 pytestmark = pytest.mark.blender
 
-DATA = Path(__file__).resolve().parent / "data"
 #: The hips above the lowest foot, at least this share of the legs' length.
 LOWEST_HIPS = 0.5
 
