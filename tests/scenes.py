@@ -13,6 +13,15 @@ RIGIFY_CONTROLS = ("torso", "foot_ik.L", "foot_ik.R", "hand_ik.L", "hand_ik.R")
 RIGIFY_FK_ARM = ("upper_arm_fk.L", "forearm_fk.L", "hand_fk.L")
 
 
+def rigify_to_key(bpy, frames: int):
+    """``rigify_basic_human`` active and in Pose Mode, for its controls to be
+    keyed. Returns the rig."""
+    rig = rigify_basic_human(bpy, frames)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="POSE")
+    return rig
+
+
 def rigify_basic_human(bpy, frames: int):
     """A new empty file with Rigify's basic human rig generated headless from its
     metarig (the metarig removed), scene range 1..frames. Returns the rig."""
@@ -29,32 +38,69 @@ def rigify_basic_human(bpy, frames: int):
     return bpy.data.objects["rig"]
 
 
-def make_rigify_walk(bpy, path: str, frames: int = 48) -> None:
-    """Rigify's basic human with a two-step walk keyed on its torso, IK feet and
-    hands and the left FK arm (a few keys per control, Bezier), saved to ``path``."""
-    rig = rigify_basic_human(bpy, frames)
-    bpy.context.view_layer.objects.active = rig
-    bpy.ops.object.mode_set(mode="POSE")
+#: Frames a foot takes from one plant to the next in the hand-keyed Rigify walks:
+#: half of it planted, half swinging; the right foot half a stride behind.
+STRIDE = 24
+
+
+def torso_walking(frame: int, step: float) -> tuple:
+    """Rigify's torso control's location (its local axes are the world's: X to
+    the character's left, -Y forward, Z up) at ``frame`` of a walk of ``step``
+    metres a step: travelling with the feet, a little lower than standing (the
+    legs reach the feet a half step ahead and behind), highest when one foot
+    passes the other, swaying over the standing foot."""
+    phase = 2 * np.pi * (frame - 1) / STRIDE
+    return (
+        0.02 * np.sin(phase),
+        -step * (frame - 1) / (STRIDE / 2),
+        -0.04 + 0.01 * np.cos(2 * phase),
+    )
+
+
+def foot_walking(frame: int, step: float, side: str) -> tuple:
+    """An IK foot control's location at ``frame`` (local axes as the torso's):
+    on the ground, still, from half a step ahead of the hips to half a step
+    behind them, then swinging two steps on, lifted 0.1 m at mid swing."""
+    offset = 0 if side == "L" else STRIDE // 2
+    time = frame - 1 - offset
+    stride, part = divmod(time, STRIDE)
+    planted = -step / 2 - step * offset / (STRIDE / 2) - 2 * step * stride
+    if part <= STRIDE // 2:
+        return (0.0, planted, 0.0)
+    swing = (part - STRIDE // 2) / (STRIDE / 2)
+    return (0.0, planted - 2 * step * swing, 0.1 * np.sin(np.pi * swing))
+
+
+def hand_walking(frame: int, step: float, side: str) -> tuple:
+    """An IK hand control's location at ``frame``: travelling with the torso,
+    swinging forward as the other side's foot does."""
+    phase = 2 * np.pi * (frame - 1) / STRIDE
+    sign = 1.0 if side == "L" else -1.0
+    along = -step * (frame - 1) / (STRIDE / 2) + sign * 0.2 * np.cos(phase)
+    return (0.0, along, 0.03 * np.sin(phase))
+
+
+def make_rigify_walk(bpy, path: str, frames: int = 49) -> None:
+    """Rigify's basic human walking 0.5 m a step along -Y (``torso_walking``,
+    ``foot_walking``, ``hand_walking``), its torso, IK feet and hands, hands'
+    rotations and the left FK arm keyed every 6 frames (Bezier), from one
+    double support (both feet on the ground) to another two strides on; saved
+    to ``path``."""
+    rig = rigify_to_key(bpy, frames)
     bones = rig.pose.bones
-    step = 0.7  # metres per step; Rigify's character faces -Y
+    step = 0.5
     for f in range(1, frames + 1, 6):
-        phase = (f - 1) / frames * 2 * np.pi * 2
-        progress = (f - 1) / frames * 4 * step
-        bones["torso"].location = (0.0, 0.02 * np.sin(2 * phase), -progress)  # bone Y is up
+        phase = 2 * np.pi * (f - 1) / STRIDE
+        bones["torso"].location = torso_walking(f, step)
         bones["torso"].keyframe_insert("location", frame=f)
         for side, sign in (("L", 1.0), ("R", -1.0)):
-            lift = max(0.0, np.sin(phase * sign)) * 0.12
             foot = bones[f"foot_ik.{side}"]
-            foot.location = (0.0, -progress - sign * 0.25 * np.cos(phase), lift)
+            foot.location = foot_walking(f, step, side)
             foot.keyframe_insert("location", frame=f)
             hand = bones[f"hand_ik.{side}"]
-            hand.location = (0.0, -progress + sign * 0.2 * np.cos(phase), 0.03 * np.sin(phase))
-            hand.rotation_quaternion = (
-                np.cos(0.2 * np.sin(phase)),
-                np.sin(0.2 * np.sin(phase)),
-                0,
-                0,
-            )
+            hand.location = hand_walking(f, step, side)
+            turn = 0.2 * np.sin(phase * sign)
+            hand.rotation_quaternion = (np.cos(turn), np.sin(turn), 0, 0)
             hand.keyframe_insert("location", frame=f)
             hand.keyframe_insert("rotation_quaternion", frame=f)
         for i, name in enumerate(RIGIFY_FK_ARM):
@@ -83,13 +129,20 @@ def keyed_empty(bpy, name: str, keys, rotation_mode="XYZ"):
     return ob
 
 
-def chain_armature(bpy, name: str, rng, bones=3, rotation_mode="QUATERNION", keys=(1, 20, 40)):
-    """An armature with a chain of ``bones`` bones, every bone keyed at ``keys``."""
+def armature_in_edit_mode(bpy, name: str):
+    """A new armature object ``name`` linked to the scene, active, in Edit Mode
+    for its bones to be added: (object, armature data)."""
     data = bpy.data.armatures.new(name)
     ob = bpy.data.objects.new(name, data)
     bpy.context.scene.collection.objects.link(ob)
     bpy.context.view_layer.objects.active = ob
     bpy.ops.object.mode_set(mode="EDIT")
+    return ob, data
+
+
+def chain_armature(bpy, name: str, rng, bones=3, rotation_mode="QUATERNION", keys=(1, 20, 40)):
+    """An armature with a chain of ``bones`` bones, every bone keyed at ``keys``."""
+    ob, data = armature_in_edit_mode(bpy, name)
     parent = None
     for i in range(bones):
         eb = data.edit_bones.new(f"bone{i}")
@@ -213,9 +266,7 @@ def make_rigify_cycle(bpy, path: str, length: int = 48) -> None:
     first, and a Cycles modifier on every F-curve. Saved to ``path``."""
     from spacewarp_addon.scene.blender.actions import channelbag
 
-    rig = rigify_basic_human(bpy, length + 1)
-    bpy.context.view_layer.objects.active = rig
-    bpy.ops.object.mode_set(mode="POSE")
+    rig = rigify_to_key(bpy, length + 1)
     bones = rig.pose.bones
     for f in range(1, length + 2, 12):
         phase = (f - 1) / length * 2 * np.pi
@@ -292,30 +343,26 @@ def build_spacewarp(bpy, bones, armature: str = "rig"):
 
 
 def make_rigify_steps(bpy, path: str, frames: int = 49) -> None:
-    """Rigify's basic human walking with planted IK feet, keyed by hand: the
-    torso travels 0.35 m a step; each foot stands still for half of its
-    24-frame stride (two equal keys) and swings forward 0.7 m, lifted, in the
-    other half; the right foot half a stride behind. Saved to ``path``."""
-    rig = rigify_basic_human(bpy, frames)
-    bpy.context.view_layer.objects.active = rig
-    bpy.ops.object.mode_set(mode="POSE")
+    """Rigify's basic human walking 0.35 m a step with planted IK feet, keyed by
+    hand: the torso and hands keyed every 6 frames (``torso_walking``,
+    ``hand_walking``); each foot stands still for half of its 24-frame stride
+    (two equal keys) and swings 0.7 m forward, lifted, in the other half (a key
+    at mid swing), the right foot half a stride behind. Saved to ``path``."""
+    rig = rigify_to_key(bpy, frames)
     bones = rig.pose.bones
-    step = 0.35  # Rigify's character faces -Y; its foot controls' Y is forward, Z up
+    step = 0.35
     for f in range(1, frames + 1, 6):
-        bones["torso"].location = (0.0, 0.0, -step * (f - 1) / 12)  # bone Y is up
+        bones["torso"].location = torso_walking(f, step)
         bones["torso"].keyframe_insert("location", frame=f)
-    for side, offset in (("L", 0), ("R", 12)):
+        for side in "LR":
+            bones[f"hand_ik.{side}"].location = hand_walking(f, step, side)
+            bones[f"hand_ik.{side}"].keyframe_insert("location", frame=f)
+    for side, offset in (("L", 1), ("R", 1 + STRIDE // 2)):
         foot = bones[f"foot_ik.{side}"]
-        for stride in range(-1, frames // 24 + 2):
-            plant = stride * 24 + offset + 1
-            forward = -2 * step * stride
-            for f, y, lift in (
-                (plant, forward, 0.0),
-                (plant + 12, forward, 0.0),
-                (plant + 18, forward - step, 0.1),
-            ):
+        for plant in range(offset - STRIDE, frames + 1, STRIDE):
+            for f in (plant, plant + STRIDE // 2, plant + STRIDE * 3 // 4):
                 if 1 <= f <= frames:
-                    foot.location = (0.0, y, lift)
+                    foot.location = foot_walking(f, step, side)
                     foot.keyframe_insert("location", frame=f)
     bpy.ops.object.mode_set(mode="OBJECT")
     bpy.ops.wm.save_as_mainfile(filepath=path)
@@ -343,6 +390,15 @@ def same_document(a, b) -> bool:
     return a == b
 
 
+def comparable_report(report: dict) -> dict:
+    """A batch report without what differs between two runs of the same job
+    (its timings, output and input paths; each must be there)."""
+    report = dict(report)
+    for key in ("timings", "output", "input"):
+        report.pop(key)
+    return report
+
+
 def world_now(bpy, refs) -> np.ndarray:
     """(C, 4, 4) world matrices of the controls ``refs`` as Blender shows them now."""
     bpy.context.view_layer.update()
@@ -353,6 +409,25 @@ def world_now(bpy, refs) -> np.ndarray:
             out.append(np.array(ob.matrix_world) @ np.array(ob.pose.bones[ref.bone_name].matrix))
         else:
             out.append(np.array(ob.matrix_world))
+    return np.array(out)
+
+
+def played_matrices(bpy, ob, frames) -> np.ndarray:
+    """(F, 4, 4) world matrices of the object ``ob`` as Blender plays them at ``frames``."""
+    out = []
+    for frame in frames:
+        bpy.context.scene.frame_set(frame)
+        out.append(np.array(ob.matrix_world))
+    return np.array(out)
+
+
+def played_heads(bpy, rig, frames, names) -> np.ndarray:
+    """(F, B, 3) world positions of the heads of ``rig``'s bones ``names`` as
+    Blender plays them at ``frames``."""
+    out = []
+    for frame in frames:
+        bpy.context.scene.frame_set(frame)
+        out.append([np.array(rig.matrix_world @ rig.pose.bones[n].head) for n in names])
     return np.array(out)
 
 
@@ -378,3 +453,51 @@ def travel_cycle(rig, distance=1.4) -> None:
         fcurve.update()
         cycles = fcurve.modifiers[0]
         cycles.mode_before = cycles.mode_after = "REPEAT_OFFSET"
+
+
+#: BVH clips of tests/data: (file, the up axis that stands it, its left leg's
+#: (thigh, shin, foot) bones; the right one's is mirrored by name).
+BVH_CLIPS = [
+    ("cmu_12_03_walk.bvh", "Y", ("LeftUpLeg", "LeftLeg", "LeftFoot")),
+    ("cmu_10_01_soccer_kick.bvh", "Y", ("LeftHip", "LeftKnee", "LeftAnkle")),
+    ("mh_walk1.bvh", "Z", ("UpLeg_L", "LoLeg_L", "Foot_L")),
+    ("mh_zombieWalk1.bvh", "Z", ("UpLeg_L", "LoLeg_L", "Foot_L")),
+    ("fair_zombie_trim.bvh", "Z", ("LeftUpLeg", "LeftLeg", "LeftFoot")),
+    ("rokoko_dance_trim.bvh", "Y", ("LeftUpLeg", "LeftLeg", "LeftFoot")),
+    ("boxing_toes_trim.bvh", "Y", ("LeftHip", "LeftKnee", "LeftAnkle")),
+    ("boxing_toes_1_600.bvh", "Y", ("LeftHip", "LeftKnee", "LeftAnkle")),
+]
+#: Rigify's basic human: its legs' (thigh, shin, foot) bones, left then right.
+RIGIFY_LEGS = [(f"ORG-thigh.{s}", f"ORG-shin.{s}", f"ORG-foot.{s}") for s in ("L", "R")]
+
+
+def mirrored(leg) -> tuple:
+    """The right side's names of a left leg's bones."""
+    return tuple(
+        n.replace("Left", "Right").replace("_L", "_R").replace("left", "right") for n in leg
+    )
+
+
+def hips_and_feet(bpy, rig, legs, frames) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """World positions read after frame_set at each of ``frames``: the hips
+    (F, 3) (the middle of the thigh heads) and the foot bones' heads (F, L, 3),
+    each leg's lowest foot point's height (F, L) (world Z, of the heads and tails
+    of the foot and the bones below it), scene units; and the legs' mean length
+    at rest (thigh plus shin)."""
+    bones = rig.pose.bones
+    below = [[b.name for b in [bones[foot], *bones[foot].children_recursive]] for *_, foot in legs]
+    world = np.array(rig.matrix_world)
+
+    def points(names, ends=("head",)):
+        local = [(*getattr(bones[n], end), 1.0) for n in names for end in ends]
+        return (np.array(local) @ world.T)[:, :3]
+
+    hips, heads, lowest = [], [], []
+    for frame in frames:
+        bpy.context.scene.frame_set(int(frame))
+        hips.append(points([thigh for thigh, *_ in legs]).mean(axis=0))
+        heads.append(points([foot for *_, foot in legs]))
+        lowest.append([points(names, ("head", "tail"))[:, 2].min() for names in below])
+    scale = np.linalg.norm(world[:3, :3], axis=0).mean()
+    length = np.mean([rig.data.bones[t].length + rig.data.bones[s].length for t, s, _ in legs])
+    return np.array(hips), np.array(heads), np.array(lowest), float(length * scale)

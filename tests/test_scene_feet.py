@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import DATA
+from scenes import BVH_CLIPS, armature_in_edit_mode, mirrored
 
 pytestmark = pytest.mark.blender
-
-DATA = Path(__file__).resolve().parent / "data"
 
 
 def _import(bpy, name, up="Y"):
@@ -25,26 +25,13 @@ def _import(bpy, name, up="Y"):
     return rig
 
 
-FAMILIES = [
-    # (clip, up axis that stands it, the feet's (thigh, shin, foot) per side)
-    ("cmu_12_03_walk.bvh", "Y", [("LeftUpLeg", "LeftLeg", "LeftFoot")]),
-    ("cmu_10_01_soccer_kick.bvh", "Y", [("LeftHip", "LeftKnee", "LeftAnkle")]),
-    ("mh_walk1.bvh", "Z", [("UpLeg_L", "LoLeg_L", "Foot_L")]),
-    ("fair_zombie_trim.bvh", "Z", [("LeftUpLeg", "LeftLeg", "LeftFoot")]),
-    ("rokoko_dance_trim.bvh", "Y", [("LeftUpLeg", "LeftLeg", "LeftFoot")]),
-    ("boxing_toes_trim.bvh", "Y", [("LeftHip", "LeftKnee", "LeftAnkle")]),
-]
+#: (clip, up axis that stands it, the feet's (thigh, shin, foot) of the left side)
+FAMILIES = [(clip, up, [leg]) for clip, up, leg in BVH_CLIPS]
 
 
 def _mirrored(names):
-    out = []
-    for left in names:
-        out.append(left)
-        right = tuple(
-            n.replace("Left", "Right").replace("_L", "_R").replace("left", "right") for n in left
-        )
-        out.append(right)
-    return sorted(out)
+    """Each left leg's names and its right leg's, sorted."""
+    return sorted(side for left in names for side in (left, mirrored(left)))
 
 
 @pytest.mark.parametrize(
@@ -113,11 +100,7 @@ def test_a_clip_lying_down_has_no_feet_and_the_report_says_how_to_name_them(empt
 
 def _armature(bpy, name, bones):
     """An armature object from (name, parent, head, tail[, deform]) rows (metres, Z up)."""
-    data = bpy.data.armatures.new(name)
-    ob = bpy.data.objects.new(name, data)
-    bpy.context.scene.collection.objects.link(ob)
-    bpy.context.view_layer.objects.active = ob
-    bpy.ops.object.mode_set(mode="EDIT")
+    ob, data = armature_in_edit_mode(bpy, name)
     for row in bones:
         bone_name, parent, head, tail = row[:4]
         eb = data.edit_bones.new(bone_name)
