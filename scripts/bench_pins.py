@@ -258,8 +258,8 @@ def _clips(bpy):
 
 def rigify_walk_file(bpy, path: str, frames: int = 96) -> None:
     """Rigify's basic human walking four steps along -Y, hand-keyed every 6
-    frames (torso, IK feet planted in turn, IK hands), saved to ``path``. (The
-    tests' ``scenes.make_rigify_walk`` keys the torso's travel on its Z.)"""
+    frames (torso, IK feet planted in turn, IK hands), saved to ``path``: longer
+    than the tests' ``scenes.make_rigify_walk``, so a path has room to turn."""
     import scenes
 
     rig = scenes.rigify_basic_human(bpy, frames)

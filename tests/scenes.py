@@ -185,6 +185,15 @@ def source_samples(lattice_ob) -> SampleSet:
     return SampleSet.from_idprop(lattice_ob[SAMPLES_KEY])
 
 
+def bezier_targets(lattice_ob) -> tuple[SampleSet, np.ndarray]:
+    """The lattice's captured samples and their warped world matrices (F, C, 4, 4)
+    through the lattice as its points are now, Bezier interpolation."""
+    samples = source_samples(lattice_ob)
+    world = samples.world_matrices()
+    warped = kernel_lattice(lattice_ob, interpolation="BEZIER")
+    return samples, warp_matrices(warped, world.reshape(-1, 4, 4)).matrices.reshape(world.shape)
+
+
 def chosen_samples(lattice_ob) -> SampleSet:
     """The captured samples of the controls the lattice was built for (not the
     leg bones captured to keep feet planted)."""

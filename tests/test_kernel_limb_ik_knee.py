@@ -3,6 +3,7 @@ a lot for a little lowering, so a lowering eased over frames must not jump
 the knee where the foot is held (pure NumPy)."""
 
 import numpy as np
+from bone_frames import bone_matrices
 
 from spacewarp_addon.kernel.contacts import holding
 from spacewarp_addon.kernel.limb_ik import (
@@ -18,17 +19,6 @@ from spacewarp_addon.kernel.limb_ik import (
 )
 
 UP = np.array([0.0, 0.0, 1.0])
-
-
-def _bone(head, tail):
-    """World matrices (F, 4, 4) of a bone from ``head`` to ``tail`` (its Y axis)."""
-    y = (tail - head) / np.linalg.norm(tail - head, axis=1, keepdims=True)
-    x = np.cross(y, [0.0, 1.0, 0.0])
-    x /= np.linalg.norm(x, axis=1, keepdims=True)
-    z = np.cross(x, y)
-    m = np.tile(np.eye(4), (len(head), 1, 1))
-    m[:, :3, 0], m[:, :3, 1], m[:, :3, 2], m[:, :3, 3] = x, y, z, head
-    return m
 
 
 def _stiff_stance(count=40, contact=(5, 34), stretch=1.25, straight=0.999, half=0.6):
@@ -52,7 +42,7 @@ def _solved_knees(hip, knee, ankle, carried, weight, lowering):
     carried hip lowered by ``lowering`` (F,), and the ankle it reaches (F, 3)."""
     carry = np.tile(np.eye(4), (len(hip), 1, 1))
     carry[:, :3, 3] = carried - hip - lowering[:, None] * UP
-    thigh, shin = _bone(hip, knee), _bone(knee, ankle)
+    thigh, shin = bone_matrices(hip, knee), bone_matrices(knee, ankle)
     _, new_shin, end, _ = solve_leg(
         thigh, shin, ankle, carry, ankle, knee + [0.2, 0, 0], 1 - weight
     )

@@ -3,6 +3,7 @@ root lowering (pure NumPy)."""
 
 import numpy as np
 import pytest
+from bone_frames import bone_matrices
 
 from spacewarp_addon.kernel import Lattice
 from spacewarp_addon.kernel.contacts import (
@@ -168,8 +169,8 @@ def test_a_walking_leg_keeps_a_continuous_knee_and_solves_its_source_back():
     square *= np.sign(square[:, :1] + 1e-12)  # pointing forward (+x)
     assert (np.einsum("ij,ij->i", knee - hip, square) > 0).all()
     # The leg's own bones solve back to themselves with no warp.
-    thigh = _bone(hip, knee)
-    shin = _bone(knee, ankle)
+    thigh = bone_matrices(hip, knee)
+    shin = bone_matrices(knee, ankle)
     carry = np.tile(np.eye(4), (200, 1, 1))
     new_thigh, new_shin, end, reached = solve_leg(thigh, shin, ankle, carry, ankle, knee)
     np.testing.assert_allclose(new_thigh, thigh, atol=1e-12)
@@ -177,23 +178,12 @@ def test_a_walking_leg_keeps_a_continuous_knee_and_solves_its_source_back():
     np.testing.assert_allclose(end, ankle, atol=1e-12)
 
 
-def _bone(head, tail):
-    """World matrices (F, 4, 4) of a bone from ``head`` to ``tail`` (its Y axis)."""
-    y = (tail - head) / np.linalg.norm(tail - head, axis=1, keepdims=True)
-    x = np.cross(y, [0.0, 1.0, 0.0])
-    x /= np.linalg.norm(x, axis=1, keepdims=True)
-    z = np.cross(x, y)
-    m = np.tile(np.eye(4), (len(head), 1, 1))
-    m[:, :3, 0], m[:, :3, 1], m[:, :3, 2], m[:, :3, 3] = x, y, z, head
-    return m
-
-
 def test_solve_leg_reaches_a_moved_ankle_keeping_bone_lengths():
     t = np.linspace(0, 1, 50)
     hip = np.tile([0.0, 0.0, 1.0], (50, 1))
     knee = hip + np.stack([0.1 + 0 * t, 0 * t, -0.44 + 0 * t], axis=1)
     ankle = knee + [-0.05, 0.0, -0.42]
-    thigh, shin = _bone(hip, knee), _bone(knee, ankle)
+    thigh, shin = bone_matrices(hip, knee), bone_matrices(knee, ankle)
     carry = np.tile(np.eye(4), (50, 1, 1))
     target = ankle + np.stack([0.2 * t, 0.05 * t, 0.1 * t], axis=1)
     new_thigh, new_shin, end, reached = solve_leg(
@@ -279,7 +269,7 @@ def test_a_kick_carried_beyond_the_reach_turns_the_knee_no_faster_than_the_sourc
     bend = 0.6 + 0.3 * t  # the source knee opens slowly
     knee = hip + np.stack([0.45 * np.sin(bend / 2), 0 * t, -0.45 * np.cos(bend / 2)], axis=1)
     ankle = knee + np.stack([-0.43 * np.sin(bend / 2), 0 * t, -0.43 * np.cos(bend / 2)], axis=1)
-    thigh, shin = _bone(hip, knee), _bone(knee, ankle)
+    thigh, shin = bone_matrices(hip, knee), bone_matrices(knee, ankle)
     carry = np.tile(np.eye(4), (count, 1, 1))
     target = ankle.copy()
     target[20:, 2] -= 0.2  # the warp carries the foot beyond the reach at once

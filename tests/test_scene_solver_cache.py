@@ -3,10 +3,7 @@ solver switching frames (as a live preview does) gives what a fresh one gives.""
 
 import numpy as np
 import pytest
-from scenes import bend_lattice, chain_armature, source_samples
-
-from spacewarp_addon.kernel import warp_matrices
-from spacewarp_addon.scene.lattice.lattice_object import kernel_lattice
+from scenes import bend_lattice, bezier_targets, chain_armature
 
 pytestmark = pytest.mark.blender
 
@@ -38,10 +35,7 @@ def test_a_solver_switching_frames_gives_a_fresh_solvers_channels_bit_for_bit(em
     assert bpy.ops.spacewarp.build_lattice(controls=controls) == {"FINISHED"}
     lattice = next(ob for ob in bpy.data.objects if ob.type == "LATTICE")
     bend_lattice(lattice, np.random.default_rng(9), amount=0.3)
-    samples = source_samples(lattice)
-    world = samples.world_matrices()
-    warped = kernel_lattice(lattice, interpolation="BEZIER")
-    targets = warp_matrices(warped, world.reshape(-1, 4, 4)).matrices.reshape(world.shape)
+    samples, targets = bezier_targets(lattice)
     solver = Solver(samples)
     (plan,) = solver.armatures.values()
     assert plan.settle_in_chain  # the settle path is part of what is compared

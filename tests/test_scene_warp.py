@@ -8,6 +8,7 @@ from scenes import (
     RIGIFY_FK_ARM,
     assert_bake_matches_warp,
     bend_lattice,
+    bezier_targets,
     chain_armature,
     fcurve_snapshot,
     keyed_empty,
@@ -80,16 +81,12 @@ def test_channels_only_solve_and_its_measured_changes_agree_with_the_full_one(ri
 
     import bpy
 
-    from spacewarp_addon.kernel import warp_matrices
     from spacewarp_addon.scene.solve.warp import ChangeSize, Solver, changed_masks
 
     controls = [f"rig:{name}" for name in (*RIGIFY_CONTROLS, *RIGIFY_FK_ARM)]
     lattice = _build(bpy, controls)
     bend_lattice(lattice, np.random.default_rng(7), amount=0.3)
-    samples = source_samples(lattice)
-    world = samples.world_matrices()
-    warped = kernel_lattice(lattice, interpolation="BEZIER")
-    targets = warp_matrices(warped, world.reshape(-1, 4, 4)).matrices.reshape(world.shape)
+    samples, targets = bezier_targets(lattice)
     solver = Solver(samples)
     for frames, rows in ((None, slice(None)), ([20], [20])):
         full = solver.solve(targets[rows], frames)
