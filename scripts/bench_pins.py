@@ -257,9 +257,9 @@ def _clips(bpy):
 
 
 def rigify_walk_file(bpy, path: str, frames: int = 96) -> None:
-    """Rigify's basic human walking four steps along -Y, hand-keyed every 6
-    frames (torso, IK feet planted in turn, IK hands), saved to ``path``: longer
-    than the tests' ``scenes.make_rigify_walk`` (96 frames, keyed every 3)."""
+    """Rigify's basic human walking four steps along -Y over ``frames``, keyed
+    every 3 frames (torso, IK feet planted in turn, IK hands), saved to ``path``:
+    longer than the tests' ``scenes.make_rigify_walk``."""
     import scenes
 
     rig = scenes.rigify_basic_human(bpy, frames)
