@@ -56,7 +56,7 @@ from .lattice.lattice_object import (
 )
 from .preview import live as preview
 from .solve.between_frames import keyed_on_every_frame, warp_between
-from .solve.warp import KEEP_AXIS, WarpSolution, solve, warp_targets
+from .solve.warp import KEEP_AXIS, Solver, WarpSolution, solve, warp_targets
 
 #: The key under which a Spacewarp lattice keeps how its source was captured (JSON).
 CAPTURED_KEY = "_spacewarp_captured"
@@ -243,10 +243,13 @@ def adopt_lattice(
     return ob
 
 
-def warp_of(context, ob) -> WarpSolution:
-    """The warp of a Spacewarp lattice object's captured motion as the lattice is now."""
+def warp_of(context, ob, prepared: dict | None = None) -> WarpSolution:
+    """The warp of a Spacewarp lattice object's captured motion as the lattice is
+    now. ``prepared``: kept between many warps of the same capture (variations),
+    it holds the ``Solver`` of the stored samples made by the first of them."""
     settings = ob.spacewarp
-    samples = stored_samples(ob)
+    solver = None if prepared is None else prepared.get("solver")
+    samples = stored_samples(ob) if solver is None else solver.samples
     check_not_collapsed(samples)
     for ref in samples.controls:
         ref.transform_owner()
@@ -271,9 +274,15 @@ def warp_of(context, ob) -> WarpSolution:
     added = [c for c, ref in enumerate(samples.controls) if ref.label in set(setup.added)]
     outside[:, added] = 0.0
     moves = max(float(np.abs(lattice.displacements).max()) for lattice in lattices)
+    if prepared is None:
+        solved = solve(samples, targets)
+    else:
+        # What ``solve`` does, its preparation (rests, locks, the baseline) kept.
+        solver = prepared.setdefault("solver", solver or Solver(samples))
+        solved = solver.solve(targets)
     return WarpSolution(
         samples,
-        solve(samples, targets),
+        solved,
         folded,
         outside,
         lattices[0].diagonal,
@@ -282,7 +291,7 @@ def warp_of(context, ob) -> WarpSolution:
     )
 
 
-def start_bake(context, ob, settings: BakeSettings, sources_in_place: bool = False):
+def start_bake(context, ob, settings: BakeSettings, sources_in_place: bool = False, prepared=None):
     """Check and prepare a bake of Spacewarp lattice ``ob``; InputError
     (nothing changed) when it cannot run. Returns the bake as a generator that
     yields (done, total) after each step and returns the ``BakeReport``.
@@ -292,9 +301,9 @@ def start_bake(context, ob, settings: BakeSettings, sources_in_place: bool = Fal
     Transactional: if a step fails, or the generator is closed before the end
     (Esc), every action is put back as it was before the bake (an earlier bake
     stays) and the source copies made for it are dropped. The live preview is
-    off while it runs.
+    off while it runs. ``prepared``: see ``warp_of``.
     """
-    warp = warp_of(context, ob)
+    warp = warp_of(context, ob, prepared)
     problem = check_writable(warp.samples.controls)
     owners = list(dict.fromkeys(ref.object() for ref in warp.samples.controls))
     problem = problem or layer.problem(ob, owners, settings.target)
@@ -395,11 +404,16 @@ def _between(context, ob, warp: WarpSolution, settings: BakeSettings):
 
 
 def bake(
-    context, ob, settings: BakeSettings, progress=None, sources_in_place: bool = False
+    context,
+    ob,
+    settings: BakeSettings,
+    progress=None,
+    sources_in_place: bool = False,
+    prepared: dict | None = None,
 ) -> BakeReport:
     """Bake the warp of Spacewarp lattice ``ob`` to the end (see ``start_bake``);
     ``progress(done, total)`` after each step. Returns the report."""
-    return run_steps(start_bake(context, ob, settings, sources_in_place), progress)
+    return run_steps(start_bake(context, ob, settings, sources_in_place, prepared), progress)
 
 
 def missing_sources(ob) -> list[str]:

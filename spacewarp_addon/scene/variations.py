@@ -83,6 +83,9 @@ def make_variations(
     # Each variation's bake starts from a copy of the same actions: if they hold
     # their sources' keys now, no bake needs to restore them (checked once).
     in_place = sources_in_place(lattice_object.spacewarp)
+    # What the bakes share, made by the first (the solver of the captured
+    # motion): every variation warps the same capture.
+    prepared = {}
     made, results = [], []
     try:
         for number in range(1, count + 1):
@@ -95,7 +98,9 @@ def make_variations(
                 raise InputError(f"variation {number}: {error}") from None
             write_points(lattice_object, lattice)
             actions = _play_copies(sources, number, made)
-            report = bake(context, lattice_object, settings, sources_in_place=in_place)
+            report = bake(
+                context, lattice_object, settings, sources_in_place=in_place, prepared=prepared
+            )
             results.append(Variation(number, own_seed, actions, stretch, draws, report, lattice))
             _play(sources)
             restore_poses(lattice_object.spacewarp)

@@ -21,7 +21,6 @@ from ...kernel.curves import finite_difference_slopes, fit, refine_spans, simpli
 from ..blender.actions import (
     enum_name,
     enum_value,
-    evaluate,
     is_cyclic,
     read_keys,
     repeats_plainly,
@@ -104,7 +103,9 @@ def curve_error(fcurve, samples: np.ndarray, targets: np.ndarray) -> float:
 def measured(fcurve, samples: np.ndarray, targets: np.ndarray) -> tuple[float, np.ndarray]:
     """(largest difference from ``targets``, the curve's values) at ``samples``
     (``fit_samples``: every frame and the frames between)."""
-    values = evaluate(fcurve, samples)
+    # ``evaluate``'s calls, the method looked up once (a third of their cost).
+    play = fcurve.evaluate
+    values = np.fromiter(map(play, np.asarray(samples, float).tolist()), float, len(samples))
     return float(np.abs(values - targets).max()), values
 
 
