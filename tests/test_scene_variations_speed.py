@@ -95,3 +95,34 @@ def test_keep_keys_measures_as_actions_evaluate(empty_scene):
     _, cycled = measured(fcurve, samples, np.zeros(len(samples)))
     np.testing.assert_array_equal(cycled, evaluate(fcurve, samples))
     assert not np.array_equal(cycled, evaluate(fcurve, np.clip(samples, 1, 25)))
+
+
+def test_the_rotation_refit_takes_what_the_fits_measured_as_the_curves_play(
+    empty_scene, monkeypatch
+):
+    import bpy
+
+    from scenes import build_spacewarp, chain_armature
+
+    from spacewarp_addon.scene.bake import curves
+    from spacewarp_addon.scene.bake.curves import BakeSettings
+    from spacewarp_addon.scene.variations import make_variations
+
+    chain_armature(bpy, "rig", np.random.default_rng(6), keys=(1, 7, 13, 19, 25))
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 25
+    lattice = build_spacewarp(bpy, ["bone0", "bone1", "bone2"])
+    checked = []
+    original = curves._rotation_error
+
+    def both(solution, fcurves, frames, fits=None):
+        fitted = original(solution, fcurves, frames, fits)
+        evaluated = original(solution, fcurves, frames)  # every curve evaluated again
+        checked.append((fitted, evaluated, bool(fits)))
+        return fitted
+
+    monkeypatch.setattr(curves, "_rotation_error", both)
+    make_variations(bpy.context, lattice, 2, seed=1, amount=0.08, settings=BakeSettings())
+    assert checked and all(with_fits for _, _, with_fits in checked)
+    for fitted, evaluated, _ in checked:
+        assert fitted == evaluated
+    assert max(e for _, e, _ in checked) > 0.0

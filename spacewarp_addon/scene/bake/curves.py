@@ -294,14 +294,19 @@ def _between_values(between, solution: ControlSolution, name: str, index: int):
     return between.frames, values
 
 
-def _rotation_error(solution: ControlSolution, fcurves: dict, frames) -> float:
-    """Largest angle (degrees) between the rotation the F-curves give and the target."""
+def _rotation_error(solution: ControlSolution, fcurves: dict, frames, fits=None) -> float:
+    """Largest angle (degrees) between the rotation the F-curves give and the
+    target; ``fits`` ((channel, index) -> ChannelFit) give what a curve plays
+    where its fit measured it (``ChannelFit.played``), as the report takes it."""
     new = solution.channels
     path = new.rotation_path
     values = new.rotation.copy()
     for i in range(values.shape[1]):
         fcurve = fcurves.get((path, i))
-        if fcurve is not None:
+        played = fits[(path, i)].played if fits and (path, i) in fits else None
+        if played is not None:
+            values[:, i] = played
+        elif fcurve is not None:
             values[:, i] = evaluate(fcurve, frames)
     got = rotation_matrices(values, new.rotation_mode)
     want = rotation_matrices(new.rotation, new.rotation_mode)
@@ -438,7 +443,7 @@ def _refit_rotation(fitter: _ComponentFitter, rotation: list, results: dict) -> 
     shrink = 1.0
     while rotation:
         rotation_curves = {c.key: curves.fcurves[c.key] for c in rotation}
-        error = _rotation_error(solution, rotation_curves, fitter.frames)
+        error = _rotation_error(solution, rotation_curves, fitter.frames, results)
         if error <= settings.rotation_tolerance:
             break
         shrink /= 2.0
