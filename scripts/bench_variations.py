@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import subprocess
 import sys
 import tempfile
@@ -31,11 +32,23 @@ CLIP = DATA / "cmu_131_03_start_hop_stop.bvh"
 PRESET = ROOT / "demo" / "curve_walk.json"
 
 
+def _child_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+#: Seconds of processor time of each command ``timed`` ran, in order (the
+#: machine's load stretches wall-clock time; this much less).
+CPU: list[float] = []
+
+
 def timed(command) -> float:
-    start = time.perf_counter()
+    """Wall-clock seconds of ``command`` (its processor seconds into ``CPU``)."""
+    start, cpu = time.perf_counter(), _child_cpu()
     result = subprocess.run([str(c) for c in command], capture_output=True, text=True)
     if result.returncode != 0:
         raise SystemExit(result.stderr[-2000:])
+    CPU.append(_child_cpu() - cpu)
     return time.perf_counter() - start
 
 
@@ -112,7 +125,12 @@ def main(argv=None):
     )
     if args.count > 1:
         extra = (together - single) / (args.count - 1)
-        print(f"  one more variation (in one process):    {extra:7.2f} s")
+        extra_cpu = (CPU[1] - CPU[0]) / (args.count - 1)
+        print(
+            f"  one more variation (in one process):    {extra:7.2f} s "
+            f"(processor time {extra_cpu:.2f} s; {CPU[1] / args.count:.2f} s each "
+            f"of the {args.count}, {CPU[1] / CPU[0]:.2f}x the reference's {CPU[0]:.2f} s)"
+        )
     banded, dense = fit_seconds(args.clip)
     print(
         f"  Keep Keys handle fit per channel ({len(bvh_motion(args.clip))} keys): banded "
