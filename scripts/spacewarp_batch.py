@@ -917,12 +917,12 @@ def resolve(args, checked: Checked):
 
 
 def _check_feet(specs: list[str]) -> None:
-    """BadInput unless every --feet names an armature and some of its bones."""
-    import fnmatch
-
+    """BadInput unless every --feet names an armature and some of its bones
+    (the bones: the Build operator's check, InputError)."""
     import bpy
 
     from spacewarp_addon.scene.blender.controls import split_object_name
+    from spacewarp_addon.scene.session import check_feet
 
     for spec in specs:
         name, glob = split_object_name(spec)
@@ -931,8 +931,7 @@ def _check_feet(specs: list[str]) -> None:
             raise BadInput(
                 f"--feet {shown(spec)}: expected ARMATURE:BONE_GLOB with an armature object"
             )
-        if not any(fnmatch.fnmatchcase(b.name, glob) for b in ob.data.bones):
-            raise BadInput(f"--feet {shown(spec)}: no bone of {shown(name)} matches {shown(glob)}")
+        check_feet(spec, [], "--feet")
 
 
 class Stages:
@@ -1934,7 +1933,8 @@ def findings(lattice, report, refs, frames, pins) -> list[tuple[str, bool]]:
     for control in report.controls:
         if control.notes:
             out.append((f"{shown(control.label)} limited (by its constraints or locks)", True))
-    lowering = plants.get("max_lowering", {})
+    written = {c.label for c in report.controls if c.channels_written}  # a locked root: none
+    lowering = {r: v for r, v in plants.get("max_lowering", {}).items() if r in written}
     if lowering:
         out.append((f"root lowered by up to {report.length(max(lowering.values()))}", False))
     if not any(c.channels_written for c in report.controls):

@@ -4,14 +4,19 @@ bake its warp. Bad input raises ``InputError`` before anything changes."""
 
 from __future__ import annotations
 
+import fnmatch
 import json
 from dataclasses import dataclass, field
+
+import bpy
 
 import numpy as np
 
 from ..kernel import Lattice, polar_rotation
 from ..kernel.errors import InputError
+from ..kernel.messages import shown
 from ..kernel.preset import check_point_count, check_resolution
+from ..kernel.stretch import cell_folds
 from .bake import layer
 from .bake.curves import (
     BakeReport,
@@ -24,7 +29,7 @@ from .bake.curves import (
 from .bake.simplify import remember_written
 from .bake.sources import ActionSnapshot, ensure_sources, forget_sources, restore_sources
 from .blender.actions import NonFiniteKeys
-from .blender.controls import ControlRef, ordered
+from .blender.controls import ControlRef, ordered, split_object_name
 from .capture.samples import (
     SAMPLES_KEY,
     SMALLEST_SCALE,
@@ -60,6 +65,9 @@ from .solve.warp import KEEP_AXIS, WarpSolution, solve, warp_targets
 
 #: The key under which a Spacewarp lattice keeps how its source was captured (JSON).
 CAPTURED_KEY = "_spacewarp_captured"
+#: Set on a Spacewarp lattice by a revert, dropped by the next bake that writes:
+#: a second revert has nothing to give back.
+REVERTED_KEY = "_spacewarp_reverted"
 
 
 @dataclass(frozen=True)
@@ -94,6 +102,24 @@ def check_not_collapsed(samples: SampleSet) -> None:
             "object scaled to almost 0): too small to warp at float precision; scale it (or "
             "its armature) up first"
         )
+
+
+def check_feet(text: str, refs: list[ControlRef], option: str = "Feet") -> None:
+    """InputError unless every entry of a Feet field (``ARMATURE:BONE_GLOB``, or
+    ``BONE_GLOB`` for every armature among ``refs``; entries by ``;``) matches
+    some bone: a glob that matches nothing is a typo, never "find the feet"."""
+    armatures = [ob for ob in dict.fromkeys(r.object() for r in refs) if ob.type == "ARMATURE"]
+    for entry in (e.strip() for e in text.split(";")):
+        if not entry:
+            continue
+        name, glob = split_object_name(entry)
+        named = bpy.data.objects.get(name)
+        among = [named] if named is not None and named.type == "ARMATURE" and glob else None
+        if among is None:
+            among, glob = armatures, entry
+        if not any(fnmatch.fnmatchcase(b.name, glob) for ob in among for b in ob.data.bones):
+            where = ", ".join(shown(ob.name) for ob in among) or "no armature among the controls"
+            raise InputError(f"{option} {shown(entry)}: no bone of {where} matches {shown(glob)}")
 
 
 def _checked_controls(refs: list[ControlRef], start: int, end: int) -> list[ControlRef]:
@@ -168,6 +194,7 @@ class _Capture:
 def _captured(context, refs, start: int, end: int, options: LatticeOptions, progress=None):
     """The controls' samples, foot-skate risk bones and feet over start..end."""
     refs = _checked_controls(refs, start, end)
+    check_feet(options.feet, refs)
     risks = risk_bones_by_armature(refs)
     setup = plant_setup(refs, parse_feet(options.feet))
     with layer.sources_only():  # a layer's warp is of the source, not of other layers
@@ -243,6 +270,22 @@ def adopt_lattice(
     return ob
 
 
+def check_has_volume(ob, lattices: list[Lattice]) -> None:
+    """InputError when the deformed points of lattice object ``ob`` leave no
+    volume: every cell folded or flat (``cell_folds``) in every one of
+    ``lattices`` (one per frame the bake uses, or one for all). Its warp would
+    squash the motion into a plane or turn it inside out; a lattice folding some
+    cells on some frames is only a warning."""
+    if any(not cell_folds(lattice).all() for lattice in lattices):
+        return
+    frames = " at every frame" if len(lattices) > 1 else ""
+    raise InputError(
+        f"Nothing baked: every cell of '{ob.name}' is folded or flat{frames} (its points leave "
+        "no volume): move its points apart in Edit Mode so every cell keeps depth along each "
+        "axis, or load a preset"
+    )
+
+
 def warp_of(context, ob) -> WarpSolution:
     """The warp of a Spacewarp lattice object's captured motion as the lattice is now."""
     settings = ob.spacewarp
@@ -251,6 +294,7 @@ def warp_of(context, ob) -> WarpSolution:
     for ref in samples.controls:
         ref.transform_owner()
     lattices = lattices_at(context, ob, samples.frames, **warp_options(settings))
+    check_has_volume(ob, lattices)
     world = samples.world_matrices()
     targets, folded, outside = warp_targets(lattices, world, KEEP_AXIS[settings.orthogonalize])
     setup = plant_setup_of(ob)
@@ -324,7 +368,14 @@ def _bake_layer(context, ob, warp: WarpSolution, settings: BakeSettings):
                 snapshot.restore()
             snapshot.discard()
     ob.spacewarp.report = report.as_text()
+    _forget_revert(ob)
     return report
+
+
+def _forget_revert(ob) -> None:
+    """A bake wrote: the next revert has something to give back."""
+    if REVERTED_KEY in ob:
+        del ob[REVERTED_KEY]
 
 
 def _bake(context, ob, warp: WarpSolution, settings: BakeSettings, sources_in_place=False):
@@ -352,6 +403,8 @@ def _bake(context, ob, warp: WarpSolution, settings: BakeSettings, sources_in_pl
     report.captured = json.loads(ob.get(CAPTURED_KEY, "{}"))
     if report.unchanged:
         forget_sources(ob.spacewarp, created)  # nothing written: no source copy to keep
+    else:
+        _forget_revert(ob)
     ob.spacewarp.report = report.as_text()
     remember_written(ob, report)
     remember_plants(ob, report.plants)
@@ -368,6 +421,13 @@ def why_unchanged(warp: WarpSolution, settings: BakeSettings, report: BakeReport
             "identity (moving, rotating or scaling the lattice object moves the region it "
             "warps, not the motion): move its points in Edit Mode, or key them, to warp"
         )
+    locked = locked_controls(report, settings)
+    if locked:
+        return (
+            f"the controls are locked: {locked}, so nothing was baked; unlock those channels "
+            "(the lock icons by Location, Rotation and Scale, or the F-curves' locks in the "
+            "Graph Editor) and bake again"
+        )
     tolerances = (
         f"{report.length(settings.location_tolerance)}, {settings.rotation_tolerance:g} deg"
     )
@@ -375,6 +435,16 @@ def why_unchanged(warp: WarpSolution, settings: BakeSettings, report: BakeReport
     if report.outside_frames:
         text += f" (outside the lattice on some frames: {', '.join(report.outside_frames)})"
     return text + "; move the lattice's points where the controls pass"
+
+
+def locked_controls(report: BakeReport, settings: BakeSettings) -> str:
+    """The controls whose locks (or drivers, constraints) kept them from their
+    warped targets by more than the tolerances, each with what holds it
+    ("Rig:Hips (location partly locked or driven)"); "" for none."""
+    missed = set(report.missed(settings.location_tolerance, settings.rotation_tolerance))
+    return ", ".join(
+        f"{c.label} ({'; '.join(c.notes)})" for c in report.controls if c.label in missed
+    )
 
 
 def _between(context, ob, warp: WarpSolution, settings: BakeSettings):
@@ -416,9 +486,14 @@ def revert(ob) -> int:
     exactly. InputError (nothing changed) when nothing was baked or a source
     copy is missing. Returns the number of objects restored."""
     if layer.lattice_layers(ob):
+        ob[REVERTED_KEY] = True
         return layer.revert_layers(ob)  # the source was never changed
     if not len(ob.spacewarp.sources):
         raise InputError(f"'{ob.name}' has not baked anything: nothing to revert")
+    if ob.get(REVERTED_KEY):
+        raise InputError(
+            f"'{ob.name}' has not baked anything since its last revert: nothing to revert"
+        )
     missing = missing_sources(ob)
     if missing:
         raise InputError(
@@ -427,4 +502,5 @@ def revert(ob) -> int:
         )
     with layer.sources_active([entry.target for entry in ob.spacewarp.sources]):
         restore_sources(ob.spacewarp)  # an applied layer's source, under other layers
+    ob[REVERTED_KEY] = True
     return len(ob.spacewarp.sources)

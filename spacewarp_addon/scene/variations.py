@@ -77,13 +77,14 @@ def make_variations(
     rest = kernel_lattice(lattice_object, **warp_options(lattice_object.spacewarp))
     rest = rest.with_points(rest.rest_points)
     sources = {ob: (ob.animation_data.action, ob.animation_data.action_slot) for ob in owners}
+    points = _points_of(lattice_object)  # a failure puts them back bit for bit
     # The source actions themselves are what every variation's bake starts from.
     controls = stored_samples(lattice_object).controls if has_samples(lattice_object) else None
     created = ensure_sources(lattice_object.spacewarp, owners, controls)
     # Each variation's bake starts from a copy of the same actions: if they hold
     # their sources' keys now, no bake needs to restore them (checked once).
     in_place = sources_in_place(lattice_object.spacewarp)
-    made, results = [], []
+    made, results, finished = [], [], False
     try:
         for number in range(1, count + 1):
             own_seed = variation_seed(seed, number)
@@ -99,6 +100,7 @@ def make_variations(
             results.append(Variation(number, own_seed, actions, stretch, draws, report, lattice))
             _play(sources)
             restore_poses(lattice_object.spacewarp)
+        finished = True
     except BaseException:
         _play(sources)
         restore_poses(lattice_object.spacewarp)
@@ -107,8 +109,25 @@ def make_variations(
         forget_sources(lattice_object.spacewarp, created)
         raise
     finally:
-        write_points(lattice_object, rest)
+        if finished:
+            write_points(lattice_object, rest)
+        else:
+            _put_points(lattice_object, points)
     return results
+
+
+def _points_of(lattice_object) -> np.ndarray:
+    """(P * 3,) float32 ``co_deform`` of the lattice's points, as stored."""
+    points = lattice_object.data.points
+    flat = np.empty(len(points) * 3, dtype=np.float32)
+    points.foreach_get("co_deform", flat)
+    return flat
+
+
+def _put_points(lattice_object, flat: np.ndarray) -> None:
+    """The lattice's points back at ``_points_of``'s values, exactly."""
+    lattice_object.data.points.foreach_set("co_deform", flat)
+    lattice_object.data.update_tag()
 
 
 def _play_copies(sources, number: int, made: list) -> dict[str, str]:

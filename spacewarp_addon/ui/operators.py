@@ -777,6 +777,10 @@ class SPACEWARP_OT_add_contact(bpy.types.Operator):
         start = self.start if self.properties.is_property_set("start") else frame
         end = self.end if self.properties.is_property_set("end") else start + 10
         add_contact(ob.spacewarp, self.foot, start, end)
+        # Two frames name one span whichever comes first: swapped, and said so.
+        swapped = " (Start was after End: swapped them)" if start > end else ""
+        first, last = min(start, end), max(start, end)
+        self.report({"INFO"}, f"Added a contact of {self.foot} from {first} to {last}{swapped}")
         return {"FINISHED"}
 
 

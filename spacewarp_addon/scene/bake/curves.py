@@ -146,7 +146,8 @@ class BakeReport:
         if limited:
             misses = ", ".join(f"{c.label} {self.length(c.max_position_error)}" for c in limited)
             text += f"; limited (distance from the target): {misses}"
-        if self.plants is not None and self.plants.enabled and self.plants.contacts:
+        plants = self.plants is not None and self.plants.enabled and not self.unchanged
+        if plants and self.plants.contacts:  # nothing written: nothing planted
             text += f"; {self.plants_summary()}"
         if self.layers:
             tracks = ", ".join(f"{ob}: {', '.join(t)}" for ob, t in self.layers.items())
@@ -181,7 +182,10 @@ class BakeReport:
         plants = self.plants
         held = sum(plants.contacts.values())
         text = f"feet planted: {held} contacts of {len(plants.contacts)} feet held"
+        written = {c.label for c in self.controls if c.channels_written}
         for root, frames in plants.lowered.items():
+            if root not in written:  # locked: the lowering was never written
+                continue
             lowest = self.length(plants.max_lowering[root])
             text += f", {root} lowered on {len(frames)} frames (at most {lowest}) to reach"
         for foot, frames in plants.out_of_reach.items():
