@@ -69,6 +69,19 @@ def limited_straightening(angles: np.ndarray, steps: np.ndarray, pinned: np.ndar
     return np.where(pinned, angles, np.minimum(ahead, behind))
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(F, 3) cross products of rows ``a`` and ``b`` (F, 3): ``np.cross``'s own
+    products and differences (the same bits), without its axis shuffling."""
+    return np.stack(
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ],
+        axis=1,
+    )
+
+
 def _unit(vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     norm = np.linalg.norm(vectors, axis=-1, keepdims=True)
     return vectors / np.where(norm > 1e-12, norm, 1.0), norm[..., 0]
@@ -118,8 +131,10 @@ def two_bone_ik(
     bend = bend - np.einsum("ij,ij->i", bend, axis)[:, None] * axis
     bend, size = _unit(bend)
     # A pole on the line gives no plane: any direction square to the axis.
-    fallback = np.cross(axis, np.where(np.abs(axis[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
-    bend = np.where((size > 1e-9)[:, None], bend, _unit(fallback)[0])
+    plane = size > 1e-9
+    if not plane.all():
+        side = np.where(np.abs(axis[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+        bend = np.where(plane[:, None], bend, _unit(_cross(axis, side))[0])
     knee = root + along[:, None] * axis + off[:, None] * bend
     end = root + d[:, None] * axis
     return knee, end, reached
@@ -129,7 +144,7 @@ def minimal_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(F, 3, 3) the smallest rotations taking directions ``a`` (F, 3) to ``b``."""
     a, _ = _unit(a)
     b, _ = _unit(b)
-    axis = np.cross(a, b)
+    axis = _cross(a, b)
     cos = np.einsum("ij,ij->i", a, b)
     # Rodrigues with k = axis (|k| = sin): R = I + [k] + [k]^2 / (1 + cos).
     k = np.zeros((len(a), 3, 3))
@@ -190,6 +205,26 @@ def leg_reach(hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray):
     return upper, lower, np.maximum((upper + lower) * MAX_STRETCH, source)
 
 
+@dataclass(frozen=True)
+class SourceLeg:
+    """What every solve of a source leg starts from: its bone lengths and reach
+    (F,) (``leg_reach``), its length hip to ankle (F,) and how far its knee
+    may turn from frame to frame (F - 1,) (``knee_steps``)."""
+
+    upper: np.ndarray
+    lower: np.ndarray
+    reach: np.ndarray
+    source: np.ndarray
+    steps: np.ndarray
+
+    @classmethod
+    def of(cls, hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray) -> SourceLeg:
+        """From the source joints (F, 3)."""
+        upper, lower, reach = leg_reach(hip, knee, ankle)
+        source = np.linalg.norm(ankle - hip, axis=1)
+        return cls(upper, lower, reach, source, knee_steps(source, upper, lower))
+
+
 def solve_leg(
     thigh: np.ndarray,
     shin: np.ndarray,
@@ -198,6 +233,7 @@ def solve_leg(
     target: np.ndarray,
     pole: np.ndarray,
     softness=None,
+    leg: SourceLeg | None = None,
 ):
     """A leg solved for a new ankle position.
 
@@ -211,14 +247,15 @@ def solve_leg(
     its head), the ankle they reach (F, 3) and (F,) whether the target was in
     reach. ``softness`` (F,) in [0, 1] eases targets near the end of the reach
     (soft IK over the last ``SOFT_SHARE`` of it, never short of where the
-    source leg itself reaches), fully at 1.
+    source leg itself reaches), fully at 1. ``leg`` may give the source leg's
+    ``SourceLeg``, worked out before (a leg solved again, another pass).
     """
-    upper, lower, reach = leg_reach(thigh[:, :3, 3], shin[:, :3, 3], ankle)
+    leg = SourceLeg.of(thigh[:, :3, 3], shin[:, :3, 3], ankle) if leg is None else leg
+    upper, lower, reach = leg.upper, leg.lower, leg.reach
     soft = limit = None
     if softness is not None and np.any(softness > 0):
-        source = np.linalg.norm(ankle - thigh[:, :3, 3], axis=1)
-        soft = soft_start(upper, lower, reach, source, softness)
-        limit = (knee_steps(source, upper, lower), softness <= 0)
+        soft = soft_start(upper, lower, reach, leg.source, softness)
+        limit = (leg.steps, softness <= 0)
     carried_thigh, carried_shin = carry @ thigh, carry @ shin
     hip, carried_knee = carried_thigh[:, :3, 3], carried_shin[:, :3, 3]
     carried_ankle = (carry[:, :3, :3] @ ankle[:, :, None])[..., 0] + carry[:, :3, 3]
@@ -268,14 +305,14 @@ class PlantedLeg:
     steps: np.ndarray
 
     @classmethod
-    def of(cls, hip, knee, ankle, carried_hip, target, weight) -> PlantedLeg:
-        """From the source joints (F, 3), the hip as carried by the root's warp
-        and the target (F, 3), and the holding weight (F,)."""
-        upper, lower, reach = leg_reach(hip, knee, ankle)
-        source = np.linalg.norm(ankle - hip, axis=1)
-        soft = np.minimum(soft_start(upper, lower, reach, source, 1.0 - weight), reach)
-        steps = knee_steps(source, upper, lower)
-        return cls(carried_hip, target, upper, lower, reach, weight, soft, steps)
+    def of(cls, hip, knee, ankle, carried_hip, target, weight, leg=None) -> PlantedLeg:
+        """From the source joints (F, 3) (or their ``SourceLeg`` ``leg``, worked
+        out before), the hip as carried by the root's warp and the target
+        (F, 3), and the holding weight (F,)."""
+        leg = SourceLeg.of(hip, knee, ankle) if leg is None else leg
+        upper, lower, reach = leg.upper, leg.lower, leg.reach
+        soft = np.minimum(soft_start(upper, lower, reach, leg.source, 1.0 - weight), reach)
+        return cls(carried_hip, target, upper, lower, reach, weight, soft, leg.steps)
 
     def knee(self, lowering: np.ndarray, up: np.ndarray) -> np.ndarray:
         """(F,) the knee's angle (degrees) as ``solve_leg`` bends it with the

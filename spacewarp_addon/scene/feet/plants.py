@@ -32,7 +32,7 @@ from ...kernel.contacts import (
     merged,
     standing_parts,
 )
-from ...kernel.limb_ik import PlantedLeg, root_lowering, solve_leg
+from ...kernel.limb_ik import PlantedLeg, SourceLeg, root_lowering, solve_leg
 from ...kernel.rotation import affine_inverse
 from ..blender.controls import ControlRef, bones_by_armature, ordered, split_object_name
 from ..blender.lists import remove_item
@@ -478,6 +478,7 @@ def _plant_group(pose: _Pose, group: _Group, held, report) -> None:
     out like a hold) and is reported with its frames. ``held(label, runs)`` gives a foot's held
     target (F, 4, 4) and holding weight (F,) for contacts ``runs``."""
     plain = _plain_feet(pose, group)
+    solves = _Solves(pose, group.legs, plain)
     columns = [c for leg in group.legs for c in _leg_columns(pose, leg)]
     if group.root_column is not None:
         columns.append(group.root_column)
@@ -501,8 +502,8 @@ def _plant_group(pose: _Pose, group: _Group, held, report) -> None:
                 # carry a foot kept on the plain warp.
                 weight = np.maximum(weight, blend)
             feet[leg.label] = (target, weight)
-        missed = _plant_legs(pose, group.legs, feet, group.root_column, group.limit, report)
-        worse = _worse_contacts(pose, group, feet, plain, missed, dropped)
+        missed = _plant_legs(pose, group.legs, feet, group.root_column, group.limit, report, solves)
+        worse = _worse_contacts(pose, group, solves, missed, dropped)
         if not worse:
             break
         for label, found in worse.items():
@@ -529,22 +530,26 @@ def _plain_feet(pose: _Pose, group: _Group) -> dict[str, np.ndarray]:
     return out
 
 
-def _worse_contacts(pose: _Pose, group: _Group, feet, plain, missed, dropped) -> dict:
+def _worse_contacts(pose: _Pose, group: _Group, solves: _Solves, missed, dropped) -> dict:
     """Label -> {(first, last): why} of the contacts (frame indices) held now
     where the planted foot, as solved (the root lowered), travels further than
-    the plain warp's over the contact and its blend frames: the leg does not
-    reach its target there ("out of reach"), or the hold itself moves."""
+    the plain warp's (``solves.plain_steps``) over the contact and its blend
+    frames: the leg does not reach its target there ("out of reach"), or the
+    hold itself moves."""
     out: dict[str, dict[tuple[int, int], str]] = {}
     for leg in group.legs:
         foot = _leg_columns(pose, leg)[2]
         misses = missed.get(leg.label, np.zeros(len(pose.frames), bool))
         blend = group.blends.get(leg.label, BLEND_FRAMES)
+        # Each contact's path is a sum of these frame-to-frame steps (``_path``).
+        steps = _steps(pose.out[:, foot, :3, 3])
+        plain_steps = solves.plain_steps[leg.label]
         for a, b in group.runs[leg.label]:
             if (a, b) in dropped[leg.label]:
                 continue
             first, last = max(0, a - blend), min(len(pose.frames) - 1, b + blend)
-            planted = _path(pose.out[first : last + 1, foot, :3, 3])
-            unplanted = _path(plain[leg.label][first : last + 1, :3, 3])
+            planted = float(steps[first:last].sum())
+            unplanted = float(plain_steps[first:last].sum())
             if planted > unplanted * (1.0 + 1e-6) + 1e-9 * max(1.0, unplanted):
                 why = (
                     "out of reach" if misses[a : b + 1].any() else "slides more than the plain warp"
@@ -555,27 +560,94 @@ def _worse_contacts(pose: _Pose, group: _Group, feet, plain, missed, dropped) ->
 
 def _path(positions: np.ndarray) -> float:
     """Length (units) of the path through the rows of ``positions`` (N, 3)."""
-    return float(np.linalg.norm(np.diff(positions, axis=0), axis=1).sum())
+    return float(_steps(positions).sum())
 
 
-def _plant_legs(pose: _Pose, legs, feet, root_column, limit: float, report) -> dict:
+def _steps(positions: np.ndarray) -> np.ndarray:
+    """(N - 1,) lengths (units) of the steps between the rows of ``positions`` (N, 3)."""
+    return np.linalg.norm(np.diff(positions, axis=0), axis=1)
+
+
+class _Solves:
+    """What the passes of ``_plant_group`` share, worked out once: per leg its
+    ``SourceLeg`` and the steps of its plain foot (``_steps``); and what the
+    last pass solved (``_plant_legs``): a pass whose root lowering and foot
+    target and weight (the same arrays, from ``_Holds``) are the last's gets
+    the same leg, unsolved again."""
+
+    def __init__(self, pose: _Pose, legs: list[Leg], plain: dict[str, np.ndarray]):
+        self.sources, self.plain_steps = {}, {}
+        for leg in legs:
+            thigh, shin, foot = (pose.world[:, c, :3, 3] for c in _leg_columns(pose, leg))
+            self.sources[leg.label] = SourceLeg.of(thigh, shin, foot)
+            if leg.label in plain:
+                self.plain_steps[leg.label] = _steps(plain[leg.label][:, :3, 3])
+        self.planted: dict[str, tuple] = {}  # label -> (target, weight, PlantedLeg)
+        self.lowering: tuple | None = None  # (the PlantedLegs, their root lowering)
+        self.solved: dict[str, tuple] = {}  # label -> (target, weight, lowering, solve)
+
+    def planted_leg(self, pose: _Pose, leg: Leg, carry, target, weight) -> PlantedLeg:
+        """The leg's ``PlantedLeg`` for its foot's ``target`` (F, 4, 4) and ``weight`` (F,)."""
+        last = self.planted.get(leg.label)
+        if last is not None and last[0] is target and last[1] is weight:
+            return last[2]
+        thigh, shin, foot = _leg_columns(pose, leg)
+        hip = (carry @ pose.world[:, thigh])[:, :3, 3]
+        joints = (pose.world[:, c, :3, 3] for c in (thigh, shin, foot))
+        planted = PlantedLeg.of(*joints, hip, target[:, :3, 3], weight, self.sources[leg.label])
+        self.planted[leg.label] = (target, weight, planted)
+        return planted
+
+    def root_lowering(self, planted: list[PlantedLeg], limit: float) -> np.ndarray:
+        """``kernel.limb_ik.root_lowering`` of the legs ``planted`` (the last
+        pass's when they are its legs)."""
+        last = self.lowering
+        if last is not None and len(last[0]) == len(planted):
+            if all(a is b for a, b in zip(last[0], planted, strict=True)):
+                return last[1]
+        lowering = root_lowering(planted, UP, limit, LOWERING_RADIUS)
+        self.lowering = (planted, lowering)
+        return lowering
+
+    def solve(self, pose: _Pose, leg: Leg, carry, target, weight, lowering) -> tuple:
+        """``solve_leg`` of a leg for its foot's ``target`` and ``weight``, the
+        root lowered by ``lowering`` (F,) and carried by ``carry`` (F, 4, 4)."""
+        last = self.solved.get(leg.label)
+        if (
+            last is not None
+            and last[0] is target
+            and last[1] is weight
+            and np.array_equal(last[2], lowering)
+        ):
+            return last[3]
+        thigh, shin, foot = _leg_columns(pose, leg)
+        world = pose.world
+        solved = solve_leg(
+            world[:, thigh],
+            world[:, shin],
+            world[:, foot, :3, 3],
+            carry,
+            target[:, :3, 3],
+            pose.targets[:, shin, :3, 3],
+            1.0 - weight,
+            self.sources[leg.label],
+        )
+        self.solved[leg.label] = (target, weight, lowering, solved)
+        return solved
+
+
+def _plant_legs(pose: _Pose, legs, feet, root_column, limit: float, report, solves=None) -> dict:
     """Solve the legs of one root (in ``pose.out``) for their feet's held
     targets (label -> ((F, 4, 4), holding weight (F,))), the root lowered
     where a foot on the ground is out of reach, at most ``limit``. Returns
-    label -> (F,) where a leg misses its target on the ground."""
-    world, carry = pose.world, pose.carry(root_column)
-    planted = []
-    for leg in legs:
-        thigh, shin, foot = _leg_columns(pose, leg)
-        target, weight = feet[leg.label]
-        hip = (carry @ world[:, thigh])[:, :3, 3]
-        joints = (world[:, c, :3, 3] for c in (thigh, shin, foot))
-        planted.append(PlantedLeg.of(*joints, hip, target[:, :3, 3], weight))
+    label -> (F,) where a leg misses its target on the ground. ``solves``: the
+    ``_Solves`` of the group's passes (default none before)."""
+    carry = pose.carry(root_column)
+    solves = _Solves(pose, legs, {}) if solves is None else solves
+    planted = [solves.planted_leg(pose, leg, carry, *feet[leg.label]) for leg in legs]
     # Lowered for the feet on the ground; in the air a leg eases towards a
     # target it cannot reach (soft IK) and the root keeps its warp.
-    lowering = root_lowering(
-        planted, UP, limit if root_column is not None else 0.0, LOWERING_RADIUS
-    )
+    lowering = solves.root_lowering(planted, limit if root_column is not None else 0.0)
     longest_reach = max(float(np.max(leg.reach)) for leg in planted)
     root_label = next((label for label, c in pose.column.items() if c == root_column), None)
     report.lowered.pop(root_label, None)
@@ -592,15 +664,7 @@ def _plant_legs(pose: _Pose, legs, feet, root_column, limit: float, report) -> d
     for leg in legs:
         thigh, shin, foot = _leg_columns(pose, leg)
         target, weight = feet[leg.label]
-        new_thigh, new_shin, end, reached = solve_leg(
-            world[:, thigh],
-            world[:, shin],
-            world[:, foot, :3, 3],
-            carry,
-            target[:, :3, 3],
-            pose.targets[:, shin, :3, 3],
-            1.0 - weight,
-        )
+        new_thigh, new_shin, end, reached = solves.solve(pose, leg, carry, target, weight, lowering)
         pose.out[:, thigh], pose.out[:, shin], pose.out[:, foot] = new_thigh, new_shin, target
         pose.out[:, foot, :3, 3] = end
         # Out of reach where it counts: on the ground (in the air, soft IK).
