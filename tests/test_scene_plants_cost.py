@@ -154,3 +154,34 @@ def test_a_pass_whose_feet_and_root_are_the_last_ones_solves_no_leg_again(empty_
     assert counts == [len(setup.legs), len(setup.legs)] and len(setup.legs) == 2
     assert poses[0].tobytes() == poses[1].tobytes()
     assert not np.array_equal(poses[0], saved)  # the legs were solved
+
+
+@pytest.mark.parametrize("mode", ["ALL_FRAMES", "KEEP_KEYS"])
+def test_curve_errors_of_every_control_at_once_are_those_one_at_a_time(empty_scene, mode):
+    """The report's curve errors of the kick's root and legs, worked out
+    together, are bit for bit those of each control alone."""
+    import bpy
+
+    from spacewarp_addon.scene.bake._curve_errors import curve_errors, many_curve_errors
+    from spacewarp_addon.scene.bake.curves import BakeSettings, _written_curves, write_solutions
+    from spacewarp_addon.scene.session import warp_of
+
+    bpy.ops.import_anim.bvh(filepath=str(KICK), update_scene_fps=True)
+    rig = bpy.context.active_object
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 2, 121
+    assert bpy.ops.spacewarp.build_lattice(controls=f"{rig.name}:Hips") == {"FINISHED"}
+    lattice = [ob for ob in bpy.data.objects if ob.type == "LATTICE"][-1]
+    scale_lattice(lattice, (1.15, 1.15, 1.0))
+    warp = warp_of(bpy.context, lattice)
+    frames = warp.samples.frames
+    written = write_solutions(warp.controls, frames, BakeSettings(mode))
+    controls = []
+    for solution in warp.controls:
+        fits = written[solution.ref.label]
+        unmeasured = [fit for fit in fits if fit.played is None]
+        controls.append((solution, fits, _written_curves(solution.ref, unmeasured)))
+    assert sum(1 for _, fits, _ in controls if fits) >= 4  # the root and leg bones
+    together = many_curve_errors(controls, frames)
+    alone = [curve_errors(*control, frames) for control in controls]
+    assert together == alone
+    assert max(position for position, _ in alone) > 0.0  # float32 keys: not exact

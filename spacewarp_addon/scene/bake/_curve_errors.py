@@ -44,3 +44,46 @@ def curve_errors(solution, fits, fcurves: dict, frames, use_fitted=True) -> tupl
     played = parent_space @ compose_basis(channels)
     distance = np.linalg.norm(played[:, :3, 3] - solution.achieved[:, :3, 3], axis=1)
     return float(distance.max()), float(rotation_angle(played, solution.achieved).max())
+
+
+def many_curve_errors(controls: list[tuple], frames) -> list[tuple[float, float]]:
+    """``curve_errors`` of many controls, ``controls`` (solution, fits, fcurves)
+    all at ``frames`` (their sample frames): the same numbers, those of one
+    rotation mode worked out together (every step is frame by frame, so
+    stacking the controls changes no bit), far fewer NumPy calls."""
+    out: list[tuple[float, float] | None] = [None] * len(controls)
+    groups: dict[tuple, list[int]] = {}
+    for i, (solution, fits, _) in enumerate(controls):
+        if not fits:
+            out[i] = (0.0, 0.0)
+        else:
+            key = (solution.channels.rotation_mode, solution.achieved.shape)
+            groups.setdefault(key, []).append(i)
+    for (_, shape), members in groups.items():
+        if len(members) == 1 or shape[0] * 16 <= 64:
+            # Alone, or a few frames (``affine_inverse`` takes LAPACK there).
+            for i in members:
+                out[i] = curve_errors(*controls[i], frames)
+            continue
+        solutions = [controls[i][0] for i in members]
+        played = [played_channels(*controls[i], frames) for i in members]
+        solved = compose_basis(_stacked([s.channels for s in solutions]))
+        achieved = np.stack([s.achieved for s in solutions])
+        parent_space = achieved @ affine_inverse(solved)  # (n, F, 4, 4)
+        played = parent_space @ compose_basis(_stacked(played))
+        distance = np.linalg.norm(played[..., :3, 3] - achieved[..., :3, 3], axis=-1)
+        angle = rotation_angle(played, achieved)
+        for k, i in enumerate(members):
+            out[i] = (float(distance[k].max()), float(angle[k].max()))
+    return out
+
+
+def _stacked(channels: list) -> object:
+    """Channels (F, width) of controls of one rotation mode as (n, F, width)."""
+    first = channels[0]
+    return type(first)(
+        np.stack([c.location for c in channels]),
+        np.stack([c.rotation for c in channels]),
+        np.stack([c.scale for c in channels]),
+        first.rotation_mode,
+    )

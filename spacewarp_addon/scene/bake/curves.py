@@ -33,7 +33,7 @@ from ..blender.controls import ControlRef, bones_by_armature, editable_problem, 
 from ..capture.samples import SampleSet, capture, dependency_bones
 from ..solve.warp import ChangedComponent, ControlSolution, WarpSolution, solve
 from ._affine_keys import affine_fits
-from ._curve_errors import curve_errors
+from ._curve_errors import curve_errors, many_curve_errors
 from ._followers import check_frames, missed, predicted_followers
 from ._keyfit import ChannelFit, keep_keys, new_channel, write_every_frame
 
@@ -719,6 +719,18 @@ def _written_curves(ref: ControlRef, fits) -> dict:
     return found
 
 
+def _curve_errors_by_label(samples, solutions, written) -> dict:
+    """Label -> (distance, angle) ``curve_errors`` of every control's written
+    curves at the sample frames, worked out together (``many_curve_errors``)."""
+    controls = []
+    for ref in samples.controls:
+        fits = written[ref.label]
+        unmeasured = [fit for fit in fits if fit.played is None]
+        controls.append((solutions[ref], fits, _written_curves(ref, unmeasured)))
+    errors = many_curve_errors(controls, samples.frames)
+    return {ref.label: e for ref, e in zip(samples.controls, errors, strict=True)}
+
+
 def _report(context, warp, solutions, written, before, passes, between=None) -> BakeReport:
     """The bake's report; ``between`` (BetweenFrames or None) has the warp at
     quarter frames of the controls measured there too."""
@@ -733,15 +745,14 @@ def _report(context, warp, solutions, written, before, passes, between=None) -> 
     # Legs captured only to keep the feet planted are the tool's, not the
     # animator's: reported where they were written, never as limited.
     added = set(warp.plants.added) if warp.plants is not None else set()
+    errors = _curve_errors_by_label(samples, solutions, written)
     for c, ref in enumerate(samples.controls):
         solution = solutions[ref]
         label = ref.label
         fits = written[label]
         if label in added and not fits:
             continue
-        unmeasured = [fit for fit in fits if fit.played is None]
-        curves = _written_curves(ref, unmeasured)
-        position, rotation = curve_errors(solution, fits, curves, samples.frames)
+        position, rotation = errors[label]
         measured_between = between is not None and ref in between.solutions and bool(fits)
         if measured_between:
             every = _written_curves(ref, fits)
