@@ -442,11 +442,24 @@ def _play(fcurve, frames) -> np.ndarray:
     frames = np.asarray(frames, float)
     piece = _piecewise(fcurve, cycles=True)
     if piece is not None and len(piece.controls):
+        if len(frames) == len(piece.knots) and np.array_equal(frames, piece.knots):
+            return _at_knots(piece)
         if not is_cyclic(fcurve) or (
             frames.min() >= piece.knots[0] and frames.max() <= piece.knots[-1]
         ):
             return piece.at(frames)
     return evaluate(fcurve, frames)
+
+
+def _at_knots(piece: Piecewise) -> np.ndarray:
+    """(K,) ``piece.at(piece.knots)`` without evaluating: at its own knots a
+    piecewise cubic plays its keys' values (mocap keyed on every frame is read
+    at those frames). Zeros are evaluated still: their sign is the sum's."""
+    values = np.append(piece.controls[:, 0], piece.controls[-1, 3])
+    zero = values == 0.0
+    if zero.any():
+        values[zero] = piece.at(piece.knots[zero])
+    return values
 
 
 def _warped(layer: _Layer, data_path, width, samples, lower) -> np.ndarray:
@@ -710,7 +723,6 @@ def _change_in_place(layer: _Layer, written) -> tuple | None:
     keyed = _every_frame_keys(layer, written)
     if keyed is None:
         return None
-    auto = np.full(1, _enum("handle_left_type", "AUTO_CLAMPED"), np.int32)
     for data_path in written:
         family = _family(data_path)
         components = [(i, *keyed[(p, i)]) for p, i in keyed if p == data_path]
@@ -733,11 +745,20 @@ def _change_in_place(layer: _Layer, written) -> tuple | None:
             co[:, 1] = values[i]
             points = fcurve.keyframe_points
             points.foreach_set("co", co.ravel())
-            types = np.broadcast_to(auto, (len(co),)).copy()
-            points.foreach_set("handle_left_type", types)
-            points.foreach_set("handle_right_type", types)
+            _auto_clamped(points, len(co))
             fcurve.update()  # automatic handles recomputed through the new values
     return _as_change_action(layer, set(keyed))
+
+
+def _auto_clamped(points, count: int) -> None:
+    """Every one of ``count`` keyframe ``points`` Auto Clamped on both sides,
+    written only where one is not (an All Frames bake keys them so already)."""
+    auto = _enum("handle_left_type", "AUTO_CLAMPED")
+    types = np.empty(count, np.int32)
+    for side in ("handle_left_type", "handle_right_type"):
+        points.foreach_get(side, types)
+        if (types != auto).any():
+            points.foreach_set(side, np.full(count, auto, np.int32))
 
 
 def _as_change_action(layer: _Layer, kept: set) -> tuple:
