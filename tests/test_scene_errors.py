@@ -151,8 +151,8 @@ def test_a_preview_that_cannot_start_is_switched_off_and_says_why(empty_scene, a
 
 def test_unmodeled_is_no_input_error_and_non_finite_keys_is_one(addon):
     from spacewarp_addon.kernel.errors import InputError
-    from spacewarp_addon.scene.bake._constraint_model import Unmodeled
     from spacewarp_addon.scene.blender.actions import NonFiniteKeys
+    from spacewarp_addon.scene.capture.constraint_model import Unmodeled
 
     assert not issubclass(Unmodeled, ValueError)
     assert issubclass(NonFiniteKeys, InputError)

@@ -1,6 +1,6 @@
 """Blender's bone constraints that carry one bone with another, as NumPy over
 frames: Copy Transforms, Copy Rotation and Copy Scale in their Replace mode,
-and the influence blend Blender applies after each constraint
+Copy Location, Damped Track, and the influence blend Blender applies after each constraint
 (``interp_m4_m4m4``: the polar parts blended, rotations by slerp).
 
 Everything acts on (F, 4, 4) matrices in one space (world, or bone-local for
@@ -97,4 +97,70 @@ def copy_scale(owner: np.ndarray, target: np.ndarray, uniform: bool, power: floa
     factor = np.where(owner_size != 0, size / np.where(owner_size != 0, owner_size, 1.0), 1.0)
     out = owner.copy()
     out[:, :3, :3] *= factor[:, None, :]
+    return out
+
+
+def copy_location(owner: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Copy Location, every axis, no offset, none inverted (``loclike_evaluate``):
+    the owner (F, 4, 4) moved to the target's (F, 4, 4) location."""
+    out = owner.copy()
+    out[:, :3, 3] = target[:, :3, 3]
+    return out
+
+
+#: Damped Track's axes (``track_dir_vecs``): X, Y, Z, -X, -Y, -Z.
+TRACK_AXES = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [-1, 0, 0], [0, -1, 0], [0, 0, -1]], float)
+_FLT_EPSILON = 1.1920929e-07
+
+
+def _axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """(F, 3, 3) rotations by ``angle`` (F,) about unit ``axis`` (F, 3) (Rodrigues,
+    as ``axis_angle_normalized_to_mat3``)."""
+    cos, sin = np.cos(angle)[:, None, None], np.sin(angle)[:, None, None]
+    x, y, z = axis.T
+    zero = np.zeros_like(x)
+    cross = np.stack([zero, -z, y, z, zero, -x, -y, x, zero], axis=-1).reshape(-1, 3, 3)
+    return cos * np.eye(3) + sin * cross + (1 - cos) * axis[:, :, None] * axis[:, None, :]
+
+
+def damped_track(owner: np.ndarray, target_point: np.ndarray, track: int = 1) -> np.ndarray:
+    """Damped Track (``damptrack_do_transform``): the owner (F, 4, 4) turned
+    about its head by the smallest rotation that points its axis ``TRACK_AXES
+    [track]`` at ``target_point`` (F, 3); unchanged where the two coincide, or
+    where the axis points straight away from it."""
+    m = owner[:, :3, :3]
+    to = target_point - owner[:, :3, 3]
+    to_length = np.linalg.norm(to, axis=-1)
+    tarvec = to / np.where(to_length != 0, to_length, 1.0)[:, None]
+    obvec = m @ TRACK_AXES[track]
+    ob_length = np.linalg.norm(obvec, axis=-1)
+    obvec = np.where(
+        (ob_length == 0)[:, None],
+        TRACK_AXES[track],
+        obvec / np.where(ob_length, ob_length, 1)[:, None],
+    )
+    raxis = np.cross(obvec, tarvec)
+    angle = np.arccos(np.clip(np.einsum("fi,fi->f", obvec, tarvec), -1.0, 1.0))
+    norm = np.linalg.norm(raxis, axis=-1)
+    small = norm < 0.1
+    angle = np.where(
+        small & (norm >= _FLT_EPSILON),
+        np.where(angle > np.pi / 2, np.pi - np.arcsin(np.minimum(norm, 1)), np.arcsin(norm)),
+        angle,
+    )
+    # Opposite directions: half a turn about an axis made with the next track axis.
+    other = np.cross(obvec, m @ TRACK_AXES[(track + 1) % 6])
+    other_length = np.linalg.norm(other, axis=-1)
+    opposite = (norm < _FLT_EPSILON) & (np.abs(angle) >= np.pi - 0.01) & (other_length != 0)
+    raxis = np.where(
+        opposite[:, None], other / np.where(other_length, other_length, 1)[:, None], raxis
+    )
+    raxis = (
+        raxis
+        / np.where(np.linalg.norm(raxis, axis=-1) > 0, np.linalg.norm(raxis, axis=-1), 1)[:, None]
+    )
+    angle = np.where(opposite, np.pi, angle)
+    turned = (to_length != 0) & ((norm >= _FLT_EPSILON) | opposite)
+    out = owner.copy()
+    out[turned, :3, :3] = _axis_angle(raxis[turned], angle[turned]) @ m[turned]
     return out

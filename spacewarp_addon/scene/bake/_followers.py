@@ -4,7 +4,7 @@ without a second evaluation of the rig.
 A Rigify head hangs from MCH bones that Copy Rotation and Copy Transforms
 (with influences between 0 and 1) carry with the torso and chest; an FK arm
 from a shoulder that Copy Transforms its control. Where the constraints on
-the way are ones ``_constraint_model`` follows, the parent's warped pose is
+the way are ones ``capture.constraint_model`` follows, the parent's warped pose is
 modeled from the warped controls' poses as Blender evaluates it; else, where
 over the whole captured source the parent moves rigidly with exactly one
 warped control (its pose in that control's space is constant), it is
@@ -26,9 +26,9 @@ import numpy as np
 
 from ...kernel.rotation import affine_inverse, rotation_angle
 from ..blender.controls import ControlRef
+from ..capture.constraint_model import ChainModel, Unmodeled
 from ..capture.samples import ArmatureSamples, SampleSet, bones_with_ancestors
 from ..solve.warp import ControlSolution
-from ._constraint_model import ChainModel, Unmodeled
 
 #: A parent counts as moving rigidly with a control when its pose in that
 #: control's space stays within this (matrix entries, scene units) over the source.

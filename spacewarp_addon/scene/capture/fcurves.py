@@ -632,7 +632,7 @@ class Chain:
                 for k, w in TRANSFORMS.items():
                     values[k][:, j] = held_reader.channels[k][0, i * w : (i + 1) * w]
         sheared = curve_poses(ob, names, set(curves), pose, values)
-        return cls(names, _f32(pose), values, sheared)
+        return cls(names, f32(pose), values, sheared)
 
 
 # -- object controls -------------------------------------------------------------------------
@@ -690,9 +690,9 @@ def object_from_curves(ob, times, depsgraph):
     else:
         world = basis
     rounded = {k: v[:, 0].astype(float) for k, v in values.items()}
-    return _f32(world), _f32(basis), rounded
+    return f32(world), f32(basis), rounded
 
 
-def _f32(values: np.ndarray) -> np.ndarray:
+def f32(values: np.ndarray) -> np.ndarray:
     """Float64 values rounded to float32, as ``foreach_get`` reads them."""
     return values.astype(np.float32).astype(float)

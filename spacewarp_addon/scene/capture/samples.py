@@ -19,6 +19,7 @@ from ..blender.actions import path_bone
 from ..blender.controls import CHANNEL_WIDTHS, ControlRef, bones_by_armature, object_controls
 from ..blender.frames import evaluating_only, set_frame, suspended
 from . import fcurves
+from .constraint_model import CaptureModel, Unmodeled
 
 #: The key under which a Spacewarp lattice object keeps its captured source motion.
 SAMPLES_KEY = "_spacewarp_samples"
@@ -369,6 +370,7 @@ def capture_with_paths(
         }
         for name, chain in chains.items():
             plans[name].demote(bpy.data.objects[name], chain.sheared)
+        modelled = _modelled_extras(context, plans, chains, controls, extra_bones)
         stepped = _stepped_capture(evaluation, frames, plans, object_plans, progress)
     if not evaluation.entered:
         # Nothing was evaluated: leave the scene evaluated at its frame, as a
@@ -387,6 +389,7 @@ def capture_with_paths(
             chains.get(name),
             stepped["armatures"].get(name),
             depsgraph,
+            modelled.get(name, {}),
         )
     for name, problem in object_plans.items():
         if problem is None:
@@ -477,6 +480,39 @@ def _read_held(evaluation: _Evaluation, frames, plans) -> dict:
     return held
 
 
+def _modelled_extras(context, plans, chains, controls, extra_bones) -> dict:
+    """Armature -> {extra bone: (F, 4, 4) pose} of the extra bones (not
+    controls) that would step frames but whose constraints ``CaptureModel``
+    poses exactly from the bones captured from their F-curves; each taken off
+    its plan's stepped bones. An IK chain's root is posed before its IK solve:
+    its head is the evaluated one, what the foot-skate warnings read of it."""
+    controls_by_armature = bones_by_armature(controls)
+    out = {}
+    for name, plan in plans.items():
+        chain = chains.get(name)
+        ob = bpy.data.objects[name]
+        wanted = [
+            bone
+            for bone in plan.stepped
+            if bone in extra_bones.get(name, ()) and bone not in controls_by_armature[name]
+        ]
+        if chain is None or not wanted or fcurves.armature_problem(ob, context.scene):
+            continue
+        depsgraph = context.evaluated_depsgraph_get()
+        world = np.array(ob.evaluated_get(depsgraph).matrix_world, dtype=float)
+        world = np.broadcast_to(world, (len(chain.pose), 4, 4)).copy()
+        model = CaptureModel(ob, chain.names, chain.pose, world, depsgraph)
+        roots = {pb.name for pb in ob.pose.bones if pb.name in model.rules.in_ik_chain}
+        for bone in wanted:
+            try:
+                pose = model.ik_root(bone) if bone in roots else model.pose(bone)
+            except Unmodeled:
+                continue
+            out.setdefault(name, {})[bone] = fcurves.f32(pose)
+            del plan.stepped[bone]
+    return out
+
+
 def _stepped_capture(evaluation: _Evaluation, frames, plans, object_plans, progress) -> dict:
     """Readers filled by stepping frames, for what the F-curves do not decide:
     {"armatures": armature -> reader of its stepped bones, "objects": object
@@ -508,9 +544,12 @@ def _stepped_capture(evaluation: _Evaluation, frames, plans, object_plans, progr
     return {"armatures": armatures, "objects": objects}
 
 
-def _merged_armature(ob, control_bones, extra_bones, chain, reader, depsgraph) -> ArmatureSamples:
+def _merged_armature(
+    ob, control_bones, extra_bones, chain, reader, depsgraph, modelled
+) -> ArmatureSamples:
     """One armature's samples: each bone from the stepped frames where it was
-    stepped (``reader``), else from its F-curves or held pose (``chain``)."""
+    stepped (``reader``), else from its F-curves or held pose (``chain``); the
+    extra bones ``modelled`` (name -> (F, 4, 4) pose) as they are."""
     bones = bones_with_ancestors(ob, control_bones)
     f = len(reader.world) if reader is not None else len(chain.pose)
     from_frames = set(reader.bones) if reader is not None else set()
@@ -534,9 +573,9 @@ def _merged_armature(ob, control_bones, extra_bones, chain, reader, depsgraph) -
         for k in CHANNELS:
             channels[k][:, b] = values[k]
     extra = {
-        name: source(name)[0].copy()
+        name: modelled[name] if name in modelled else source(name)[0].copy()
         for name in extra_bones
-        if name in from_frames or name in column
+        if name in from_frames or name in column or name in modelled
     }
     if reader is not None:
         world = reader.world
