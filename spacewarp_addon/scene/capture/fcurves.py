@@ -7,7 +7,9 @@ kernel's parent transforms (``kernel.channels``), all frames at once. Above
 such a chain a bone may be *held*: its pose depends on nothing animated (a
 Rigify parent switch: an Armature constraint on the static root, its weights
 driven by a property nobody keys), so one evaluated frame gives it for all.
-Everything else is captured by stepping frames (``samples.capture``).
+Below constraints, the foot-skate risk bones may be posed from these bones
+(``constraint_model.CaptureModel``). Everything else is captured by stepping
+frames (``samples.capture``).
 
 Spaces: armature (pose matrices), bone-local (channels). Values are rounded
 to float32, as ``foreach_get`` gives them when stepping frames.

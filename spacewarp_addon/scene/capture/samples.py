@@ -1,6 +1,8 @@
 """Sample sets: the controls' motion as Blender evaluates it. Where their
-F-curves decide it, from the F-curves, all frames at once (``fcurves``);
-elsewhere one depsgraph evaluation per frame, read in bulk with ``foreach_get``.
+F-curves decide it, from the F-curves, all frames at once (``fcurves``); the
+foot-skate risk bones below constraints ``constraint_model`` poses exactly,
+from those; elsewhere one depsgraph evaluation per frame, read in bulk with
+``foreach_get``.
 
 Spaces: world; armature (pose matrices); bone-local / object-local channels.
 """
@@ -39,7 +41,9 @@ class ArmatureSamples:
         pose: (F, B, 4, 4) pose matrices, armature space.
         channels: name -> (F, B, width) bone-local channel values.
         extra: more bones' (F, 4, 4) pose matrices by name, for the foot-skate
-            warnings (IK chain roots, FK end effectors).
+            warnings (IK chain roots and targets, FK end effectors); an IK
+            chain's root posed from the F-curves has its head as evaluated and
+            its axes before the IK solve (the warnings read its head alone).
     """
 
     name: str
