@@ -132,3 +132,25 @@ def test_the_warnings_are_the_same_as_from_stepped_frames(rigify_steps):
         assert (a["kind"], a["bone"]) == (b["kind"], b["bone"])
         np.testing.assert_array_equal(a["severity"], b["severity"])
         np.testing.assert_allclose(a["positions"], b["positions"], atol=1e-5)
+
+
+def test_the_mixed_set_with_keyed_hips_poses_its_risk_bones_too(rigify_walk):
+    """The hips (keyed, no control) between the torso and the spine bones that
+    mix half of them come from their F-curves on the way to the thighs' roots;
+    the head and the FK arm, below constraints, still step."""
+    import bpy
+
+    hips, chest = rigify_walk.pose.bones["hips"], rigify_walk.pose.bones["chest"]
+    for frame, angle in ((1, 0.0), (12, 0.3), (24, -0.2)):
+        hips.rotation_quaternion = (np.cos(angle / 2), 0, np.sin(angle / 2), 0)
+        hips.location = (0.05 * angle, 0, 0.02 * angle)
+        chest.rotation_quaternion = (np.cos(angle / 3), np.sin(angle / 3), 0, 0)
+        for bone in (hips, chest):
+            bone.keyframe_insert("rotation_quaternion", frame=frame)
+        hips.keyframe_insert("location", frame=frame)
+    mixed = (*RIGIFY_CONTROLS, "chest", "head", "upper_arm_fk.L")
+    fast, stepped, paths, extras = _capture_both_ways(bpy, mixed)
+    assert "extra bones" not in paths, paths
+    assert paths["rig:head"].startswith("frames (")
+    for bone in extras:
+        assert _ulps(fast.extra[bone][:, :3, 3], stepped.extra[bone][:, :3, 3]) <= POSITION_ULPS

@@ -55,7 +55,7 @@ from ...kernel.constraints import (
 from ...kernel.rotation import affine_inverse
 from ..blender.actions import channelbag, driven_paths
 from ..blender.controls import TRANSFORM_CHANNELS
-from .fcurves import SHEAR_COSINE, BoneRules
+from .fcurves import SHEAR_COSINE, BoneRules, bone_bases, curve_channels
 
 
 class Unmodeled(Exception):
@@ -170,6 +170,13 @@ class ChainModel:
         return animated or bool(paths & self.driven)
 
     def _basis(self, pb) -> np.ndarray:
+        if pb.name not in self.column and self._animated(pb.name):
+            # A bone between them the F-curves decide alone (Rigify's hips).
+            if self.rules.why_not_free(pb.name) is not None:
+                raise Unmodeled(f"{pb.name}: animated, not captured")
+            path = [lambda k: f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].{k}']
+            values = curve_channels(lambda j: pb, self.rules.fcurves, path, self.times)
+            return bone_bases(self.ob, [pb.name], values, [0])[:, 0]
         basis = super()._basis(pb)
         if pb.bone.use_connect:  # a connected bone's location moves nothing
             basis = basis.copy()
@@ -335,11 +342,12 @@ class CaptureModel(ChainModel):
     ``Unmodeled``, but an IK chain's root has its head (``ik_root``).
     """
 
-    def __init__(self, ob, names, pose, world, depsgraph):
+    def __init__(self, ob, names, pose, world, depsgraph, times):
         arm = _Source(world, names, pose)
         super().__init__(ob, arm, {n: pose[:, j] for j, n in enumerate(names)})
         self.rules = BoneRules(ob)
         self.evaluated = ob.evaluated_get(depsgraph)
+        self.times = times
         self._local: dict[str, np.ndarray | None] = {}
 
     @property
@@ -390,6 +398,13 @@ class CaptureModel(ChainModel):
                 raise Unmodeled(f"{con.name} of {pb.name}: {rest} changes")
 
     def _basis(self, pb) -> np.ndarray:
+        if pb.name not in self.column and self._animated(pb.name):
+            # A bone between them the F-curves decide alone (Rigify's hips).
+            if self.rules.why_not_free(pb.name) is not None:
+                raise Unmodeled(f"{pb.name}: animated, not captured")
+            path = [lambda k: f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].{k}']
+            values = curve_channels(lambda j: pb, self.rules.fcurves, path, self.times)
+            return bone_bases(self.ob, [pb.name], values, [0])[:, 0]
         basis = super()._basis(pb)
         if pb.bone.use_connect:  # a connected bone's location moves nothing
             basis = basis.copy()

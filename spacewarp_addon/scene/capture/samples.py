@@ -374,7 +374,7 @@ def capture_with_paths(
         }
         for name, chain in chains.items():
             plans[name].demote(bpy.data.objects[name], chain.sheared)
-        modelled = _modelled_extras(context, plans, chains, controls, extra_bones)
+        modelled = _modelled_extras(context, plans, chains, controls, extra_bones, times)
         stepped = _stepped_capture(evaluation, frames, plans, object_plans, progress)
     if not evaluation.entered:
         # Nothing was evaluated: leave the scene evaluated at its frame, as a
@@ -484,7 +484,7 @@ def _read_held(evaluation: _Evaluation, frames, plans) -> dict:
     return held
 
 
-def _modelled_extras(context, plans, chains, controls, extra_bones) -> dict:
+def _modelled_extras(context, plans, chains, controls, extra_bones, times) -> dict:
     """Armature -> {extra bone: (F, 4, 4) pose} of the extra bones (not
     controls) that would step frames but whose constraints ``CaptureModel``
     poses exactly from the bones captured from their F-curves; each taken off
@@ -505,7 +505,7 @@ def _modelled_extras(context, plans, chains, controls, extra_bones) -> dict:
         depsgraph = context.evaluated_depsgraph_get()
         world = np.array(ob.evaluated_get(depsgraph).matrix_world, dtype=float)
         world = np.broadcast_to(world, (len(chain.pose), 4, 4)).copy()
-        model = CaptureModel(ob, chain.names, chain.pose, world, depsgraph)
+        model = CaptureModel(ob, chain.names, chain.pose, world, depsgraph, times)
         roots = {pb.name for pb in ob.pose.bones if pb.name in model.rules.in_ik_chain}
         for bone in wanted:
             try:
