@@ -31,6 +31,8 @@ Spaces: armature (pose matrices) unless named; shapes (F, 4, 4).
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import bpy
 
 import numpy as np
@@ -350,20 +352,23 @@ class CaptureModel(ChainModel):
         self.times = times
         self._local: dict[str, np.ndarray | None] = {}
 
-    @property
+    @cached_property
     def ik_moved(self) -> set[str]:
-        """Bones an IK constraint turns: its chain but the root."""
+        """Bones an IK constraint turns: its chain but the root. Without Use
+        Tail Blender's chain starts at the owner's parent (``initialize_posetree``):
+        all of it, one bone more, counts as turned."""
         out = set()
         for pb in self.ob.pose.bones:
             for con in pb.constraints:
                 if con.type in ("IK", "SPLINE_IK") and con.enabled:
                     chain = [pb, *pb.parent_recursive]
-                    chain = chain[: con.chain_count or len(chain)]
-                    out.update(b.name for b in chain[: -1 if con.type == "IK" else None])
+                    tail = con.type == "IK" and con.use_tail
+                    length = (con.chain_count or len(chain)) + (0 if tail else 1)
+                    out.update(b.name for b in chain[:length][: -1 if tail else None])
         return out
 
     def pose(self, name: str) -> np.ndarray:
-        if name not in self.leaders and name in self.rules.in_ik_chain:
+        if name not in self.leaders and (name in self.rules.in_ik_chain or name in self.ik_moved):
             raise Unmodeled(f"{name}: in an IK chain")
         return super().pose(name)
 
