@@ -7,7 +7,9 @@ kernel's parent transforms (``kernel.channels``), all frames at once. Above
 such a chain a bone may be *held*: its pose depends on nothing animated (a
 Rigify parent switch: an Armature constraint on the static root, its weights
 driven by a property nobody keys), so one evaluated frame gives it for all.
-Everything else is captured by stepping frames (``samples.capture``).
+Below constraints, the foot-skate risk bones may be posed from these bones
+(``constraint_model.CaptureModel``). Everything else is captured by stepping
+frames (``samples.capture``).
 
 Spaces: armature (pose matrices), bone-local (channels). Values are rounded
 to float32, as ``foreach_get`` gives them when stepping frames.
@@ -632,7 +634,7 @@ class Chain:
                 for k, w in TRANSFORMS.items():
                     values[k][:, j] = held_reader.channels[k][0, i * w : (i + 1) * w]
         sheared = curve_poses(ob, names, set(curves), pose, values)
-        return cls(names, _f32(pose), values, sheared)
+        return cls(names, f32(pose), values, sheared)
 
 
 # -- object controls -------------------------------------------------------------------------
@@ -690,9 +692,9 @@ def object_from_curves(ob, times, depsgraph):
     else:
         world = basis
     rounded = {k: v[:, 0].astype(float) for k, v in values.items()}
-    return _f32(world), _f32(basis), rounded
+    return f32(world), f32(basis), rounded
 
 
-def _f32(values: np.ndarray) -> np.ndarray:
+def f32(values: np.ndarray) -> np.ndarray:
     """Float64 values rounded to float32, as ``foreach_get`` reads them."""
     return values.astype(np.float32).astype(float)
