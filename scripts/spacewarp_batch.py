@@ -222,8 +222,17 @@ def interrupted_status() -> int | None:
 # -- command line ------------------------------------------------------------------------
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, with a usage error said in one line on stderr (exit 2), as
+    every other bad input is; ``--help`` still prints the usage."""
+
+    def error(self, message: str):
+        print(f"spacewarp_batch: {one_line(message)} (see --help)", file=sys.stderr)
+        sys.exit(EXIT_BAD_INPUT)
+
+
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="spacewarp_batch.py",
         usage="spacewarp_batch.py INPUT -o OUT.blend (--preset PRESET.json | --lattice NAME) "
         "[options]\n       spacewarp_batch.py --jobs JOBS.json [--workers N | --print-jobs | "
@@ -414,6 +423,8 @@ def _output_path(path: str, option: str) -> Path:
     folder = target.parent
     if not folder.is_dir():
         raise BadInput(f"{option}: the folder {folder} does not exist")
+    if os.path.realpath(folder).startswith(PSEUDO_FOLDERS):
+        raise BadInput(f"{option}: {folder} is not a real folder (the system's /proc or /sys)")
     if not os.access(folder, os.W_OK):
         raise BadInput(f"{option}: cannot write in {folder}")
     if os.path.lexists(target):
@@ -423,9 +434,19 @@ def _output_path(path: str, option: str) -> Path:
         if not mode:
             link = shown(os.readlink(target), path=True)
             raise BadInput(f"{option}: {target} is a link to nothing (to {link}, which is missing)")
+        if os.path.islink(target):  # /dev/stdout: the rename would put a file in its place
+            link = shown(os.readlink(target), path=True)
+            raise BadInput(
+                f"{option}: {target} is a link (to {link}); an output never replaces a link: "
+                "give the file's own path"
+            )
         if not stat.S_ISREG(mode):
             raise BadInput(f"{option}: {target} is not a regular file (a device, pipe or socket)")
     return target
+
+
+#: Folders of the system's pseudo file systems: no output is written there.
+PSEUDO_FOLDERS = ("/proc/", "/sys/", "/dev/fd/")
 
 
 def _check_name_length(path: Path, what: str) -> None:
@@ -795,21 +816,24 @@ def _check_bvh(source: Path) -> None:
 
     name = shown(source.name)
     try:
-        text = source.read_text(encoding="utf-8", errors="replace")
+        data = source.read_bytes()
     except OSError as error:
         raise BadInput(f"INPUT: {error.strerror}: {shown(source, path=True)}") from None
+    text = data.decode("utf-8", errors="replace")
     head, _, motion = text.partition("MOTION")
     if not head.lstrip().startswith("HIERARCHY") or not motion:
         raise BadInput(f"INPUT: {name} is not a BVH file (no HIERARCHY and MOTION)")
+    _check_bvh_utf8(name, data)
     lines = motion.splitlines()
     frame_time = next((i for i, line in enumerate(lines) if "Frame Time" in line), None)
     if frame_time is None:
         raise BadInput(f"INPUT: {name} is not a BVH file (no Frame Time)")
     _check_bvh_frame_time(name, lines[frame_time])
-    try:
-        values = np.array(" ".join(lines[frame_time + 1 :]).split(), dtype=float)
-    except (TypeError, ValueError):
-        raise BadInput(f"INPUT: {name} has motion values that are not numbers") from None
+    first_row = (
+        head.count("\n") + 1 + frame_time + 1
+    )  # the file's line number of lines[frame_time + 1]
+    _check_bvh_rows(name, head, lines[frame_time + 1 :], first_row)
+    values = np.array(" ".join(lines[frame_time + 1 :]).split(), dtype=float)
     if not np.isfinite(values).all():
         raise BadInput(f"INPUT: {name} holds non-finite motion values (NaN or inf)")
     if len(values) and np.abs(values).max() > MAX_BVH_VALUE:
@@ -822,6 +846,61 @@ def _check_bvh(source: Path) -> None:
         held = "only one frame" if frames == 1 else "no frames"
         raise BadInput(f"INPUT: {name} holds {held}; a warp needs at least two")
     _check_bvh_frame_count(name, lines[:frame_time], frames)
+
+
+def _check_bvh_utf8(name: str, data: bytes) -> None:
+    """BadInput naming the line of a BVH's first byte that is not UTF-8 (a
+    Latin-1 joint name: Blender's importer fails on it without saying where)."""
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        line = data.count(b"\n", 0, error.start) + 1
+        byte = data[error.start]
+        raise BadInput(
+            f"INPUT: {name}: line {line} is not UTF-8 text (byte 0x{byte:02x}; a Latin-1 name?)"
+        ) from None
+
+
+def _check_bvh_rows(name: str, head: str, rows: list[str], first_line: int) -> None:
+    """BadInput naming the first motion row (its line number in the file) that
+    holds a value that is no number, or more or fewer values than the
+    hierarchy's CHANNELS add up to. Blank rows are passed over."""
+    import numpy as np
+
+    words = head.split()
+    channels = sum(
+        int(words[i + 1])
+        for i, word in enumerate(words[:-1])
+        if word == "CHANNELS" and words[i + 1].isdigit()
+    )
+    for number, row in enumerate(rows, first_line):
+        values = row.split()
+        if not values:
+            continue
+        try:
+            numbers = np.array(values, dtype=float)
+        except ValueError:
+            value = next(v for v in values if not _is_number(v))
+            raise BadInput(
+                f"INPUT: {name}: line {number}: motion value {shown(value)} is not a number"
+            ) from None
+        if not np.isfinite(numbers).all():
+            raise BadInput(
+                f"INPUT: {name}: line {number} holds a non-finite motion value (NaN or inf)"
+            )
+        if channels and len(values) != channels:
+            raise BadInput(
+                f"INPUT: {name}: line {number} holds {len(values)} motion values; the "
+                f"hierarchy's CHANNELS add up to {channels}"
+            )
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _check_bvh_frame_count(name: str, header: list[str], frames: int) -> None:
@@ -978,7 +1057,11 @@ def _lattice(context, args, checked: Checked, refs, frames):
         apply_preset(lattice, preset)
         return lattice
     lattice = bpy.data.objects.get(args.lattice)
-    if lattice is None or lattice.type != "LATTICE":
+    if lattice is not None and lattice.type != "LATTICE":
+        kind = lattice.type.lower().replace("_", " ")
+        a = "an" if kind[0] in "aeiou" else "a"
+        raise BadInput(f"--lattice: {shown(args.lattice)} is {a} {kind}, not a lattice")
+    if lattice is None:
         raise BadInput(f"--lattice: no lattice object called {shown(args.lattice)}")
     if not (is_spacewarp_lattice(lattice) and has_samples(lattice)):
         adopt_lattice(context, lattice, refs, *frames, args.interpolation, LatticeOptions(**plants))
@@ -1312,6 +1395,8 @@ def _feet_line(lattice, report) -> str:
             f"no feet found on '{name}' ({why}): name them with --feet ARMATURE:BONE_GLOB"
             for name, why in setup.missing.items()
         )
+    if not parts and not notes:  # only objects warped: no armature to plant
+        return "no armature: feet not planted"
     return "feet planted: " + "; ".join([*parts, *([notes] if notes else [])])
 
 
@@ -1475,6 +1560,7 @@ class OutputSet:
                 folder.check()
                 folder.chmod(temporary, self.mode)  # what the umask gives, as for any new file
                 if folder.exists(name):
+                    folder.check_regular(name)  # never a link or device put there on the way
                     backups[option] = f"{temporary}.previous"
                     folder.link(name, backups[option])
                 folder.replace(temporary, name)
@@ -1554,6 +1640,16 @@ class OutputFolder:
         except FileNotFoundError:
             return False
         return True
+
+    def check_regular(self, name: str) -> None:
+        """OutputsMoved unless ``name`` here is a regular file itself (not a link,
+        device, pipe or socket): the rename would put a file in its place."""
+        mode = os.stat(**self._at(name), follow_symlinks=False).st_mode
+        if not stat.S_ISREG(mode):
+            raise OutputsMoved(
+                f"{self.path / name} became a link or not a regular file during the run: "
+                "nothing written"
+            )
 
     def chmod(self, name: str, mode: int) -> None:
         if self.fd is None or os.chmod not in os.supports_dir_fd:
@@ -2013,12 +2109,18 @@ def read_jobs(jobs_file: str) -> list[list[str]]:
     for number, job in enumerate(jobs, 1):
         if not isinstance(job, dict) or "input" not in job or "output" not in job:
             raise BadInput(f"--jobs: job {number} needs at least 'input' and 'output'")
-        arguments = []
+        arguments, spelled = [], {}
         for key, value in job.items():
             name = str(key).replace("-", "_")
             action = known.get(name)
             if action is None:
                 raise BadInput(f"--jobs: job {number}: unknown option {shown(key)}")
+            if name in spelled:  # one option spelled two ways: a key repeated
+                raise BadInput(
+                    f"--jobs: job {number}: {shown(spelled[name])} and {shown(key)} are the same "
+                    "option, given twice"
+                )
+            spelled[name] = key
             values = value if isinstance(value, list) and _repeatable(action) else [value]
             for item in values:
                 if isinstance(item, bool) and action.nargs == 0:

@@ -38,6 +38,9 @@ MAX_PINS = 1000
 MAX_CONTROLS = 100_000
 #: Pin targets may lie this many box sizes beyond the box on either side.
 MAX_PIN_REACH = 10.0
+#: Offsets (box fractions) beyond this many box sizes are refused: far past any
+#: warp, and a huge one (1e300) overflows to infinity once scaled to the box.
+MAX_OFFSET = 1000.0
 
 
 @dataclass(frozen=True)
@@ -335,6 +338,11 @@ def _offsets(value, shape, label) -> np.ndarray:
         raise InputError(f"preset field '{label}': expected shape {shape}, got {array.shape}")
     if not np.all(np.isfinite(array)):
         raise InputError(f"preset field '{label}': holds non-finite numbers")
+    if array.size and np.abs(array).max() > MAX_OFFSET:
+        raise InputError(
+            f"preset field '{label}': holds {np.abs(array).max():g}, beyond the "
+            f"{MAX_OFFSET:g} box sizes an offset may reach"
+        )
     return array
 
 

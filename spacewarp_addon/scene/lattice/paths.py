@@ -126,6 +126,8 @@ def curve_points(curve_object) -> np.ndarray:
     if curve_object is None or curve_object.type != "CURVE":
         what = "nothing" if curve_object is None else f"'{curve_object.name}'"
         raise InputError(f"follow: expected a curve object, not {what}")
+    if not len(curve_object.data.splines):  # Blender evaluates it to no mesh at all
+        raise InputError(f"'{curve_object.name}' has no splines: the path has no length")
     centre = curve_object.data.copy()
     centre.bevel_depth, centre.extrude, centre.bevel_mode = 0.0, 0.0, "ROUND"
     centre.bevel_object = centre.taper_object = None
