@@ -27,27 +27,33 @@ from conftest import (
 pytestmark = pytest.mark.blender
 
 
+#: Builds the odd scene in its own process: resetting this one's would unload
+#: the add-on the session's other tests use.
+ODD_SCENE = """
+import sys, bpy
+walk, path = sys.argv[1:]
+bpy.ops.wm.read_factory_settings(use_empty=True)
+bpy.ops.import_anim.bvh(filepath=walk, frame_start=1, use_fps_scale=False)
+scene = bpy.context.scene
+for name, data in (("EmptyCurve", bpy.data.curves.new("EmptyCurve", "CURVE")),
+                   ("Cube", bpy.data.meshes.new("Cube")), ("Prop", None)):
+    scene.collection.objects.link(bpy.data.objects.new(name, data))
+prop = bpy.data.objects["Prop"]
+for frame, x in ((1, 0.0), (20, 2.0)):
+    prop.location.x = x
+    prop.keyframe_insert("location", frame=frame)
+bpy.ops.wm.save_as_mainfile(filepath=path)
+"""
+
+
 @pytest.fixture(scope="module")
 def odd_scene(tmp_path_factory):
     """A .blend of the walk (frames 1 to 20) with a curve object without
     splines ('EmptyCurve'), a mesh ('Cube') and a keyed empty ('Prop')."""
-    import bpy
-
     folder = tmp_path_factory.mktemp("odd")
-    walk = trimmed_walk(folder, frames=20)
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    bpy.ops.import_anim.bvh(filepath=str(walk), frame_start=1, use_fps_scale=False)
-    scene = bpy.context.scene
-    curve = bpy.data.objects.new("EmptyCurve", bpy.data.curves.new("EmptyCurve", "CURVE"))
-    scene.collection.objects.link(curve)
-    scene.collection.objects.link(bpy.data.objects.new("Cube", bpy.data.meshes.new("Cube")))
-    prop = bpy.data.objects.new("Prop", None)
-    scene.collection.objects.link(prop)
-    for frame, x in ((1, 0.0), (20, 2.0)):
-        prop.location.x = x
-        prop.keyframe_insert("location", frame=frame)
-    path = folder / "odd.blend"
-    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    walk, path = trimmed_walk(folder, frames=20), folder / "odd.blend"
+    command = [sys.executable, "-c", ODD_SCENE, str(walk), str(path)]
+    subprocess.run(command, check=True, capture_output=True, timeout=300)
     return path
 
 
