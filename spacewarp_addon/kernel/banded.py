@@ -52,7 +52,7 @@ def _reduce(sub: np.ndarray, diag: np.ndarray, sup: np.ndarray, rhs: np.ndarray)
     evens = (n + 1) // 2
     zero = np.zeros((1, b, b))
 
-    def around(values, width):
+    def around(values: np.ndarray, width: int):
         # Per even row i = 2k: the odd row before it (k - 1) and after it (k), zero-padded.
         padded = np.concatenate([np.zeros((1, b, width)), values, np.zeros((1, b, width))])
         before, after = padded[:evens], padded[1 : evens + 1]
@@ -78,7 +78,7 @@ def _reduce(sub: np.ndarray, diag: np.ndarray, sup: np.ndarray, rhs: np.ndarray)
     return x
 
 
-def solve_block_tridiagonal(diagonal, lower, rhs) -> np.ndarray:
+def solve_block_tridiagonal(diagonal: np.ndarray, lower: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Solution (N, b, M) of the symmetric block-tridiagonal system with
     ``diagonal`` (N, b, b), ``lower`` (N - 1, b, b) and ``rhs`` (N, b, M)."""
     diagonal = np.asarray(diagonal, float)
@@ -91,7 +91,9 @@ def solve_block_tridiagonal(diagonal, lower, rhs) -> np.ndarray:
     return _reduce(sub, diagonal, sup, rhs)
 
 
-def solve_cyclic_block_tridiagonal(diagonal, lower, corner, rhs) -> np.ndarray:
+def solve_cyclic_block_tridiagonal(
+    diagonal: np.ndarray, lower: np.ndarray, corner: np.ndarray, rhs: np.ndarray
+) -> np.ndarray:
     """As ``solve_block_tridiagonal`` with one more pair of blocks: A[N-1, 0] =
     ``corner`` (b, b) (and A[0, N-1] its transpose), a periodic chain. Block 0 is
     solved last, by its Schur complement over the chain of blocks 1..N-1 (a

@@ -566,7 +566,9 @@ def solve_chain(
     return new_pose, basis
 
 
-def _level_transform(level: _Level, number: int, old_pose, new_pose, captured: _Captured):
+def _level_transform(
+    level: _Level, number: int, old_pose: np.ndarray, new_pose: np.ndarray, captured: _Captured
+):
     """The parent transforms of batch ``number``'s members below their parents'
     new poses, and the inverses of its targeted members' (None: not known)."""
     group = level.group
@@ -581,7 +583,16 @@ def _level_transform(level: _Level, number: int, old_pose, new_pose, captured: _
     return captured.transforms[number]
 
 
-def _level_bases(level: _Level, number, new_t, inverses, stacked, settle, old_pose, captured):
+def _level_bases(
+    level: _Level,
+    number: int,
+    new_t: np.ndarray,
+    inverses: np.ndarray | None,
+    stacked: np.ndarray,
+    settle: Callable[..., np.ndarray] | None,
+    old_pose: np.ndarray,
+    captured: _Captured,
+):
     """The bases (F, n, 4, 4) of batch ``number``'s members: the targeted ones'
     to reach their targets (settled), the others' captured ones."""
     members, targeted = list(level.group.members), level.targeted
@@ -600,7 +611,9 @@ def _level_bases(level: _Level, number, new_t, inverses, stacked, settle, old_po
     return group_basis
 
 
-def _move_riders(plan: _ChainPlan, number: int, new_pose, old_pose, captured: _Captured) -> None:
+def _move_riders(
+    plan: _ChainPlan, number: int, new_pose: np.ndarray, old_pose: np.ndarray, captured: _Captured
+) -> None:
     """Give the riders of batch ``number`` their poses (in ``new_pose``)."""
     riders = plan.riders.get(number)
     if riders is None:
@@ -613,7 +626,7 @@ def _move_riders(plan: _ChainPlan, number: int, new_pose, old_pose, captured: _C
     new_pose[:, riders.members] = new_pose[:, riders.anchors] @ carried
 
 
-def _follower_bases(group: BoneGroup, targeted, old_pose) -> np.ndarray:
+def _follower_bases(group: BoneGroup, targeted: np.ndarray, old_pose: np.ndarray) -> np.ndarray:
     """The captured bases (F, n, 4, 4) of a batch's bones that only follow
     their parents (all of them where ``targeted`` is None): the same at every
     solve with these frames."""
@@ -622,7 +635,7 @@ def _follower_bases(group: BoneGroup, targeted, old_pose) -> np.ndarray:
     return pose_to_basis(old_t, old_pose[:, list(others.members)])
 
 
-def _take(transform: ParentTransform, mask) -> ParentTransform:
+def _take(transform: ParentTransform, mask: np.ndarray) -> ParentTransform:
     rotscale = transform.rotscale[:, mask]
     loc = rotscale if transform.loc is transform.rotscale else transform.loc[:, mask]
     post_scale = None if transform.post_scale is None else transform.post_scale[:, mask]
@@ -661,7 +674,7 @@ class Channels:
     scale: np.ndarray
     rotation_mode: str
 
-    def __getitem__(self, index) -> Channels:
+    def __getitem__(self, index: int | slice | np.ndarray) -> Channels:
         if not isinstance(index, tuple):
             index = (index,)
         index = (*index, slice(None))  # never the components axis
@@ -702,7 +715,7 @@ class Channels:
         return cls._joined(np.concatenate, many, axis)
 
     @classmethod
-    def _joined(cls, join, many, axis) -> Channels:
+    def _joined(cls, join: Callable[..., np.ndarray], many: list[Channels], axis: int) -> Channels:
         modes = {c.rotation_mode for c in many}
         if len(modes) != 1:
             raise ValueError(f"cannot join channels of rotation modes {sorted(modes)}")
@@ -719,7 +732,7 @@ def keep_unwritable(wanted: Channels, original: Channels, writable: dict) -> Cha
     ``original``. Channels are (..., width); ``writable`` maps each channel path
     to a (..., width) bool mask broadcast over the leading axes."""
 
-    def pick(name, new, old):
+    def pick(name: str, new: np.ndarray, old: np.ndarray):
         return np.where(writable[name], new, old)
 
     return Channels(

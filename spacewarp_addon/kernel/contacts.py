@@ -15,10 +15,12 @@ Matrices (F, 4, 4) world.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from .lattice import Lattice
 from .rotation import matrix_to_quaternion, quaternion_to_matrix
 from .warp import warp_matrices
 
@@ -99,7 +101,7 @@ def _runs(mask: np.ndarray) -> np.ndarray:
 
 
 def find_contacts(
-    positions: np.ndarray, thresholds: ContactThresholds, up: int = 2, floor=None
+    positions: np.ndarray, thresholds: ContactThresholds, up: int = 2, floor: float | None = None
 ) -> np.ndarray:
     """(K, 2) contacts of an end effector moving through ``positions`` (F, 3),
     each grown to the whole span over which the effector stays where it is
@@ -213,7 +215,13 @@ def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
     return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
-def frozen_warp(lattices, source: np.ndarray, anchor: np.ndarray, weight, keep_axis=None):
+def frozen_warp(
+    lattices: Sequence[Lattice],
+    source: np.ndarray,
+    anchor: np.ndarray,
+    weight: np.ndarray | float,
+    keep_axis: int | None = None,
+):
     """World matrices (F, 4, 4) of ``source`` (F, 4, 4) warped, where ``weight``
     (F,) is above 0, by the lattice of frame ``anchor`` (F,) instead of their
     own frame's (``lattices``: one per frame, or one for all): during a contact

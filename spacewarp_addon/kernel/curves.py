@@ -32,7 +32,7 @@ class HermiteCurve:
     def smooth(self) -> bool:
         return self.slopes_in is None
 
-    def __call__(self, frames) -> np.ndarray:
+    def __call__(self, frames: np.ndarray) -> np.ndarray:
         """Values (S,) at ``frames`` (S,); constant beyond the end knots."""
         return evaluate(self.knots, self.values, self.slopes, frames, self.slopes_in)
 
@@ -62,7 +62,13 @@ def _hermite(u: np.ndarray):
     return 2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2
 
 
-def evaluate(knots, values, slopes, frames, slopes_in=None) -> np.ndarray:
+def evaluate(
+    knots: np.ndarray,
+    values: np.ndarray | None,
+    slopes: np.ndarray,
+    frames: np.ndarray,
+    slopes_in: np.ndarray | None = None,
+) -> np.ndarray:
     """The spline through (knots, values) with ``slopes`` (and ``slopes_in``) at ``frames``."""
     knots = np.asarray(knots, float)
     frames = np.asarray(frames, float)
@@ -88,7 +94,9 @@ def finite_difference_slopes(knots: np.ndarray, values: np.ndarray) -> np.ndarra
 _REGULARIZATION = 1e-6
 
 
-def _normal_equations(knots, frames, targets, values):
+def _normal_equations(
+    knots: np.ndarray, frames: np.ndarray, targets: np.ndarray, values: np.ndarray | None
+):
     """Block-tridiagonal normal equations of the least-squares spline: per knot
     (K,) a block of its unknowns (value and slope, or the slope alone when
     ``values`` (K,) are given): diagonal (K, b, b), lower (K - 1, b, b) (knot
@@ -107,7 +115,7 @@ def _normal_equations(knots, frames, targets, values):
     b = left.shape[1]
     scale = max(float(np.abs(left).max()), float(np.abs(right).max()), 1e-12)
 
-    def summed(index, weights, length):
+    def summed(index: np.ndarray, weights: np.ndarray, length: int):
         return np.bincount(index, weights=weights, minlength=length)
 
     diagonal = np.empty((k, b, b))
@@ -125,7 +133,13 @@ def _normal_equations(knots, frames, targets, values):
     return diagonal, lower, rhs, scale
 
 
-def fit(knots, frames, targets, values=None, periodic: bool = False) -> HermiteCurve:
+def fit(
+    knots: np.ndarray,
+    frames: np.ndarray,
+    targets: np.ndarray,
+    values: np.ndarray | None = None,
+    periodic: bool = False,
+) -> HermiteCurve:
     """Least-squares spline through ``targets`` (S,) sampled at ``frames`` (S,).
 
     With ``values`` (K,) given they are kept and only the slopes are fitted (the
@@ -165,7 +179,7 @@ def fit(knots, frames, targets, values=None, periodic: bool = False) -> HermiteC
     return HermiteCurve(knots, kept.copy(), solved[:, 0])
 
 
-def max_error(curve: HermiteCurve, frames, targets) -> float:
+def max_error(curve: HermiteCurve, frames: np.ndarray, targets: np.ndarray) -> float:
     return float(np.abs(curve(frames) - targets).max()) if len(frames) else 0.0
 
 
@@ -220,7 +234,14 @@ def _slope_bounds(direction: float, monotone: bool, secant: float):
     return (0.0, cap) if direction > 0 else (-cap, 0.0)
 
 
-def _span_directions(knots, values, frames, targets, dead_band, ends=False):
+def _span_directions(
+    knots: np.ndarray,
+    values: np.ndarray | None,
+    frames: np.ndarray,
+    targets: np.ndarray,
+    dead_band: float | None,
+    ends: bool = False,
+):
     """Per span (K-1,), the directions the curve must leave its first knot and
     enter its second (see ``_direction``; NaN: the curve may turn there as it
     likes), and whether the span is monotone (its slopes then at most three
@@ -237,7 +258,14 @@ def _span_directions(knots, values, frames, targets, dead_band, ends=False):
     return start, end, monotone
 
 
-def limit_turns(curve: HermiteCurve, frames, targets, dead_band: float, periodic=False, ends=False):
+def limit_turns(
+    curve: HermiteCurve,
+    frames: np.ndarray,
+    targets: np.ndarray,
+    dead_band: float,
+    periodic: bool = False,
+    ends: bool = False,
+):
     """``curve`` with its slopes limited so that no span turns more often than
     its ``targets`` (S,) at ``frames`` (S,): where they do not turn, slopes of
     the span's sign, at most three times its secant (Fritsch and Carlson
@@ -252,7 +280,7 @@ def limit_turns(curve: HermiteCurve, frames, targets, dead_band: float, periodic
     out = curve.slopes.copy()
     into = curve.slopes.copy() if curve.slopes_in is None else curve.slopes_in.copy()
 
-    def bounds(i, d):
+    def bounds(i: int, d: np.ndarray):
         return _slope_bounds(d, monotone[i], secant[i])
 
     lows_out, highs_out = np.full(len(knots), -np.inf), np.full(len(knots), np.inf)
@@ -278,7 +306,14 @@ def limit_turns(curve: HermiteCurve, frames, targets, dead_band: float, periodic
     )
 
 
-def without_new_turns(curve, frames, targets, tolerance, candidates, periodic=False):
+def without_new_turns(
+    curve: HermiteCurve,
+    frames: np.ndarray,
+    targets: np.ndarray,
+    tolerance: float | None,
+    candidates: np.ndarray | None,
+    periodic: bool = False,
+):
     """``curve`` (within ``tolerance`` of ``targets`` (S,) at ``frames`` (S,))
     with ``limit_turns``; where the limit costs the tolerance, a knot is added
     in each span that misses, at the candidate frame nearest its largest miss
@@ -315,7 +350,16 @@ def without_new_turns(curve, frames, targets, tolerance, candidates, periodic=Fa
 _MINIMAX_STEPS = 10
 
 
-def _segment_slopes(a, b, value_a, value_b, frames, targets, dead_band=None, tolerance=None):
+def _segment_slopes(
+    a: float,
+    b: float,
+    value_a: float,
+    value_b: float,
+    frames: np.ndarray,
+    targets: np.ndarray,
+    dead_band: float | None = None,
+    tolerance: float | None = None,
+):
     """Least-squares end slopes of one cubic segment [a, b] with its end values
     fixed, and its largest error over the samples (frames, targets) inside.
     With ``dead_band`` the slopes keep within the bounds that add no turning
@@ -337,7 +381,7 @@ def _segment_slopes(a, b, value_a, value_b, frames, targets, dead_band=None, tol
         box_a = _slope_bounds(leave, monotone, abs(chord))
         box_b = _slope_bounds(arrive, monotone, abs(chord))
 
-    def solve(weights):
+    def solve(weights: np.ndarray):
         w0, w1 = (c0, c1) if weights is None else (c0 * weights, c1 * weights)
         # 2x2 normal equations, lightly pulled towards the chord slope.
         reg = 1e-9 * max(float(w0 @ c0 + w1 @ c1), 1e-12)
@@ -371,13 +415,17 @@ def _segment_slopes(a, b, value_a, value_b, frames, targets, dead_band=None, tol
     return slope_a, slope_b, error
 
 
-def _box_least_squares(normal, box_a, box_b):
+def _box_least_squares(
+    normal: tuple[float, float, float, float, float],
+    box_a: tuple[float, float],
+    box_b: tuple[float, float],
+):
     """Minimizer (x, y) of the convex quadratic with normal equations ``normal``
     (m00, m01, m11, r0, r1) over the box ``box_a`` x ``box_b``: the unconstrained
     optimum being outside, the best of the four edges' optima."""
     m00, m01, m11, r0, r1 = normal
 
-    def cost(x, y):
+    def cost(x: float, y: float):
         return 0.5 * (m00 * x * x + 2 * m01 * x * y + m11 * y * y) - r0 * x - r1 * y
 
     best = None
@@ -393,8 +441,9 @@ def _box_least_squares(normal, box_a, box_b):
 
 
 def _cover(
-    frames, targets, candidates, value_at, tolerance, first: int, last: int, dead_band=None,
-    minimax=False,
+    frames: np.ndarray, targets: np.ndarray, candidates: np.ndarray, value_at: np.ndarray,
+    tolerance: float, first: int, last: int, dead_band: float | None = None,
+    minimax: bool = False,
 ):  # fmt: skip
     """Greedy cover of candidate indices first..last by cubic segments within
     ``tolerance`` (end values fixed, end slopes fitted, with ``dead_band``
@@ -404,7 +453,7 @@ def _cover(
     per segment, its (slope out, slope in)."""
     order = np.searchsorted(frames, candidates)
 
-    def segment(i, j):
+    def segment(i: int, j: int):
         lo, hi = order[i], np.searchsorted(frames, candidates[j], side="right")
         return _segment_slopes(
             candidates[i], candidates[j], value_at[i], value_at[j], frames[lo:hi],
@@ -447,7 +496,9 @@ def _cover(
     return chosen, slopes
 
 
-def _assemble(knots, values, segment_slopes) -> HermiteCurve:
+def _assemble(
+    knots: np.ndarray, values: np.ndarray | None, segment_slopes: np.ndarray
+) -> HermiteCurve:
     """A spline from per-segment (slope out, slope in) pairs: smooth (C1) when
     they agree at every knot, else with broken tangents."""
     out = np.array([*(s[0] for s in segment_slopes), segment_slopes[-1][1]])
@@ -458,7 +509,12 @@ def _assemble(knots, values, segment_slopes) -> HermiteCurve:
 
 
 def refine_spans(
-    knots, frames, targets, tolerance: float, candidates=None, periodic: bool = False
+    knots: np.ndarray,
+    frames: np.ndarray,
+    targets: np.ndarray,
+    tolerance: float,
+    candidates: np.ndarray | None = None,
+    periodic: bool = False,
 ) -> HermiteCurve:
     """Keep ``knots``, and insert the fewest knots where the error is largest:
     the smooth least-squares spline on the knots (values at the targets) is kept
@@ -514,7 +570,9 @@ def refine_spans(
     return without_new_turns(curve, frames, targets, tolerance, candidates, periodic)
 
 
-def simplify(frames, targets, tolerance: float, candidates=None) -> HermiteCurve:
+def simplify(
+    frames: np.ndarray, targets: np.ndarray, tolerance: float, candidates: np.ndarray | None = None
+) -> HermiteCurve:
     """Few knots whose spline stays within ``tolerance`` of ``targets`` (S,) at
     every sample frame (S,), for instance every frame and quarter frame.
 

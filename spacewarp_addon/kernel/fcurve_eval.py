@@ -14,6 +14,7 @@ curves, T times; keys concatenated over the curves (K in all).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,7 +87,7 @@ class Curves:
         return len(self.starts) - 1
 
 
-def evaluate(curves: Curves, times) -> np.ndarray:
+def evaluate(curves: Curves, times: np.ndarray) -> np.ndarray:
     """(n, T) float32 values of every curve at every time (T,) in frames.
 
     Every curve needs at least one key."""
@@ -107,7 +108,7 @@ def evaluate(curves: Curves, times) -> np.ndarray:
     return values + offset
 
 
-def _cycles_time(curves: Curves, first, last, evaltime):
+def _cycles_time(curves: Curves, first: np.ndarray, last: np.ndarray, evaltime: np.ndarray):
     """The time each curve is evaluated at (n, T) and the value offset a
     repeat with offset adds (``fcm_cycles_time``)."""
     evaltime = evaltime.astype(F32)
@@ -144,7 +145,14 @@ def _cycles_time(curves: Curves, first, last, evaltime):
     return np.where(active, new, evaltime).astype(F32), offset
 
 
-def _keyframes(curves: Curves, first, last, counts, evaltime, after) -> np.ndarray:
+def _keyframes(
+    curves: Curves,
+    first: np.ndarray,
+    last: np.ndarray,
+    counts: np.ndarray,
+    evaltime: np.ndarray,
+    after: np.ndarray,
+) -> np.ndarray:
     """``fcurve_eval_keyframes`` at (n, T) times, ``after`` the first key past each."""
     co = curves.co
     x_first, x_last = co[first, 0], co[last, 0]
@@ -163,7 +171,15 @@ def _keyframes(curves: Curves, first, last, counts, evaltime, after) -> np.ndarr
     return out
 
 
-def _extrapolate(curves: Curves, end, neighbour, counts, evaltime, mask, left: bool):
+def _extrapolate(
+    curves: Curves,
+    end: np.ndarray,
+    neighbour: np.ndarray,
+    counts: np.ndarray,
+    evaltime: np.ndarray,
+    mask: np.ndarray,
+    left: bool,
+):
     """``fcurve_eval_keyframes_extrapolate`` at the masked times."""
     c = np.nonzero(mask)[0]
     time = evaltime[mask]
@@ -187,7 +203,9 @@ def _extrapolate(curves: Curves, end, neighbour, counts, evaltime, mask, left: b
     return np.where(constant, y, value).astype(F32)
 
 
-def _interpolate(curves: Curves, prev, nxt, evaltime) -> np.ndarray:
+def _interpolate(
+    curves: Curves, prev: np.ndarray, nxt: np.ndarray, evaltime: np.ndarray
+) -> np.ndarray:
     """``fcurve_eval_keyframes_interpolate`` for times strictly between the
     first and last keys: ``prev`` and ``nxt`` the keys around each time."""
     co = curves.co
@@ -206,7 +224,14 @@ def _interpolate(curves: Curves, prev, nxt, evaltime) -> np.ndarray:
     return np.where(on_prev, py, out).astype(F32)
 
 
-def _segments(curves: Curves, prev, nxt, evaltime, ipo, segment) -> np.ndarray:
+def _segments(
+    curves: Curves,
+    prev: np.ndarray,
+    nxt: np.ndarray,
+    evaltime: np.ndarray,
+    ipo: np.ndarray,
+    segment: np.ndarray,
+) -> np.ndarray:
     """Values inside the segments, by the interpolation of their first key."""
     co = curves.co
     begin, change, duration, time = segment
@@ -238,7 +263,9 @@ def _segments(curves: Curves, prev, nxt, evaltime, ipo, segment) -> np.ndarray:
 # -- Bezier segments ----------------------------------------------------------------------
 
 
-def _bezier(v1, v2, v3, v4, evaltime) -> np.ndarray:
+def _bezier(
+    v1: np.ndarray, v2: np.ndarray, v3: np.ndarray, v4: np.ndarray, evaltime: np.ndarray
+) -> np.ndarray:
     """Values (m,) of Bezier segments (key, its right handle, the next key's
     left handle, the next key; (m, 2) each) at ``evaltime`` (m,)."""
     v1, v2, v3, v4 = (np.array(v, dtype=F32) for v in (v1, v2, v3, v4))
@@ -254,7 +281,7 @@ def _bezier(v1, v2, v3, v4, evaltime) -> np.ndarray:
     return np.where(flat, v1[:, 1], value).astype(F32)
 
 
-def correct_bezpart(v1, v2, v3, v4) -> None:
+def correct_bezpart(v1: np.ndarray, v2: np.ndarray, v3: np.ndarray, v4: np.ndarray) -> None:
     """Shorten handles (m, 2) ``v2`` and ``v3`` in place so that neither reaches
     past the other key in time (``BKE_fcurve_correct_bezpart``)."""
     h1 = v1 - v2
@@ -277,7 +304,9 @@ def _cube_root(d: np.ndarray) -> np.ndarray:
     return np.where(d == 0, 0.0, np.where(d < 0, -root, root))
 
 
-def find_zero(x, q0, q1, q2, q3):
+def find_zero(
+    x: np.ndarray | float, q0: np.ndarray, q1: np.ndarray, q2: np.ndarray, q3: np.ndarray
+):
     """The Bezier parameter (m,) float32 where the segment's time (control
     times q0..q3, (m,) each) is ``x``, Blender's ``findzero``: its first root
     in [-1e-10, 1.000001] in the order ``solve_cubic`` gives them, and (m,)
@@ -290,7 +319,7 @@ def find_zero(x, q0, q1, q2, q3):
     return _solve_cubic(c0, c1, c2, c3)
 
 
-def _first_valid(candidates):
+def _first_valid(candidates: Sequence[np.ndarray]):
     """The first of the candidate roots (list of ((m,) float32, (m,) usable))
     that lies in range, and whether any does."""
     root = np.zeros(len(candidates[0][0]), dtype=F32)
@@ -302,7 +331,7 @@ def _first_valid(candidates):
     return root, found
 
 
-def _solve_cubic(c0, c1, c2, c3):
+def _solve_cubic(c0: np.ndarray, c1: np.ndarray, c2: np.ndarray, c3: np.ndarray):
     """Blender's ``solve_cubic`` of c0 + c1 t + c2 t^2 + c3 t^3 (float64 (m,)
     coefficients): its first root in range as float32, and whether found."""
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -347,7 +376,9 @@ def _solve_cubic(c0, c1, c2, c3):
     return _first_valid(candidates)
 
 
-def bezier_y(f1, f2, f3, f4, t) -> np.ndarray:
+def bezier_y(
+    f1: np.ndarray, f2: np.ndarray, f3: np.ndarray, f4: np.ndarray, t: np.ndarray
+) -> np.ndarray:
     """Blender's ``berekeny``: the cubic through values f1..f4 at parameters t (float32)."""
     f1, f2, f3, f4, t = (np.asarray(v, dtype=F32) for v in (f1, f2, f3, f4, t))
     c0 = f1
@@ -360,7 +391,17 @@ def bezier_y(f1, f2, f3, f4, t) -> np.ndarray:
 # -- Easing (Robert Penner's equations, as Blender's BLI_easing) --------------------------
 
 
-def _ease(name, easing, time, begin, change, duration, back, amplitude, period):
+def _ease(
+    name: str,
+    easing: np.ndarray,
+    time: np.ndarray,
+    begin: np.ndarray,
+    change: np.ndarray,
+    duration: np.ndarray,
+    back: np.ndarray,
+    amplitude: np.ndarray,
+    period: np.ndarray,
+):
     """Values (m,) of easing segments of type ``name``, per segment's easing mode."""
     auto_out = name in ("BACK", "BOUNCE", "ELASTIC")
     mode = np.where(easing == 0, _EASE_OUT if auto_out else _EASE_IN, easing)
@@ -379,21 +420,21 @@ def _ease(name, easing, time, begin, change, duration, back, amplitude, period):
     return out
 
 
-def _halves(t, first, second):
+def _halves(t: np.ndarray, first: np.ndarray, second: np.ndarray):
     return np.where(t < F32(1), first, second)
 
 
-def _back_in(t, b, c, d, s):
+def _back_in(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, s: np.ndarray):
     t = t / d
     return c * t * t * ((s + F32(1)) * t - s) + b
 
 
-def _back_out(t, b, c, d, s):
+def _back_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, s: np.ndarray):
     t = t / d - F32(1)
     return c * (t * t * ((s + F32(1)) * t + s) + F32(1)) + b
 
 
-def _back_in_out(t, b, c, d, s):
+def _back_in_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, s: np.ndarray):
     s = s * F32(1.525)
     t = t / (d / F32(2))
     t2 = t - F32(2)
@@ -402,7 +443,7 @@ def _back_in_out(t, b, c, d, s):
     return _halves(t, first, second)
 
 
-def _bounce_out(t, b, c, d):
+def _bounce_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     t = t / d
     k = F32(7.5625)
     third = F32(1) / F32(2.75)
@@ -415,27 +456,27 @@ def _bounce_out(t, b, c, d):
     return np.choose(piece, pieces)
 
 
-def _bounce_in(t, b, c, d):
+def _bounce_in(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     return c - _bounce_out(d - t, F32(0), c, d) + b
 
 
-def _bounce_in_out(t, b, c, d):
+def _bounce_in_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     first = _bounce_in(t * F32(2), F32(0), c, d) * F32(0.5) + b
     second = _bounce_out(t * F32(2) - d, F32(0), c, d) * F32(0.5) + c * F32(0.5) + b
     return np.where(t < d / F32(2), first, second)
 
 
-def _circ_in(t, b, c, d):
+def _circ_in(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     t = t / d
     return -c * (np.sqrt(F32(1) - t * t) - F32(1)) + b
 
 
-def _circ_out(t, b, c, d):
+def _circ_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     t = t / d - F32(1)
     return c * np.sqrt(F32(1) - t * t) + b
 
 
-def _circ_in_out(t, b, c, d):
+def _circ_in_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     t = t / (d / F32(2))
     t2 = t - F32(2)
     first = -c / F32(2) * (np.sqrt(F32(1) - t * t) - F32(1)) + b
@@ -443,10 +484,10 @@ def _circ_in_out(t, b, c, d):
     return _halves(t, first, second)
 
 
-def _power_in(n):
+def _power_in(n: int):
     """``change * time * time ... + begin``, n factors of time, left to right."""
 
-    def ease(t, b, c, d):
+    def ease(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
         t = t / d
         out = c
         for _ in range(n):
@@ -456,59 +497,59 @@ def _power_in(n):
     return ease
 
 
-def _cubic_out(t, b, c, d):
+def _cubic_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     t = t / d - F32(1)
     return c * (t * t * t + F32(1)) + b
 
 
-def _cubic_in_out(t, b, c, d):
+def _cubic_in_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     t = t / (d / F32(2))
     t2 = t - F32(2)
     return _halves(t, c / F32(2) * t * t * t + b, c / F32(2) * (t2 * t2 * t2 + F32(2)) + b)
 
 
-def _quad_out(t, b, c, d):
+def _quad_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     t = t / d
     return -c * t * (t - F32(2)) + b
 
 
-def _quad_in_out(t, b, c, d):
+def _quad_in_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     t = t / (d / F32(2))
     t2 = t - F32(1)
     return _halves(t, c / F32(2) * t * t + b, -c / F32(2) * (t2 * (t2 - F32(2)) - F32(1)) + b)
 
 
-def _quart_out(t, b, c, d):
+def _quart_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     t = t / d - F32(1)
     return -c * (t * t * t * t - F32(1)) + b
 
 
-def _quart_in_out(t, b, c, d):
+def _quart_in_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     t = t / (d / F32(2))
     t2 = t - F32(2)
     first = c / F32(2) * t * t * t * t + b
     return _halves(t, first, -c / F32(2) * (t2 * t2 * t2 * t2 - F32(2)) + b)
 
 
-def _quint_out(t, b, c, d):
+def _quint_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     t = t / d - F32(1)
     return c * (t * t * t * t * t + F32(1)) + b
 
 
-def _quint_in_out(t, b, c, d):
+def _quint_in_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     t = t / (d / F32(2))
     t2 = t - F32(2)
     first = c / F32(2) * t * t * t * t * t + b
     return _halves(t, first, c / F32(2) * (t2 * t2 * t2 * t2 * t2 + F32(2)) + b)
 
 
-def _sin(x):
+def _sin(x: np.ndarray | float):
     """sinf: float64 sine rounded to float32 (glibc's sinf is correctly rounded;
     NumPy's float32 sine is not)."""
     return np.sin(x.astype(float)).astype(F32)
 
 
-def _cos(x):
+def _cos(x: np.ndarray | float):
     return np.cos(x.astype(float)).astype(F32)
 
 
@@ -517,15 +558,15 @@ _PI = F32(np.pi)
 _TWO_PI = F32(2) * _PI
 
 
-def _sine_in(t, b, c, d):
+def _sine_in(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     return -c * _cos(t / d * _HALF_PI) + c + b
 
 
-def _sine_out(t, b, c, d):
+def _sine_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     return c * _sin(t / d * _HALF_PI) + b
 
 
-def _sine_in_out(t, b, c, d):
+def _sine_in_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     return -c / F32(2) * (_cos(_PI * t / d) - F32(1)) + b
 
 
@@ -533,22 +574,29 @@ _POW_MIN = F32(0.0009765625)
 _POW_SCALE = F32(1) / (F32(1) - _POW_MIN)
 
 
-def _expo_in(t, b, c, d):
+def _expo_in(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     value = c * (np.power(F32(2), F32(10) * (t / d - F32(1))) - _POW_MIN) * _POW_SCALE + b
     return np.where(t == 0, b, value)
 
 
-def _expo_out(t, b, c, d):
+def _expo_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     value = c * (F32(1) - (np.power(F32(2), F32(-10) * t / d) - _POW_MIN) * _POW_SCALE) + b
     return np.where(t == 0, b, value)
 
 
-def _expo_in_out(t, b, c, d):
+def _expo_in_out(t: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray):
     dh, ch = d / F32(2), c / F32(2)
     return np.where(t <= dh, _expo_in(t, b, ch, dh), _expo_out(t - dh, b + ch, ch, dh))
 
 
-def _elastic_shape(time, change, duration, amplitude, period, default_period):
+def _elastic_shape(
+    time: np.ndarray,
+    change: np.ndarray,
+    duration: np.ndarray,
+    amplitude: np.ndarray,
+    period: np.ndarray,
+    default_period: np.ndarray,
+):
     """The shared part of the elastic easings: (s, f, amplitude) per segment."""
     period = np.where(period == 0, duration * default_period, period)
     small = (amplitude == 0) | (amplitude < np.abs(change))
@@ -571,7 +619,9 @@ def _elastic_shape(time, change, duration, amplitude, period, default_period):
     )
 
 
-def _elastic_wave(time, duration, s, amplitude, period):
+def _elastic_wave(
+    time: np.ndarray, duration: np.ndarray, s: np.ndarray, amplitude: np.ndarray, period: np.ndarray
+):
     return (
         amplitude
         * np.power(F32(2), F32(10) * time)
@@ -579,7 +629,14 @@ def _elastic_wave(time, duration, s, amplitude, period):
     )
 
 
-def _elastic_in(t, b, c, d, amplitude, period):
+def _elastic_in(
+    t: np.ndarray,
+    b: np.ndarray,
+    c: np.ndarray,
+    d: np.ndarray,
+    amplitude: np.ndarray,
+    period: np.ndarray,
+):
     time = t / d
     end = time == F32(1)
     time = time - F32(1)
@@ -588,7 +645,14 @@ def _elastic_in(t, b, c, d, amplitude, period):
     return np.where(t == 0, b, np.where(end, b + c, value))
 
 
-def _elastic_out(t, b, c, d, amplitude, period):
+def _elastic_out(
+    t: np.ndarray,
+    b: np.ndarray,
+    c: np.ndarray,
+    d: np.ndarray,
+    amplitude: np.ndarray,
+    period: np.ndarray,
+):
     time = t / d
     end = time == F32(1)
     time = -time
@@ -597,7 +661,14 @@ def _elastic_out(t, b, c, d, amplitude, period):
     return np.where(t == 0, b, np.where(end, b + c, value))
 
 
-def _elastic_in_out(t, b, c, d, amplitude, period):
+def _elastic_in_out(
+    t: np.ndarray,
+    b: np.ndarray,
+    c: np.ndarray,
+    d: np.ndarray,
+    amplitude: np.ndarray,
+    period: np.ndarray,
+):
     time = t / (d / F32(2))
     end = time == F32(2)
     time = time - F32(1)

@@ -82,7 +82,7 @@ class Factors:
             return parts[0]
         joined = object.__new__(cls)
 
-        def join(name):
+        def join(name: str):
             first = getattr(parts[0], name)
             if first is None:
                 return None
@@ -135,7 +135,7 @@ def offset_operands(lattice: Lattice):
     )
 
 
-def apply_factors(lattice: Lattice, operands, factors: Factors):
+def apply_factors(lattice: Lattice, operands: np.ndarray, factors: Factors):
     """Displacements (3, N) and, with slopes, world Jacobians as (9, N)
     (row-major 3x3 per point: d position_c / d x_k)."""
     bu = factors.basis_u
@@ -180,7 +180,7 @@ def evaluate_soa(lattice: Lattice, xyz: np.ndarray, jacobian: bool = False):
     return moved, jac
 
 
-def evaluate(lattice: Lattice, points, jacobian: bool = False):
+def evaluate(lattice: Lattice, points: np.ndarray, jacobian: bool = False):
     """Deformed world positions (N, 3) of world points (N, 3), and with
     ``jacobian`` the (N, 3, 3) world-space Jacobians d x' / d x."""
     xyz = np.ascontiguousarray(as_points(points).T)
@@ -190,12 +190,12 @@ def evaluate(lattice: Lattice, points, jacobian: bool = False):
     return moved.T.copy(), jac.T.reshape(-1, 3, 3).copy()
 
 
-def deform(lattice: Lattice, points) -> np.ndarray:
+def deform(lattice: Lattice, points: np.ndarray) -> np.ndarray:
     """Deformed world positions (N, 3) of world points (N, 3)."""
     return evaluate(lattice, points)
 
 
-def jacobian(lattice: Lattice, points) -> np.ndarray:
+def jacobian(lattice: Lattice, points: np.ndarray) -> np.ndarray:
     """Analytic world-space Jacobians (N, 3, 3) of the deformation at world points (N, 3)."""
     return evaluate(lattice, points, jacobian=True)[1]
 
@@ -222,7 +222,7 @@ class FFDWeights:
     floats, about 3 times that with derivatives.
     """
 
-    def __init__(self, lattice: Lattice, points, derivatives: bool = False):
+    def __init__(self, lattice: Lattice, points: np.ndarray, derivatives: bool = False):
         self.xyz = np.ascontiguousarray(as_points(points).T)
         self.derivatives = derivatives
         self._signature = rest_signature(lattice)

@@ -26,7 +26,7 @@ def reach_ratio(chain_root: np.ndarray, target: np.ndarray, length: float) -> np
     return np.linalg.norm(target - chain_root, axis=1) / max(length, 1e-12)
 
 
-def reach_severity(ratio: np.ndarray, source_ratio=None) -> np.ndarray:
+def reach_severity(ratio: np.ndarray, source_ratio: np.ndarray | None = None) -> np.ndarray:
     """(F,) severity of reach ratios (F,): WARNING near the chain's length,
     BEYOND past it; where ``source_ratio`` (F,) is given, only where the warp
     asks for more than the source itself does (a straight source leg is not

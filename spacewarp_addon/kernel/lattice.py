@@ -11,6 +11,7 @@ shape (l, m, n, 3), indexed [u, v, w].
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -19,7 +20,7 @@ from .basis import INTERPOLATIONS, OUTSIDE_MODES
 from .errors import InputError
 
 
-def _as_interpolation(value) -> tuple[str, str, str]:
+def _as_interpolation(value: str | Sequence[str]) -> tuple[str, str, str]:
     names = (value,) * 3 if isinstance(value, str) else tuple(value)
     if len(names) != 3:
         raise ValueError(f"interpolation needs one name or three, got {value!r}")
@@ -113,11 +114,11 @@ class Lattice:
     @classmethod
     def from_box(
         cls,
-        center,
-        size,
-        orientation=None,
-        resolution=(4, 4, 4),
-        interpolation="BEZIER",
+        center: Sequence[float] | np.ndarray,
+        size: Sequence[float] | np.ndarray,
+        orientation: np.ndarray | None = None,
+        resolution: Sequence[int] = (4, 4, 4),
+        interpolation: str | Sequence[str] = "BEZIER",
         **options,
     ) -> Lattice:
         """An undeformed lattice over a box.
@@ -153,13 +154,13 @@ class Lattice:
     @classmethod
     def enclosing(
         cls,
-        points,
-        orientation=None,
+        points: np.ndarray | Sequence,
+        orientation: np.ndarray | None = None,
         padding: float = 0.1,
         min_thickness: float = 0.1,
         min_size: float = 1e-3,
-        resolution=(4, 4, 4),
-        interpolation="BEZIER",
+        resolution: Sequence[int] = (4, 4, 4),
+        interpolation: str | Sequence[str] = "BEZIER",
         **options,
     ) -> Lattice:
         """The undeformed lattice that encloses ``points`` (N, 3), world space.
@@ -186,11 +187,11 @@ class Lattice:
         center = rotation @ ((low + high) / 2.0)
         return cls.from_box(center, size, rotation, resolution, interpolation, **options)
 
-    def with_points(self, points) -> Lattice:
+    def with_points(self, points: np.ndarray | Sequence) -> Lattice:
         """The same rest lattice with other deformed control points (l, m, n, 3), world."""
         return replace(self, points=points)
 
-    def with_displacements(self, displacements) -> Lattice:
+    def with_displacements(self, displacements: np.ndarray) -> Lattice:
         """The same rest lattice with control points moved by (l, m, n, 3) world offsets."""
         return replace(self, points=self.rest_points + np.asarray(displacements, float))
 
@@ -269,21 +270,26 @@ class Lattice:
         return np.sqrt(np.einsum("ij,ij->j", world, world))
 
 
-def rest_grid(matrix_world, grid_start, grid_step, resolution) -> np.ndarray:
+def rest_grid(
+    matrix_world: np.ndarray,
+    grid_start: np.ndarray,
+    grid_step: np.ndarray,
+    resolution: Sequence[int],
+) -> np.ndarray:
     """(l, m, n, 3) world positions of a uniform local grid."""
     matrix = np.asarray(matrix_world, dtype=float)
     local = np.moveaxis(np.indices(tuple(resolution), dtype=float), 0, -1) * grid_step + grid_start
     return local @ matrix[:3, :3].T + matrix[:3, 3]
 
 
-def _as_resolution(resolution) -> tuple[int, int, int]:
+def _as_resolution(resolution: Sequence[int]) -> tuple[int, int, int]:
     res = tuple(int(r) for r in np.broadcast_to(np.asarray(resolution), (3,)))
     if min(res) < 2:
         raise ValueError(f"lattice resolution must be at least 2 per axis, got {res}")
     return res
 
 
-def as_points(points) -> np.ndarray:
+def as_points(points: np.ndarray | Sequence) -> np.ndarray:
     """``points`` as a finite float (N, 3) array; ValueError otherwise."""
     pts = np.asarray(points, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 3:

@@ -35,7 +35,9 @@ def soft_distance(distance: np.ndarray, reach: np.ndarray, start: np.ndarray) ->
 KNEE_STEP = 4.0
 
 
-def knee_angles(distance: np.ndarray, upper, lower) -> np.ndarray:
+def knee_angles(
+    distance: np.ndarray, upper: np.ndarray | float, lower: np.ndarray | float
+) -> np.ndarray:
     """(F,) knee angles (degrees, 180 straight) of a two-bone chain whose end is
     ``distance`` (F,) from its root."""
     cos = (upper * upper + lower * lower - distance * distance) / (2.0 * upper * lower)
@@ -53,7 +55,7 @@ def limited_straightening(angles: np.ndarray, steps: np.ndarray, pinned: np.ndar
     pins = pinned.copy()
     pins[0] = True  # every run of free frames starts at a frame kept as it is
 
-    def forward(values, allowed, starts):
+    def forward(values: np.ndarray, allowed: np.ndarray, starts: np.ndarray):
         # y[t] = min(values[t], y[t-1] + allowed[t-1]), restarted at each pin:
         # a cumulative minimum of values - cumulated steps, within each run.
         total = np.concatenate([[0.0], np.cumsum(allowed)])
@@ -91,11 +93,11 @@ def two_bone_ik(
     root: np.ndarray,
     target: np.ndarray,
     pole: np.ndarray,
-    upper,
-    lower,
-    longest=None,
-    soft=None,
-    knee_limit=None,
+    upper: np.ndarray | float,
+    lower: np.ndarray | float,
+    longest: np.ndarray | None = None,
+    soft: np.ndarray | None = None,
+    knee_limit: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Knee and end positions (F, 3) of a two-bone chain from ``root`` (F, 3)
     reaching for ``target`` (F, 3), bending in the plane through root, target
@@ -161,7 +163,9 @@ def minimal_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return rotation
 
 
-def needed_lowering(root: np.ndarray, target: np.ndarray, reach, up: np.ndarray):
+def needed_lowering(
+    root: np.ndarray, target: np.ndarray, reach: np.ndarray | float, up: np.ndarray
+):
     """(F,) how far ``root`` (F, 3) must move down (against unit ``up``) for
     ``target`` (F, 3) to be within ``reach`` (a length or (F,)); 0 where it is. Where no lowering
     reaches (the target too far sideways), the lowering that comes closest."""
@@ -232,7 +236,7 @@ def solve_leg(
     carry: np.ndarray,
     target: np.ndarray,
     pole: np.ndarray,
-    softness=None,
+    softness: float | None = None,
     leg: SourceLeg | None = None,
 ):
     """A leg solved for a new ankle position.
@@ -271,7 +275,13 @@ def solve_leg(
     return new_thigh, new_shin, end, reached
 
 
-def soft_start(upper, lower, reach, source, softness):
+def soft_start(
+    upper: np.ndarray | float,
+    lower: np.ndarray | float,
+    reach: np.ndarray | float,
+    source: np.ndarray,
+    softness: float | None,
+):
     """(F,) the distance from which a target is approached softly, for
     ``softness`` (F,) in [0, 1]: the reach (F,) at 0 (hard), at 1 ``SOFT_SHARE``
     of the leg short of it, never short of the source leg's own distance (F,)."""
@@ -279,7 +289,9 @@ def soft_start(upper, lower, reach, source, softness):
     return reach + np.clip(softness, 0.0, 1.0) * (start - reach)
 
 
-def knee_steps(source, upper, lower) -> np.ndarray:
+def knee_steps(
+    source: np.ndarray, upper: np.ndarray | float, lower: np.ndarray | float
+) -> np.ndarray:
     """(F - 1,) how many degrees a solved knee may turn from one frame to the
     next: the source knee's own turn (its leg ``source`` (F,) long, hip to
     ankle) and ``KNEE_STEP``."""
@@ -305,7 +317,16 @@ class PlantedLeg:
     steps: np.ndarray
 
     @classmethod
-    def of(cls, hip, knee, ankle, carried_hip, target, weight, leg=None) -> PlantedLeg:
+    def of(
+        cls,
+        hip: np.ndarray,
+        knee: np.ndarray,
+        ankle: np.ndarray,
+        carried_hip: np.ndarray,
+        target: np.ndarray,
+        weight: np.ndarray | float,
+        leg: str | None = None,
+    ) -> PlantedLeg:
         """From the source joints (F, 3) (or their ``SourceLeg`` ``leg``, worked
         out before), the hip as carried by the root's warp and the target
         (F, 3), and the holding weight (F,)."""

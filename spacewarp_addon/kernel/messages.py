@@ -7,7 +7,7 @@ SHOWN_LENGTH = 60
 PATH_LENGTH = 300
 
 
-def shown(value, limit: int = SHOWN_LENGTH) -> str:
+def shown(value: object, limit: int = SHOWN_LENGTH) -> str:
     """``value`` as a message shows it: its ``repr()`` (a newline or another
     control character shows as its escape, so no value forges a line of its
     own), cut to ``limit`` characters with "..." where it was cut."""

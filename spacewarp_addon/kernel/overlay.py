@@ -9,6 +9,7 @@ indices (E, 2) into the positions.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,7 +60,7 @@ def severity(
     return np.where(report.folded, FOLDED, out)
 
 
-def _grid_edges(shape) -> np.ndarray:
+def _grid_edges(shape: Sequence[int]) -> np.ndarray:
     """(E, 2) flat indices (C order over (l, m, n)) of the edges between
     neighbouring lattice points, and (E,) the axis of each."""
     index = np.arange(int(np.prod(shape))).reshape(shape)
@@ -106,7 +107,7 @@ def motion_paths(
     warped: np.ndarray,
     point_severity: np.ndarray,
     colors: np.ndarray = DEFAULT_COLORS,
-    source_color=(0.5, 0.5, 0.9, 0.5),
+    source_color: tuple[float, float, float, float] = (0.5, 0.5, 0.9, 0.5),
 ) -> OverlayGeometry:
     """Paths of C controls over F frames: the source path (``source`` (F, C, 3)) as
     thin lines of ``source_color``, the warped one (``warped`` (F, C, 3)) with a

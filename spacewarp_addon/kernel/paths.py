@@ -17,6 +17,7 @@ normals (the path's "side") and binormals (its "up").
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -50,7 +51,7 @@ def arc_lengths(path: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
 
 
-def clean_path(path) -> np.ndarray:
+def clean_path(path: np.ndarray) -> np.ndarray:
     """The path (N, 3) without repeated points; InputError when it has no length."""
     path = np.asarray(path, dtype=float)
     if path.ndim != 2 or path.shape[1] != 3 or len(path) < 2 or not np.isfinite(path).all():
@@ -118,7 +119,7 @@ class Travel:
     length: float
 
     @classmethod
-    def of(cls, positions) -> Travel:
+    def of(cls, positions: np.ndarray) -> Travel:
         """The travel of a control's positions (F, 3): from its first ground
         position towards its last."""
         positions = np.asarray(positions, dtype=float)
@@ -135,7 +136,7 @@ class Travel:
         """(3, 3) columns (right, forward, up): a lattice box along the travel."""
         return np.stack([np.cross(self.forward, self.up), self.forward, self.up], axis=1)
 
-    def coordinates(self, points) -> np.ndarray:
+    def coordinates(self, points: np.ndarray) -> np.ndarray:
         """(..., 3) of world points (..., 3): (along, beside, above) the travel."""
         offset = np.asarray(points, dtype=float) - self.origin
         return np.stack([offset @ self.forward, offset @ self.side, offset @ self.up], axis=-1)
@@ -164,7 +165,7 @@ class PathMap:
     narrowing: float = 1.0
 
     @classmethod
-    def of(cls, travel: Travel, path) -> PathMap:
+    def of(cls, travel: Travel, path: np.ndarray) -> PathMap:
         path = clean_path(path)
         tangents = vertex_tangents(path)
         up = travel.up - (travel.up @ tangents[0]) * tangents[0]
@@ -194,7 +195,7 @@ class PathMap:
         # Beyond the ends: straight on along the end tangents.
         point += (distance - inside)[:, None] * self.tangents[np.where(distance < 0, 0, -1)]
 
-        def blend(frame):
+        def blend(frame: np.ndarray | float):
             value = (1 - t) * frame[index] + t * frame[index + 1]
             return value / np.linalg.norm(value, axis=1, keepdims=True)
 
@@ -204,7 +205,7 @@ class PathMap:
         normal /= np.linalg.norm(normal, axis=1, keepdims=True)
         return point, tangent, normal, np.cross(tangent, normal)
 
-    def apply(self, points) -> np.ndarray:
+    def apply(self, points: np.ndarray) -> np.ndarray:
         """World points (..., 3) bent along the path (same shape)."""
         points = np.asarray(points, dtype=float)
         local = self.travel.coordinates(points).reshape(-1, 3)
@@ -216,7 +217,7 @@ class PathMap:
         out = point + beside * normal + above * binormal
         return out.reshape(points.shape)
 
-    def heading_turn(self, distance) -> np.ndarray:
+    def heading_turn(self, distance: np.ndarray | float) -> np.ndarray:
         """(M,) radians about ``up`` from the travel's heading to the path's at
         arc lengths (M,), unwrapped."""
         _, tangent, _, _ = self.frames_at(distance)
@@ -234,7 +235,9 @@ def points_along(path_map: PathMap, width: float, least: int = 4) -> int:
     return int(np.clip(int(np.ceil(cells)) + 1, least, MAX_POINTS))
 
 
-def travel_lattice(travel: Travel, points, resolution, padding: float = 0.1, **options) -> Lattice:
+def travel_lattice(
+    travel: Travel, points: np.ndarray, resolution: Sequence[int], padding: float = 0.1, **options
+) -> Lattice:
     """The undeformed lattice (``Lattice.enclosing``) of world ``points`` (N, 3)
     oriented along the travel: axes (right, forward, up); ``resolution`` (3,)
     with its second count along the travel."""
@@ -279,7 +282,7 @@ def _axis_fit(count: int, interpolation: str, samples: np.ndarray) -> np.ndarray
     return np.linalg.solve(normal, basis)
 
 
-def fit_points(lattice: Lattice, mapping) -> np.ndarray:
+def fit_points(lattice: Lattice, mapping: np.ndarray) -> np.ndarray:
     """(l, m, n, 3) control points whose FFD best matches ``mapping`` (world
     points (..., 3) to world points) over the whole box: the displacement is
     sampled on a grid a few times finer than the lattice's and fitted axis by

@@ -6,6 +6,7 @@ curves again, exactly, on the union of their keys."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +26,9 @@ class Piecewise:
     value: float = 0.0
 
     @classmethod
-    def from_keys(cls, co, left, right, linear) -> Piecewise | None:
+    def from_keys(
+        cls, co: np.ndarray, left: np.ndarray, right: np.ndarray, linear: np.ndarray
+    ) -> Piecewise | None:
         """From (K, 2) keys, left and right handles and (K,) whether each key's
         segment is LINEAR (else BEZIER); None where a handle is off its third."""
         co, left, right = (np.asarray(a, float).reshape(-1, 2) for a in (co, left, right))
@@ -94,7 +97,7 @@ class Piecewise:
         return np.einsum("sk,sk->s", weights, c)
 
 
-def _blossom(controls: np.ndarray, t1, t2, t3) -> np.ndarray:
+def _blossom(controls: np.ndarray, t1: float, t2: float, t3: float) -> np.ndarray:
     """The blossom of cubic Bernstein ``controls`` (N, 4) at (t1, t2, t3) (N,)."""
     p = controls
     for t in (t1, t2, t3):
@@ -103,7 +106,7 @@ def _blossom(controls: np.ndarray, t1, t2, t3) -> np.ndarray:
     return p[:, 0]
 
 
-def union_knots(curves) -> np.ndarray:
+def union_knots(curves: Sequence[Piecewise]) -> np.ndarray:
     """The sorted knots of all ``curves``, those closer than 1e-4 frames as one."""
     knots = np.sort(np.concatenate([c.knots for c in curves if len(c.controls)] or [[0.0]]))
     keep = np.concatenate([[True], np.diff(knots) > 1e-4])

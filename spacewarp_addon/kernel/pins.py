@@ -19,6 +19,7 @@ Shapes: points and targets (K, 3) world; rotations (K, 3, 3); offsets
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -97,7 +98,7 @@ def _inverse_metric(resolution: tuple, smooth: float, ridge: float, bend: float)
     return np.linalg.inv(metric)
 
 
-def grid_laplacian(resolution) -> np.ndarray:
+def grid_laplacian(resolution: Sequence[int]) -> np.ndarray:
     """(P, P) graph Laplacian of a lattice's points joined to their axis neighbours."""
     l, m, n = resolution
     index = np.arange(l * m * n).reshape(l, m, n)
@@ -217,7 +218,7 @@ class _FoldGuard:
         return low
 
 
-def _cell_edges(resolution, cells: np.ndarray) -> np.ndarray:
+def _cell_edges(resolution: Sequence[int], cells: np.ndarray) -> np.ndarray:
     """(P, P) graph Laplacian of the lattice's axis edges weighted by how many of
     the given (l-1, m-1, n-1) cells (grown by one: the cubic's reach) each
     edge's points are corners of: stiffening it moves those points together."""
@@ -327,7 +328,9 @@ def _miss(lattice: Lattice, pins: Pins, cell: float) -> float:
     return float(weights @ np.einsum("ij,ij->i", rhs, rhs))
 
 
-def _stiffened_metric(resolution, smooth, ridge, bend, stiffness: np.ndarray) -> np.ndarray:
+def _stiffened_metric(
+    resolution: Sequence[int], smooth: float, ridge: float, bend: float, stiffness: np.ndarray
+) -> np.ndarray:
     """(P, P) inverse of the metric with ``stiffness`` (P, P) added."""
     laplacian = grid_laplacian(resolution)
     metric = ridge * np.eye(len(laplacian)) + smooth * laplacian + bend * laplacian @ laplacian

@@ -41,7 +41,7 @@ def from_soa(soa: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(soa.T).reshape(-1, 3, 3)
 
 
-def affine_inverse(matrices) -> np.ndarray:
+def affine_inverse(matrices: np.ndarray) -> np.ndarray:
     """Inverses (..., 4, 4) of affine matrices (..., 4, 4), last row 0, 0, 0, 1,
     through the 3x3 adjugate: a closed form over the entries laid out as rows
     (9 and 3, N), much faster than LAPACK on stacks of small matrices."""
@@ -166,7 +166,7 @@ def polar_rotation_soa(soa: np.ndarray):
     return rotations, folded
 
 
-def polar_rotation(matrices) -> tuple[np.ndarray, np.ndarray]:
+def polar_rotation(matrices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Nearest proper rotations (N, 3, 3) of (N, 3, 3) matrices, and a (N,) fold mask."""
     m = np.asarray(matrices, dtype=float)
     if m.ndim != 3 or m.shape[1:] != (3, 3):
@@ -175,7 +175,7 @@ def polar_rotation(matrices) -> tuple[np.ndarray, np.ndarray]:
     return from_soa(rotations), folded
 
 
-def gram_schmidt_rotation(axes, keep_axis: int) -> np.ndarray:
+def gram_schmidt_rotation(axes: np.ndarray, keep_axis: int) -> np.ndarray:
     """Rotations (N, 3, 3) from deformed axes (N, 3, 3) (columns are axes).
 
     Axis ``keep_axis`` (0 = X, 1 = Y, 2 = Z) keeps its deformed direction
@@ -230,7 +230,7 @@ def axis_rotations(axis: int, angles: np.ndarray) -> np.ndarray:
     return out
 
 
-def euler_to_matrix(euler, order: str) -> np.ndarray:
+def euler_to_matrix(euler: np.ndarray, order: str) -> np.ndarray:
     """Rotation matrices (N, 3, 3) of Euler angles (N, 3) in Blender's ``order``."""
     e = np.asarray(euler, dtype=float)
     axes = ["XYZ".index(a) for a in order]
@@ -251,7 +251,7 @@ _EULER_AXES = {
 }
 
 
-def matrix_to_euler_pair(rotations, order: str) -> tuple[np.ndarray, np.ndarray]:
+def matrix_to_euler_pair(rotations: np.ndarray, order: str) -> tuple[np.ndarray, np.ndarray]:
     """The two Euler solutions (N, 3) each of rotation matrices (N, 3, 3), as in
     Blender's ``mat3_normalized_to_eulo2``."""
     if order not in _EULER_AXES:
@@ -260,7 +260,7 @@ def matrix_to_euler_pair(rotations, order: str) -> tuple[np.ndarray, np.ndarray]
     # Blender indexes mat[column][row]; m(c, r) below is that element.
     m = np.asarray(rotations, dtype=float)
 
-    def el(col, row):
+    def el(col: int, row: int):
         return m[:, row, col]
 
     cy = np.hypot(el(i, i), el(i, j))
@@ -283,7 +283,9 @@ def _wrap_near(angles: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return angles + _TWO_PI * np.round((reference - angles) / _TWO_PI)
 
 
-def matrix_to_euler(rotations, order: str, reference=None) -> np.ndarray:
+def matrix_to_euler(
+    rotations: np.ndarray, order: str, reference: np.ndarray | None = None
+) -> np.ndarray:
     """Euler angles (N, 3) of rotation matrices (N, 3, 3) in ``order``.
 
     With ``reference`` (N, 3), each result is the solution (of the two, plus
@@ -300,7 +302,9 @@ def matrix_to_euler(rotations, order: str, reference=None) -> np.ndarray:
     return np.where(pick_second[:, None], second, first)
 
 
-def euler_sequence(rotations, order: str, start_reference) -> np.ndarray:
+def euler_sequence(
+    rotations: np.ndarray, order: str, start_reference: np.ndarray | None
+) -> np.ndarray:
     """Continuous Euler angles (F, C, 3) of rotations (F, C, 3, 3) over F frames.
 
     ``start_reference`` (C, 3) places frame 0, and each later frame is nearest
@@ -402,7 +406,7 @@ def _quaternion_maps():
 _TO_K, _K_OFFSET, _FROM_OUTER = _quaternion_maps()
 
 
-def matrix_to_quaternion(rotations) -> np.ndarray:
+def matrix_to_quaternion(rotations: np.ndarray) -> np.ndarray:
     """Unit quaternions (N, 4) (w, x, y, z) of rotation matrices (N, 3, 3).
 
     Shepperd's method: the row of K = 4 q q^T at its largest diagonal entry
@@ -418,7 +422,7 @@ def matrix_to_quaternion(rotations) -> np.ndarray:
     return q / np.linalg.norm(q, axis=1)[:, None]
 
 
-def quaternion_to_matrix(quaternions) -> np.ndarray:
+def quaternion_to_matrix(quaternions: np.ndarray) -> np.ndarray:
     """Rotation matrices (N, 3, 3) of quaternions (N, 4) (w, x, y, z), normalized first
     (Blender normalizes stored quaternions before use)."""
     q = np.asarray(quaternions, dtype=float)
@@ -428,7 +432,7 @@ def quaternion_to_matrix(quaternions) -> np.ndarray:
     return ((outer @ _FROM_OUTER) / squared[:, None]).reshape(n, 3, 3)
 
 
-def quaternion_sequence(rotations, start_reference) -> np.ndarray:
+def quaternion_sequence(rotations: np.ndarray, start_reference: np.ndarray | None) -> np.ndarray:
     """Quaternions (F, C, 4) of rotations (F, C, 3, 3), each frame in the hemisphere
     of the one before (frame 0 in that of ``start_reference`` (C, 4))."""
     rot = np.asarray(rotations, dtype=float)
@@ -441,7 +445,7 @@ def quaternion_sequence(rotations, start_reference) -> np.ndarray:
     return q * np.cumprod(step, axis=0)[..., None]
 
 
-def axis_angle_to_matrix(axis_angles) -> np.ndarray:
+def axis_angle_to_matrix(axis_angles: np.ndarray) -> np.ndarray:
     """Rotation matrices (N, 3, 3) of Blender axis-angles (N, 4) (angle, x, y, z)."""
     aa = np.asarray(axis_angles, dtype=float)
     axis = aa[:, 1:]
@@ -453,7 +457,7 @@ def axis_angle_to_matrix(axis_angles) -> np.ndarray:
     return quaternion_to_matrix(q)
 
 
-def axis_angle_sequence(rotations, start_reference) -> np.ndarray:
+def axis_angle_sequence(rotations: np.ndarray, start_reference: np.ndarray | None) -> np.ndarray:
     """Axis-angles (F, C, 4) (angle, x, y, z) of rotations (F, C, 3, 3), continuous:
     the axis kept on the side of the previous frame's axis, the angle within half
     a turn of the previous angle (frame 0 against ``start_reference`` (C, 4))."""
@@ -490,11 +494,11 @@ def axis_angle_sequence(rotations, start_reference) -> np.ndarray:
     return out
 
 
-def rotation_angle(a, b) -> np.ndarray:
+def rotation_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angle in degrees between the orientations of matrices ``a`` and ``b``
     (..., 3, 3) or (..., 4, 4); scale in their columns is divided out first."""
 
-    def unit(m):
+    def unit(m: np.ndarray):
         r = np.asarray(m, dtype=float)[..., :3, :3]
         return r / np.linalg.norm(r, axis=-2)[..., None, :]
 

@@ -8,6 +8,7 @@ lattice folds over itself).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,7 +62,7 @@ class StretchReport:
         return self.folded | self.stretched | self.shrunk
 
 
-def principal_stretches(jacobians) -> np.ndarray:
+def principal_stretches(jacobians: np.ndarray) -> np.ndarray:
     """Singular values (N, 3), largest first, of (N, 3, 3) Jacobians."""
     j = np.asarray(jacobians, dtype=float)
     if j.ndim != 3 or j.shape[1:] != (3, 3):
@@ -73,7 +74,7 @@ def principal_stretches(jacobians) -> np.ndarray:
 FOLD_SAMPLES = 3
 
 
-def folds_at(jacobians) -> np.ndarray:
+def folds_at(jacobians: np.ndarray) -> np.ndarray:
     """(N,) whether each of (N, 3, 3) Jacobians folds space: its determinant,
     relative to its size, at or below ``FOLD_TOLERANCE``. The one fold criterion
     of the solve's guard, Check Lattice, the overlay and the reports."""
@@ -86,7 +87,7 @@ _FOLD_JACOBIANS: dict = {}
 _KEPT = 2
 
 
-def _kept(cache: dict, key, compute):
+def _kept(cache: dict, key: str, compute: Callable[[], np.ndarray]):
     value = cache.get(key)
     if value is None:
         if len(cache) >= _KEPT:
@@ -151,7 +152,7 @@ def fold_jacobians(lattice: Lattice) -> np.ndarray:
     return from_soa(fold_jacobians_soa(lattice)).reshape(*cells, FOLD_SAMPLES**3, 3, 3)
 
 
-def cell_folds(lattice: Lattice, jacobians_soa=None) -> np.ndarray:
+def cell_folds(lattice: Lattice, jacobians_soa: np.ndarray | None = None) -> np.ndarray:
     """(l-1, m-1, n-1) whether each cell folds at any of its evaluation points:
     ``folds_at`` on ``fold_jacobians_soa`` (or on ``jacobians_soa`` of the same
     layout, given)."""
@@ -209,7 +210,7 @@ def _extreme_stretches(soa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def point_stretch(
-    lattice: Lattice, points, thresholds: StretchThresholds = StretchThresholds()
+    lattice: Lattice, points: np.ndarray, thresholds: StretchThresholds = StretchThresholds()
 ) -> StretchReport:
     """Stretch of the warp at world points (N, 3); every field is (N,)."""
     _, jac = evaluate(lattice, points, jacobian=True)
@@ -251,7 +252,7 @@ def cell_stretch(
     per_sample = _report_soa(soa, thresholds)
     k = samples**3
 
-    def per_cell(values, reduce):
+    def per_cell(values: np.ndarray, reduce: Callable[..., np.ndarray]):
         return reduce(values.reshape(-1, k), axis=1).reshape(shape)
 
     return StretchReport(

@@ -8,6 +8,8 @@ size; a variation is reproducible from its own seed.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from .errors import InputError
@@ -23,7 +25,9 @@ MAX_DRAWS = 64
 SMOOTHING = 2
 
 
-def smooth_offsets(resolution, rng: np.random.Generator, amount: float, ground_plane=False):
+def smooth_offsets(
+    resolution: Sequence[int], rng: np.random.Generator, amount: float, ground_plane: bool = False
+):
     """Random offsets (l, m, n, 3) in box fractions, largest component ``amount``,
     smoothed over neighbouring points; with ``ground_plane`` only along the
     box's first two axes (the lattice's X and Y)."""

@@ -47,7 +47,7 @@ class WarpedMatrices:
         return self.outside_distance > 0.0
 
 
-def _as_matrices(matrices) -> np.ndarray:
+def _as_matrices(matrices: np.ndarray) -> np.ndarray:
     m = np.asarray(matrices, dtype=float)
     if m.ndim != 3 or m.shape[1:] != (4, 4):
         raise ValueError(f"matrices must be (N, 4, 4), got {m.shape}")
@@ -56,7 +56,7 @@ def _as_matrices(matrices) -> np.ndarray:
     return m
 
 
-def _check_keep_axis(keep_axis):
+def _check_keep_axis(keep_axis: int | None):
     if keep_axis not in (None, 0, 1, 2):
         raise ValueError(f"keep_axis must be None, 0, 1 or 2, got {keep_axis!r}")
 
@@ -66,7 +66,7 @@ def _linear_soa(matrices: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(matrices[:, :3, :3].reshape(-1, 9).T)
 
 
-def _warped_linear(linear_soa, jacobians_soa, keep_axis):
+def _warped_linear(linear_soa: np.ndarray, jacobians_soa: np.ndarray, keep_axis: int | None):
     """New 3x3 parts (9, N) from the original ones and the Jacobians (9, N),
     and the (N,) fold mask."""
     if keep_axis is None:
@@ -83,14 +83,16 @@ def _warped_linear(linear_soa, jacobians_soa, keep_axis):
     return np.ascontiguousarray(rotated.reshape(-1, 9).T), folded
 
 
-def _assemble(matrices, positions_soa, linear_soa):
+def _assemble(matrices: np.ndarray, positions_soa: np.ndarray, linear_soa: np.ndarray):
     out = matrices.copy()
     out[:, :3, 3] = positions_soa.T
     out[:, :3, :3] = linear_soa.T.reshape(-1, 3, 3)
     return out
 
 
-def warp_matrices(lattice: Lattice, matrices, keep_axis: int | None = None) -> WarpedMatrices:
+def warp_matrices(
+    lattice: Lattice, matrices: np.ndarray, keep_axis: int | None = None
+) -> WarpedMatrices:
     """Warp (N, 4, 4) world matrices through the lattice.
 
     ``keep_axis`` None orthogonalizes the deformed axes as the nearest rotation
@@ -126,7 +128,7 @@ class MatrixWarp:
     orthogonalization.
     """
 
-    def __init__(self, lattice: Lattice, matrices, keep_axis: int | None = None):
+    def __init__(self, lattice: Lattice, matrices: np.ndarray, keep_axis: int | None = None):
         _check_keep_axis(keep_axis)
         self.matrices = _as_matrices(matrices).copy()
         self.keep_axis = keep_axis
