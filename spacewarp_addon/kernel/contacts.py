@@ -170,7 +170,9 @@ def contact_weights(count: int, contacts: np.ndarray, blend: int = BLEND_FRAMES)
     return 1.0 - _smoothstep(np.maximum(np.maximum(before, after), 0.0))
 
 
-def holding(count: int, contacts: np.ndarray, blend: int = BLEND_FRAMES):
+def holding(
+    count: int, contacts: np.ndarray, blend: int = BLEND_FRAMES
+) -> tuple[np.ndarray, np.ndarray]:
     """(F,) the weight with which the strongest contact holds each of ``count``
     frames, and (F,) the frame index that contact anchors (its middle)."""
     weights = contact_weights(count, contacts, blend)
@@ -221,7 +223,7 @@ def frozen_warp(
     anchor: np.ndarray,
     weight: np.ndarray | float,
     keep_axis: int | None = None,
-):
+) -> np.ndarray | None:
     """World matrices (F, 4, 4) of ``source`` (F, 4, 4) warped, where ``weight``
     (F,) is above 0, by the lattice of frame ``anchor`` (F,) instead of their
     own frame's (``lattices``: one per frame, or one for all): during a contact

@@ -265,7 +265,7 @@ def limit_turns(
     dead_band: float,
     periodic: bool = False,
     ends: bool = False,
-):
+) -> HermiteCurve:
     """``curve`` with its slopes limited so that no span turns more often than
     its ``targets`` (S,) at ``frames`` (S,): where they do not turn, slopes of
     the span's sign, at most three times its secant (Fritsch and Carlson
@@ -313,7 +313,7 @@ def without_new_turns(
     tolerance: float | None,
     candidates: np.ndarray | None,
     periodic: bool = False,
-):
+) -> HermiteCurve:
     """``curve`` (within ``tolerance`` of ``targets`` (S,) at ``frames`` (S,))
     with ``limit_turns``; where the limit costs the tolerance, a knot is added
     in each span that misses, at the candidate frame nearest its largest miss

@@ -41,7 +41,7 @@ def _no_duplicate_keys(pairs: list) -> dict:
     return out
 
 
-def parse_json(document: str | bytes, what: str):
+def parse_json(document: str | bytes, what: str) -> object:
     """The value of the JSON ``document`` (text, or UTF-8 bytes). InputError,
     its message starting with ``what`` (e.g. "the preset"), for a document that
     is not UTF-8, not JSON, names a key twice in one object, holds an integer

@@ -306,7 +306,7 @@ def _cube_root(d: np.ndarray) -> np.ndarray:
 
 def find_zero(
     x: np.ndarray | float, q0: np.ndarray, q1: np.ndarray, q2: np.ndarray, q3: np.ndarray
-):
+) -> tuple[np.ndarray, np.ndarray]:
     """The Bezier parameter (m,) float32 where the segment's time (control
     times q0..q3, (m,) each) is ``x``, Blender's ``findzero``: its first root
     in [-1e-10, 1.000001] in the order ``solve_cubic`` gives them, and (m,)

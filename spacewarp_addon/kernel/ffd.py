@@ -20,6 +20,8 @@ several times faster on long rows than on many small vectors.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 
 from .basis import axis_basis
@@ -123,7 +125,7 @@ def _contract(basis: np.ndarray, partial: np.ndarray) -> np.ndarray:
     return total
 
 
-def offset_operands(lattice: Lattice):
+def offset_operands(lattice: Lattice) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The control point offsets D (l, m, n, 3) arranged for the three contractions:
     (l*3, m*n), (m*3, l*n) and (n*3, l*m)."""
     d = lattice.displacements
@@ -135,7 +137,9 @@ def offset_operands(lattice: Lattice):
     )
 
 
-def apply_factors(lattice: Lattice, operands: np.ndarray, factors: Factors):
+def apply_factors(
+    lattice: Lattice, operands: np.ndarray, factors: Factors
+) -> tuple[np.ndarray, np.ndarray | None]:
     """Displacements (3, N) and, with slopes, world Jacobians as (9, N)
     (row-major 3x3 per point: d position_c / d x_k)."""
     bu = factors.basis_u
@@ -163,7 +167,9 @@ def apply_factors(lattice: Lattice, operands: np.ndarray, factors: Factors):
     return displacement, jacobian.reshape(9, -1)
 
 
-def evaluate_soa(lattice: Lattice, xyz: np.ndarray, jacobian: bool = False):
+def evaluate_soa(
+    lattice: Lattice, xyz: np.ndarray, jacobian: bool = False
+) -> tuple[np.ndarray, np.ndarray | None]:
     """Deformed positions (3, N) of world points (3, N), and with ``jacobian``
     the world-space Jacobians d x' / d x as (9, N), row-major per point."""
     n = xyz.shape[1]
@@ -180,7 +186,9 @@ def evaluate_soa(lattice: Lattice, xyz: np.ndarray, jacobian: bool = False):
     return moved, jac
 
 
-def evaluate(lattice: Lattice, points: np.ndarray, jacobian: bool = False):
+def evaluate(
+    lattice: Lattice, points: np.ndarray, jacobian: bool = False
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Deformed world positions (N, 3) of world points (N, 3), and with
     ``jacobian`` the (N, 3, 3) world-space Jacobians d x' / d x."""
     xyz = np.ascontiguousarray(as_points(points).T)
@@ -200,7 +208,7 @@ def jacobian(lattice: Lattice, points: np.ndarray) -> np.ndarray:
     return evaluate(lattice, points, jacobian=True)[1]
 
 
-def rest_signature(lattice: Lattice):
+def rest_signature(lattice: Lattice) -> tuple:
     """What identifies a rest lattice (all but its control points), hashable."""
     return (
         lattice.resolution,
@@ -237,7 +245,9 @@ class FFDWeights:
                 "(matrix, grid, resolution or interpolation differ): compute them again"
             )
 
-    def chunks(self, lattice: Lattice, jacobian: bool):
+    def chunks(
+        self, lattice: Lattice, jacobian: bool
+    ) -> Iterator[tuple[slice, np.ndarray, np.ndarray | None]]:
         """Per chunk of the prepared points: (slice, deformed positions (3, n),
         Jacobians (9, n) or None), for work that goes on chunk by chunk while
         the chunk is still in the cache."""
@@ -269,6 +279,6 @@ class FFDWeights:
         """Deformed world positions (N, 3) of the prepared points."""
         return self.deform_soa(lattice).T.copy()
 
-    def deform_with_jacobian(self, lattice: Lattice):
+    def deform_with_jacobian(self, lattice: Lattice) -> tuple[np.ndarray, np.ndarray | None]:
         """Deformed positions (3, N) and Jacobians as (9, N), world space."""
         return self._evaluate(lattice, True)

@@ -44,7 +44,7 @@ def knee_angles(
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
-def limited_straightening(angles: np.ndarray, steps: np.ndarray, pinned: np.ndarray):
+def limited_straightening(angles: np.ndarray, steps: np.ndarray, pinned: np.ndarray) -> np.ndarray:
     """(F,) ``angles`` (degrees) bent no less than needed for no frame-to-frame
     change to exceed ``steps`` (F - 1,) (degrees), frames ``pinned`` (F,) kept
     as they are: a knee that would snap straight (or out of straight) in one
@@ -165,7 +165,7 @@ def minimal_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def needed_lowering(
     root: np.ndarray, target: np.ndarray, reach: np.ndarray | float, up: np.ndarray
-):
+) -> np.ndarray:
     """(F,) how far ``root`` (F, 3) must move down (against unit ``up``) for
     ``target`` (F, 3) to be within ``reach`` (a length or (F,)); 0 where it is. Where no lowering
     reaches (the target too far sideways), the lowering that comes closest."""
@@ -198,7 +198,9 @@ def smooth_lowering(lowering: np.ndarray, radius: int) -> np.ndarray:
     return np.maximum(smooth, lowering)
 
 
-def leg_reach(hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray):
+def leg_reach(
+    hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Bone lengths (F,) of a leg from its source joints (F, 3) (constant but
     for round-off: taken per frame so that the source pose is solved back
     exactly), and (F,) its reach: ``MAX_STRETCH`` of its length, or as straight
@@ -238,7 +240,7 @@ def solve_leg(
     pole: np.ndarray,
     softness: float | None = None,
     leg: SourceLeg | None = None,
-):
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """A leg solved for a new ankle position.
 
     ``thigh`` and ``shin`` (F, 4, 4) are the source world matrices of the upper
@@ -281,7 +283,7 @@ def soft_start(
     reach: np.ndarray | float,
     source: np.ndarray,
     softness: float | None,
-):
+) -> np.ndarray:
     """(F,) the distance from which a target is approached softly, for
     ``softness`` (F,) in [0, 1]: the reach (F,) at 0 (hard), at 1 ``SOFT_SHARE``
     of the leg short of it, never short of the source leg's own distance (F,)."""
@@ -354,7 +356,7 @@ KNEE_PASSES = 4
 KNEE_RADIUS = 2
 
 
-def root_lowering(legs: list[PlantedLeg], up: np.ndarray, limit: float, radius: int):
+def root_lowering(legs: list[PlantedLeg], up: np.ndarray, limit: float, radius: int) -> np.ndarray:
     """(F,) how far to lower the root (against unit ``up``, at most ``limit``) so
     that its legs reach their feet on the ground, eased in and out over
     ``radius`` frames (``smooth_lowering``), and lowered a little more where a

@@ -85,7 +85,9 @@ def total_turning(path: np.ndarray) -> float:
     return float(np.arccos(np.clip(cos, -1.0, 1.0)).sum())
 
 
-def rotation_minimizing_normals(path: np.ndarray, tangents: np.ndarray, first: np.ndarray):
+def rotation_minimizing_normals(
+    path: np.ndarray, tangents: np.ndarray, first: np.ndarray
+) -> np.ndarray:
     """(N, 3) normals along the path, ``first`` (3,) at its start (perpendicular
     to the first tangent), carried by double reflection: the frame turns only as
     much as the tangent does (no twist about it)."""
@@ -181,7 +183,9 @@ class PathMap:
     def length(self) -> float:
         return float(self.along[-1])
 
-    def frames_at(self, distance: np.ndarray):
+    def frames_at(
+        self, distance: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Points, tangents, normals and binormals (M, 3) at arc lengths (M,);
         before the start and past the end, straight on along the end frames."""
         distance = np.asarray(distance, dtype=float).reshape(-1)

@@ -113,7 +113,7 @@ def union_knots(curves: Sequence[Piecewise]) -> np.ndarray:
     return knots[keep]
 
 
-def as_keys(knots: np.ndarray, controls: np.ndarray):
+def as_keys(knots: np.ndarray, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(values (M,), left handles (M, 2), right handles (M, 2)) of Bezier keys at
     ``knots`` (M,) playing the Bernstein ``controls`` (M - 1, 4), handles at
     thirds (the first key's left and the last key's right flat)."""

@@ -60,7 +60,9 @@ PROGRESS = 0.02
 MARGIN = 0.8
 
 
-def weight_rows(lattice: Lattice, points: np.ndarray, slopes: bool = False):
+def weight_rows(
+    lattice: Lattice, points: np.ndarray, slopes: bool = False
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """(K, P) weights of every control point's offset in the displacement of
     world ``points`` (K, 3); with ``slopes`` also (K, 3, P), their derivatives
     along the world axes (row k: d weight / d x_k)."""

@@ -136,7 +136,7 @@ def _svd_polar(matrices: np.ndarray) -> np.ndarray:
     return u @ vt
 
 
-def polar_rotation_soa(soa: np.ndarray):
+def polar_rotation_soa(soa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Nearest proper rotation of each (9, N) matrix, and a (N,) fold mask.
 
     Regular matrices go through a scaled Newton iteration; folded ones (det

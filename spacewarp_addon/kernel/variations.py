@@ -27,7 +27,7 @@ SMOOTHING = 2
 
 def smooth_offsets(
     resolution: Sequence[int], rng: np.random.Generator, amount: float, ground_plane: bool = False
-):
+) -> np.ndarray:
     """Random offsets (l, m, n, 3) in box fractions, largest component ``amount``,
     smoothed over neighbouring points; with ``ground_plane`` only along the
     box's first two axes (the lattice's X and Y)."""
@@ -63,7 +63,7 @@ def draw_variation(
     amount: float,
     thresholds: StretchThresholds | None = None,
     ground_plane: bool = False,
-):
+) -> tuple[Lattice, float, int]:
     """(lattice, largest principal stretch, draws) of a random smooth warp of the
     rest lattice ``rest`` whose cells all stay within ``thresholds`` and unfolded.
     InputError if ``MAX_DRAWS`` draws all break them (ask for a smaller amount)."""
