@@ -15,11 +15,11 @@ def _ui_modules():
     return (properties, operators, panels, preview, overlay)
 
 
-def register():
+def register() -> None:
     for module in _ui_modules():
         module.register()
 
 
-def unregister():
+def unregister() -> None:
     for module in reversed(_ui_modules()):
         module.unregister()

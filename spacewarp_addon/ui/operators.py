@@ -2,6 +2,7 @@
 
 import contextlib
 import os
+from collections.abc import Callable
 
 import bpy
 from bpy.props import (
@@ -18,7 +19,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 from ..kernel import cell_stretch
 from ..kernel.errors import InputError
 from ..kernel.preset import Preset
-from ..scene.bake.curves import BakeSettings
+from ..scene.bake.curves import BakeReport, BakeSettings
 from ..scene.bake.layer import apply_layer, lattice_layers, layer_fcurves
 from ..scene.bake.simplify import baked_fcurves, object_fcurves, simplify_fcurves
 from ..scene.bake.sources import SOURCE_SUFFIX
@@ -32,7 +33,7 @@ from ..scene.lattice.lattice_object import (
     warp_options,
 )
 from ..scene.lattice.paths import curve_points, follow_path
-from ..scene.lattice.pins import add_pin, remove_pin, solve_lattice, solve_live
+from ..scene.lattice.pins import PinReport, add_pin, remove_pin, solve_lattice, solve_live
 from ..scene.lattice.presets import apply_preset, keyed_preset
 from ..scene.session import LatticeOptions, bake, build_lattice, revert, start_bake
 from .properties import (
@@ -45,7 +46,7 @@ from .properties import (
 )
 
 
-def _named_or_active_lattice(context, name: str):
+def _named_or_active_lattice(context: bpy.types.Context, name: str):
     """The lattice object called ``name``, else the active object if it is a lattice."""
     ob = bpy.data.objects.get(name) if name else context.active_object
     if ob is None or ob.type != "LATTICE":
@@ -53,7 +54,7 @@ def _named_or_active_lattice(context, name: str):
     return ob
 
 
-def spacewarp_lattice(context, name: str = ""):
+def spacewarp_lattice(context: bpy.types.Context, name: str = "") -> bpy.types.Object | None:
     """The named Spacewarp lattice; with no name the active object if it is one,
     else the lattice of the selected controls (Pose Mode right after Build);
     None if there is none."""
@@ -64,7 +65,7 @@ def spacewarp_lattice(context, name: str = ""):
 
 
 @contextlib.contextmanager
-def _progress(context, total: int):
+def _progress(context: bpy.types.Context, total: int):
     """The window manager's progress indicator around long work; yields the
     ``progress(done, total)`` callback the scene functions take."""
     wm = context.window_manager
@@ -128,13 +129,13 @@ class SPACEWARP_OT_build_lattice(bpy.types.Operator):
     )
 
     @classmethod
-    def poll(cls, context):
+    def poll(cls, context: bpy.types.Context) -> bool:
         if context.mode not in {"OBJECT", "POSE"}:
             cls.poll_message_set("Only in Object Mode or Pose Mode")
             return False
         return True
 
-    def execute(self, context):
+    def execute(self, context: bpy.types.Context) -> set[str]:
         # Settings not given start from the defaults in the add-on preferences.
         prefs = preferences(context)
         if prefs is not None:
@@ -176,7 +177,7 @@ class SPACEWARP_OT_build_lattice(bpy.types.Operator):
         return {"FINISHED"}
 
 
-def _lattice_missing(operator, name):
+def _lattice_missing(operator: bpy.types.Operator, name: str):
     what = f"'{name}'" if name else "The active object"
     operator.report(
         {"ERROR"}, f"{what} is not a Spacewarp lattice: build one with Build Spacewarp Lattice"
@@ -257,13 +258,13 @@ class SPACEWARP_OT_bake(bpy.types.Operator):
     _timer = None
 
     @classmethod
-    def poll(cls, context):
+    def poll(cls, context: bpy.types.Context) -> bool:
         if context.mode not in {"OBJECT", "POSE", "EDIT_LATTICE"}:
             cls.poll_message_set("Only in Object Mode, Pose Mode or lattice Edit Mode")
             return False
         return True
 
-    def _settings(self, context) -> BakeSettings:
+    def _settings(self, context: bpy.types.Context) -> BakeSettings:
         # Scene units to Blender units: a 1 mm tolerance is 1 mm at any unit scale.
         unit = context.scene.unit_settings.scale_length or 1.0
         return BakeSettings(
@@ -275,14 +276,14 @@ class SPACEWARP_OT_bake(bpy.types.Operator):
             self.target,
         )
 
-    def _lattice(self, context):
+    def _lattice(self, context: bpy.types.Context):
         ob = spacewarp_lattice(context, self.lattice)
         if ob is not None and ob.mode == "EDIT":
             # Points moved in edit mode reach the lattice data only when flushed.
             ob.update_from_editmode()
         return ob
 
-    def _finish(self, report):
+    def _finish(self, report: BakeReport):
         settings = self._settings(bpy.context)
         missed = report.missed(settings.location_tolerance, settings.rotation_tolerance)
         warn = report.outside_frames or report.folded_frames or missed
@@ -290,7 +291,7 @@ class SPACEWARP_OT_bake(bpy.types.Operator):
         self.report({level}, report.summary())
         return {"FINISHED"}
 
-    def execute(self, context):
+    def execute(self, context: bpy.types.Context) -> set[str]:
         ob = self._lattice(context)
         if ob is None:
             return _lattice_missing(self, self.lattice)
@@ -305,7 +306,7 @@ class SPACEWARP_OT_bake(bpy.types.Operator):
             wm.progress_end()
         return self._finish(report)
 
-    def invoke(self, context, event):
+    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
         if bpy.app.background or context.window is None:
             return self.execute(context)
         ob = self._lattice(context)
@@ -322,7 +323,7 @@ class SPACEWARP_OT_bake(bpy.types.Operator):
         wm.modal_handler_add(self)
         return {"RUNNING_MODAL"}
 
-    def modal(self, context, event):
+    def modal(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
         if event.type == "ESC":
             self._stop(context)
             self._steps.close()  # puts every action back as it was
@@ -345,13 +346,13 @@ class SPACEWARP_OT_bake(bpy.types.Operator):
         context.window_manager.progress_update(done)
         return {"RUNNING_MODAL"}
 
-    def _stop(self, context):
+    def _stop(self, context: bpy.types.Context):
         wm = context.window_manager
         wm.event_timer_remove(self._timer)
         wm.progress_end()
 
 
-def _source_copies_left(operator, name):
+def _source_copies_left(operator: bpy.types.Operator, name: str):
     """Revert without its lattice: say which source copies are left, and how
     to get the source motion back from them."""
     copies = [a.name for a in bpy.data.actions if a.name.endswith(SOURCE_SUFFIX)]
@@ -368,7 +369,13 @@ def _source_copies_left(operator, name):
     return {"CANCELLED"}
 
 
-def _on_lattice(operator, context, run, done: str, missing=None):
+def _on_lattice(
+    operator: bpy.types.Operator,
+    context: bpy.types.Context,
+    run: Callable[[bpy.types.Object], int],
+    done: str,
+    missing: Callable[[bpy.types.Operator, str], set[str]] | None = None,
+):
     """Run ``run(lattice)`` on the operator's Spacewarp lattice and report:
     ``done`` with the count it returns, or the reason nothing changed
     (InputError: nothing was baked, or the layer cannot be merged);
@@ -397,7 +404,7 @@ class SPACEWARP_OT_revert(bpy.types.Operator):
         name="Lattice", description="Spacewarp lattice object (default: the active object)"
     )
 
-    def execute(self, context):
+    def execute(self, context: bpy.types.Context) -> set[str]:
         return _on_lattice(
             self, context, revert, "Restored the source animation of {} objects",
             missing=_source_copies_left,
@@ -417,13 +424,13 @@ class SPACEWARP_OT_apply_layer(bpy.types.Operator):
     )
 
     @classmethod
-    def poll(cls, context):
+    def poll(cls, context: bpy.types.Context) -> bool:
         if context.mode not in {"OBJECT", "POSE", "EDIT_LATTICE"}:
             cls.poll_message_set("Only in Object Mode, Pose Mode or lattice Edit Mode")
             return False
         return True
 
-    def execute(self, context):
+    def execute(self, context: bpy.types.Context) -> set[str]:
         return _on_lattice(
             self, context, apply_layer, "Merged the layer into the source action of {} objects"
         )
@@ -443,7 +450,7 @@ class SPACEWARP_OT_save_preset(_PresetFile, bpy.types.Operator, ExportHelper):
     bl_idname = "spacewarp.save_preset"
     bl_label = "Save Warp Preset"
 
-    def execute(self, context):
+    def execute(self, context: bpy.types.Context) -> set[str]:
         ob = spacewarp_lattice(context, self.lattice)
         if ob is None:
             return _lattice_missing(self, self.lattice)
@@ -473,7 +480,7 @@ class SPACEWARP_OT_load_preset(_PresetFile, bpy.types.Operator, ImportHelper):
     bl_label = "Load Warp Preset"
     bl_options = {"REGISTER", "UNDO"}
 
-    def execute(self, context):
+    def execute(self, context: bpy.types.Context) -> set[str]:
         ob = spacewarp_lattice(context, self.lattice)
         if ob is None:
             return _lattice_missing(self, self.lattice)
@@ -512,7 +519,7 @@ class SPACEWARP_OT_make_variations(bpy.types.Operator):
     )
     ground_plane: BoolProperty(name="Ground Plane Only", default=False)
 
-    def execute(self, context):
+    def execute(self, context: bpy.types.Context) -> set[str]:
         from ..scene.variations import make_variations
 
         ob = spacewarp_lattice(context, self.lattice)
@@ -551,7 +558,7 @@ class SPACEWARP_OT_select_control(bpy.types.Operator):
 
     control: StringProperty(name="Control", description="'Armature:bone' or 'Object'")
 
-    def execute(self, context):
+    def execute(self, context: bpy.types.Context) -> set[str]:
         try:
             ControlRef.parse(self.control).select(context)
         except InputError as error:
@@ -568,7 +575,7 @@ class SPACEWARP_OT_jump_to_frame(bpy.types.Operator):
 
     frame: IntProperty(name="Frame")
 
-    def execute(self, context):
+    def execute(self, context: bpy.types.Context) -> set[str]:
         context.scene.frame_set(self.frame)
         return {"FINISHED"}
 
@@ -611,7 +618,7 @@ class SPACEWARP_OT_simplify(bpy.types.Operator):
         min=1e-5,
     )
 
-    def _fcurves(self, context):
+    def _fcurves(self, context: bpy.types.Context):
         """(F-curves, (first, last) frame or None) for the scope, or (None, why)."""
         scope = self.scope
         selected = getattr(context, "selected_editable_fcurves", None)
@@ -629,7 +636,7 @@ class SPACEWARP_OT_simplify(bpy.types.Operator):
             return None, "The active object has no animation to simplify"
         return curves, None
 
-    def execute(self, context):
+    def execute(self, context: bpy.types.Context) -> set[str]:
         curves, extra = self._fcurves(context)
         if curves is None:
             self.report({"ERROR"}, extra)
@@ -671,7 +678,7 @@ class SPACEWARP_OT_check_lattice(bpy.types.Operator):
     )
 
     @classmethod
-    def poll(cls, context):
+    def poll(cls, context: bpy.types.Context) -> bool:
         if context.mode not in {"OBJECT", "EDIT_LATTICE"}:
             cls.poll_message_set("Only in Object Mode or lattice Edit Mode")
             return False
@@ -680,7 +687,7 @@ class SPACEWARP_OT_check_lattice(bpy.types.Operator):
             return False
         return True
 
-    def execute(self, context):
+    def execute(self, context: bpy.types.Context) -> set[str]:
         ob = _named_or_active_lattice(context, self.lattice)
         if ob is None:
             what = f"'{self.lattice}'" if self.lattice else "The active object"
@@ -711,7 +718,7 @@ class SPACEWARP_OT_check_lattice(bpy.types.Operator):
         return {"FINISHED"}
 
 
-def _warp_lattice_poll(cls, context) -> bool:
+def _warp_lattice_poll(cls: type[bpy.types.Operator], context: bpy.types.Context) -> bool:
     # The contexts Add Pin works from: the lattice active, or its rig or
     # controls (Pose Mode right after Build).
     if spacewarp_lattice(context) is None:
@@ -729,10 +736,10 @@ class SPACEWARP_OT_detect_contacts(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     @classmethod
-    def poll(cls, context):
+    def poll(cls, context: bpy.types.Context) -> bool:
         return _warp_lattice_poll(cls, context)
 
-    def execute(self, context):
+    def execute(self, context: bpy.types.Context) -> set[str]:
         ob = spacewarp_lattice(context)
         try:
             contacts = redetect_contacts(context, ob)
@@ -747,7 +754,7 @@ class SPACEWARP_OT_detect_contacts(bpy.types.Operator):
 NO_FEET = "NONE"
 
 
-def _feet_items(self, context):
+def _feet_items(self: bpy.types.Operator, context: bpy.types.Context):
     ob = spacewarp_lattice(context) if context else None
     feet = plant_setup_of(ob).feet if ob is not None else []
     return [(f, f, "") for f in feet] or [(NO_FEET, "(no feet)", "")]
@@ -765,10 +772,10 @@ class SPACEWARP_OT_add_contact(bpy.types.Operator):
     end: IntProperty(name="End", description="Last frame (default: 10 frames on)")
 
     @classmethod
-    def poll(cls, context):
+    def poll(cls, context: bpy.types.Context) -> bool:
         return _warp_lattice_poll(cls, context)
 
-    def execute(self, context):
+    def execute(self, context: bpy.types.Context) -> set[str]:
         ob = spacewarp_lattice(context)
         if self.foot in ("", NO_FEET):
             self.report({"ERROR"}, f"'{ob.name}' has no feet: build it with Keep Feet Planted")
@@ -792,7 +799,7 @@ class _RemoveActive:
     nothing = ""  # the poll message when it is empty
 
     @classmethod
-    def poll(cls, context):
+    def poll(cls, context: bpy.types.Context) -> bool:
         if not _warp_lattice_poll(cls, context):
             return False
         if not len(getattr(spacewarp_lattice(context).spacewarp, cls.items)):
@@ -800,7 +807,7 @@ class _RemoveActive:
             return False
         return True
 
-    def execute(self, context):
+    def execute(self, context: bpy.types.Context) -> set[str]:
         ob = spacewarp_lattice(context)
         self.remove(ob.spacewarp, getattr(ob.spacewarp, self.active))
         if self.items == "pins":
@@ -808,7 +815,7 @@ class _RemoveActive:
         return {"FINISHED"}
 
 
-def _remover(name: str, doc: str, items: str, active: str, remove):
+def _remover(name: str, doc: str, items: str, active: str, remove: Callable[..., object]):
     """An operator class that removes the active item of the lattice's ``items``."""
     noun = name.replace("_", " ")
     return type(
@@ -836,7 +843,7 @@ SPACEWARP_OT_remove_contact = _remover(
 )
 
 
-def _active_control_label(context) -> str:
+def _active_control_label(context: bpy.types.Context) -> str:
     """The active pose bone or object as a control label ("" for none)."""
     bone = context.active_pose_bone
     if bone is not None:
@@ -858,7 +865,7 @@ class SPACEWARP_OT_add_pin(bpy.types.Operator):
     to_cursor: BoolProperty(name="To 3D Cursor", description="Pin it at the 3D cursor")
     with_rotation: BoolProperty(name="Orientation", description="Pin its orientation too")
 
-    def execute(self, context):
+    def execute(self, context: bpy.types.Context) -> set[str]:
         ob = spacewarp_lattice(context, self.lattice)
         if ob is None:
             return _lattice_missing(self, self.lattice)
@@ -884,7 +891,11 @@ SPACEWARP_OT_remove_pin = _remover(
 )
 
 
-def _solve_and_report(operator, context, solve) -> set:
+def _solve_and_report(
+    operator: bpy.types.Operator,
+    context: bpy.types.Context,
+    solve: Callable[[bpy.types.Object], PinReport],
+) -> set:
     """Run ``solve(lattice)`` on the operator's lattice and report its PinReport."""
     ob = spacewarp_lattice(context, operator.lattice)
     if ob is None:
@@ -911,7 +922,7 @@ class SPACEWARP_OT_solve_pins(bpy.types.Operator):
 
     lattice: StringProperty(name="Lattice", description="Default: the controls' lattice")
 
-    def execute(self, context):
+    def execute(self, context: bpy.types.Context) -> set[str]:
         return _solve_and_report(self, context, lambda ob: solve_lattice(context, ob))
 
 
@@ -935,8 +946,8 @@ class SPACEWARP_OT_follow_path(bpy.types.Operator):
         min=0,
     )
 
-    def execute(self, context):
-        def run(ob):
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        def run(ob: bpy.types.Object) -> PinReport:
             path = curve_points(bpy.data.objects.get(self.curve))
             return follow_path(context, ob, path, self.control, self.step)
 

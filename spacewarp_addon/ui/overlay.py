@@ -4,6 +4,7 @@ registered in background mode, where ``gpu`` is unavailable."""
 
 import bpy
 
+from ..kernel.overlay import OverlayGeometry
 from ..scene.diagnostics.warnings import warning_geometry
 from ..scene.lattice.lattice_object import is_spacewarp_lattice
 from .properties import overlay_colors, stretch_thresholds
@@ -12,7 +13,7 @@ _handle = None
 _shaders = {}
 
 
-def _shader(name):
+def _shader(name: str):
     # Created on first draw: creating shaders at import or register fails headless.
     import gpu
 
@@ -21,7 +22,7 @@ def _shader(name):
     return _shaders[name]
 
 
-def _draw_geometry(geometry):
+def _draw_geometry(geometry: OverlayGeometry):
     if len(geometry.lines):
         _draw_lines(geometry)
     if not len(geometry.point_positions):
@@ -29,7 +30,7 @@ def _draw_geometry(geometry):
     _draw_points(geometry)
 
 
-def _draw_lines(geometry):
+def _draw_lines(geometry: OverlayGeometry):
     from gpu_extras.batch import batch_for_shader
 
     lines = _shader("POLYLINE_SMOOTH_COLOR")
@@ -45,7 +46,7 @@ def _draw_lines(geometry):
     batch.draw(lines)
 
 
-def _draw_points(geometry):
+def _draw_points(geometry: OverlayGeometry):
     import gpu
     from gpu_extras.batch import batch_for_shader
 
@@ -77,14 +78,14 @@ def _draw():
     gpu.state.blend_set("NONE")
 
 
-def register():
+def register() -> None:
     global _handle
     if bpy.app.background:
         return
     _handle = bpy.types.SpaceView3D.draw_handler_add(_draw, (), "WINDOW", "POST_VIEW")
 
 
-def unregister():
+def unregister() -> None:
     global _handle
     if _handle is not None:
         bpy.types.SpaceView3D.draw_handler_remove(_handle, "WINDOW")

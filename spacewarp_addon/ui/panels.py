@@ -10,12 +10,12 @@ from ..scene.lattice.lattice_object import is_spacewarp_lattice
 from .properties import stretch_thresholds
 
 
-def _active_spacewarp_lattice(context):
+def _active_spacewarp_lattice(context: bpy.types.Context):
     ob = context.active_object
     return ob if is_spacewarp_lattice(ob) else None
 
 
-def _draw_warnings(layout, context, warp):
+def _draw_warnings(layout: bpy.types.UILayout, context: bpy.types.Context, warp: bpy.types.Object):
     """Each warning kind with its first frames, a jump button per frame and, for
     cells, a button that selects the offending lattice points."""
     if not has_samples(warp):
@@ -38,7 +38,16 @@ def _draw_warnings(layout, context, warp):
 class SPACEWARP_UL_contacts(bpy.types.UIList):
     """A foot's contacts with the ground: the foot, its first and last frame."""
 
-    def draw_item(self, context, layout, data, item, icon, active_data, active_property):
+    def draw_item(
+        self,
+        context: bpy.types.Context,
+        layout: bpy.types.UILayout,
+        data: bpy.types.AnyType,
+        item: bpy.types.AnyType,
+        icon: int,
+        active_data: bpy.types.AnyType,
+        active_property: str,
+    ) -> None:
         row = layout.row(align=True)
         row.label(text=item.foot.rpartition(":")[2] or "?", icon="BONE_DATA")
         row.prop(item, "start", text="")
@@ -49,14 +58,23 @@ class SPACEWARP_UL_contacts(bpy.types.UIList):
 class SPACEWARP_UL_pins(bpy.types.UIList):
     """Pins: the control, its frame (a jump button) and its target."""
 
-    def draw_item(self, context, layout, data, item, icon, active_data, active_property):
+    def draw_item(
+        self,
+        context: bpy.types.Context,
+        layout: bpy.types.UILayout,
+        data: bpy.types.AnyType,
+        item: bpy.types.AnyType,
+        icon: int,
+        active_data: bpy.types.AnyType,
+        active_property: str,
+    ) -> None:
         row = layout.row(align=True)
         row.label(text=item.control.rpartition(":")[2] or item.control, icon="PINNED")
         row.operator("spacewarp.jump_to_frame", text=str(item.frame)).frame = item.frame
         row.prop(item, "target", text="")
 
 
-def _draw_pins(layout, settings):
+def _draw_pins(layout: bpy.types.UILayout, settings: bpy.types.PropertyGroup):
     column = layout.column(align=True)
     column.label(text="Pins", icon="PINNED")
     column.template_list("SPACEWARP_UL_pins", "", settings, "pins", settings, "active_pin", rows=3)
@@ -69,7 +87,11 @@ def _draw_pins(layout, settings):
     column.prop(settings, "pin_moves")
 
 
-def _draw_feet(layout, settings, lattice=None):
+def _draw_feet(
+    layout: bpy.types.UILayout,
+    settings: bpy.types.PropertyGroup,
+    lattice: bpy.types.Object | None = None,
+):
     column = layout.column(align=True)
     column.prop(settings, "plants")
     if not settings.plants:
@@ -85,7 +107,7 @@ def _draw_feet(layout, settings, lattice=None):
     row.operator("spacewarp.detect_contacts", text="", icon="FILE_REFRESH")
 
 
-def _draw_layers(layout, warp):
+def _draw_layers(layout: bpy.types.UILayout, warp: bpy.types.Object):
     """The lattice's layers: each object's influence slider and mute toggle."""
     found = lattice_layers(warp)
     if not found:
@@ -107,7 +129,7 @@ class VIEW3D_PT_spacewarp(bpy.types.Panel):
     bl_category = "Spacewarp"
     bl_label = "Spacewarp"
 
-    def draw(self, context):
+    def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
         warp = _active_spacewarp_lattice(context)
         if warp is not None:

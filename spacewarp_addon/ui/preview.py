@@ -13,13 +13,13 @@ from ..scene.lattice.pins import pin_where_it_is, solve_live
 from ..scene.preview import live as preview
 
 
-def _lattice_ids(name):
+def _lattice_ids(name: str):
     ob = bpy.data.objects.get(name)
     return {ob.name, ob.data.name} if ob is not None and ob.data is not None else set()
 
 
 @persistent
-def _on_frame_change(scene, depsgraph=None):
+def _on_frame_change(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph | None = None):
     if frames.is_suspended():
         return
     context = bpy.context
@@ -28,7 +28,7 @@ def _on_frame_change(scene, depsgraph=None):
         p.apply(context)
 
 
-def _pin_moved(context, p, updated: set) -> bool:
+def _pin_moved(context: bpy.types.Context, p: preview.Preview, updated: set) -> bool:
     """Pins for the controls the animator moved while the preview shows them
     (instead of keying them), solved at once; whether any was."""
     if not (updated & p.owners):
@@ -46,7 +46,7 @@ def _pin_moved(context, p, updated: set) -> bool:
 
 
 @persistent
-def _on_depsgraph_update(scene, depsgraph):
+def _on_depsgraph_update(scene: bpy.types.Scene, depsgraph: bpy.types.Depsgraph):
     if frames.is_suspended() or not preview.running:
         return
     updated = {u.id.original.name for u in depsgraph.updates if u.id is not None}
@@ -104,7 +104,7 @@ _HANDLERS = (
 )
 
 
-def _report_error(context, message: str) -> None:
+def _report_error(context: bpy.types.Context, message: str) -> None:
     """An error for the user where no operator reports it: a popup in the
     window, or a line on stderr without one (background)."""
     if bpy.app.background or getattr(context, "window", None) is None:
@@ -115,7 +115,7 @@ def _report_error(context, message: str) -> None:
     )
 
 
-def _start(context, ob) -> None:
+def _start(context: bpy.types.Context, ob: bpy.types.Object) -> None:
     """Start the live preview of lattice ``ob``; where its input cannot be
     warped the preview is switched off again (the controls as they were) and
     the user told why."""
@@ -127,7 +127,7 @@ def _start(context, ob) -> None:
         _report_error(context, f"Live preview off: {error}")
 
 
-def toggle(settings, context):
+def toggle(settings: bpy.types.PropertyGroup, context: bpy.types.Context) -> None:
     """Update callback of ``SpacewarpSettings.preview``."""
     ob = settings.id_data
     if settings.preview:
@@ -136,13 +136,13 @@ def toggle(settings, context):
         preview.stop(context, ob.name)
 
 
-def register():
+def register() -> None:
     for handlers, function in _HANDLERS:
         if function not in handlers:
             handlers.append(function)
 
 
-def unregister():
+def unregister() -> None:
     preview.stop_all(bpy.context)
     for handlers, function in _HANDLERS:
         if function in handlers:

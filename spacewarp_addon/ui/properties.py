@@ -93,7 +93,7 @@ class SpacewarpContact(bpy.types.PropertyGroup):
     end: IntProperty(name="End", description="Last frame on the ground")
 
 
-def _pin_edited(pin, context):
+def _pin_edited(pin: bpy.types.PropertyGroup, context: bpy.types.Context):
     """While the live preview is on, an edited pin solves the lattice at once."""
     solve_live(context, pin.id_data)
 
@@ -179,7 +179,7 @@ class SpacewarpSettings(bpy.types.PropertyGroup):
     )
 
 
-def _toggle_preview(settings, context):
+def _toggle_preview(settings: SpacewarpSettings, context: bpy.types.Context):
     from .preview import toggle
 
     toggle(settings, context)
@@ -238,7 +238,7 @@ class SpacewarpPreferences(bpy.types.AddonPreferences):
         name="Folded", subtype="COLOR", size=4, min=0, max=1, default=tuple(DEFAULT_COLORS[3])
     )
 
-    def draw(self, context):
+    def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
         layout.use_property_split = True
         column = layout.column(heading="New Lattices")
@@ -252,13 +252,13 @@ class SpacewarpPreferences(bpy.types.AddonPreferences):
             column.prop(self, name)
 
 
-def preferences(context):
+def preferences(context: bpy.types.Context) -> bpy.types.AddonPreferences | None:
     """The add-on preferences, or None when registered without them."""
     addon = context.preferences.addons.get(ADDON_PACKAGE)
     return None if addon is None else addon.preferences
 
 
-def overlay_colors(context):
+def overlay_colors(context: bpy.types.Context) -> "np.ndarray":
     """(4, 4) RGBA per severity (within limits, warning, beyond, folded)."""
     import numpy as np
 
@@ -271,7 +271,7 @@ def overlay_colors(context):
     )
 
 
-def stretch_thresholds(context) -> StretchThresholds:
+def stretch_thresholds(context: bpy.types.Context) -> StretchThresholds:
     """The user's warning thresholds, or the defaults when the add-on was
     registered without its preferences (a bare ``register()`` call)."""
     addon = context.preferences.addons.get(ADDON_PACKAGE)
@@ -292,11 +292,11 @@ _CLASSES = (
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(_CLASSES)
 
 
-def register():
+def register() -> None:
     _register_classes()
     bpy.types.Object.spacewarp = PointerProperty(type=SpacewarpSettings)
 
 
-def unregister():
+def unregister() -> None:
     del bpy.types.Object.spacewarp
     _unregister_classes()
