@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import fnmatch
 import json
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import bpy
@@ -133,7 +134,7 @@ def _checked_controls(refs: list[ControlRef], start: int, end: int) -> list[Cont
     return ordered(refs)
 
 
-def _orientation(refs, samples: SampleSet, options: LatticeOptions):
+def _orientation(refs: Sequence[ControlRef], samples: SampleSet, options: LatticeOptions):
     """(3, 3) rotation of the lattice box, or None for the world axes."""
     if options.orientation != "ARMATURE":
         return None
@@ -146,7 +147,9 @@ def _orientation(refs, samples: SampleSet, options: LatticeOptions):
     return rotations[0]
 
 
-def _store(ob, refs, start, end, options: LatticeOptions, captured) -> None:
+def _store(
+    ob: bpy.types.Object, refs: Sequence[ControlRef], start, end, options: LatticeOptions, captured
+) -> None:
     """A Spacewarp lattice's settings and captured motion, saved with the file."""
     samples, risks, setup = captured.samples, captured.risks, captured.setup
     settings = ob.spacewarp
@@ -191,7 +194,14 @@ class _Capture:
         return world[:, [c for c, r in enumerate(self.samples.controls) if r in chosen]]
 
 
-def _captured(context, refs, start: int, end: int, options: LatticeOptions, progress=None):
+def _captured(
+    context: bpy.types.Context,
+    refs: Sequence[ControlRef],
+    start: int,
+    end: int,
+    options: LatticeOptions,
+    progress: Callable[[int, int], None] | None = None,
+):
     """The controls' samples, foot-skate risk bones and feet over start..end."""
     refs = _checked_controls(refs, start, end)
     check_feet(options.feet, refs)
@@ -226,7 +236,12 @@ def _small_scale(world: np.ndarray) -> float:
 
 
 def build_lattice(
-    context, refs: list[ControlRef], start: int, end: int, options=LatticeOptions(), progress=None
+    context: bpy.types.Context,
+    refs: list[ControlRef],
+    start: int,
+    end: int,
+    options=LatticeOptions(),
+    progress: Callable[[int, int], None] | None = None,
 ):
     """A Spacewarp lattice object enclosing the controls' motion over frames
     start..end, its settings and captured source motion stored on it."""
@@ -248,7 +263,13 @@ def build_lattice(
 
 
 def adopt_lattice(
-    context, ob, refs, start: int, end: int, interpolation: str | None = None, plants=None
+    context: bpy.types.Context,
+    ob: bpy.types.Object,
+    refs: Sequence[ControlRef],
+    start: int,
+    end: int,
+    interpolation: str | None = None,
+    plants=None,
 ):
     """Make a plain lattice object (its shape and box as they are) the Spacewarp
     lattice of the controls over start..end. ``interpolation`` None keeps the
@@ -270,7 +291,7 @@ def adopt_lattice(
     return ob
 
 
-def check_has_volume(ob, lattices: list[Lattice]) -> None:
+def check_has_volume(ob: bpy.types.Object, lattices: list[Lattice]) -> None:
     """InputError when the deformed points of lattice object ``ob`` leave no
     volume: every cell folded or flat (``cell_folds``) in every one of
     ``lattices`` (one per frame the bake uses, or one for all). Its warp would
@@ -286,7 +307,9 @@ def check_has_volume(ob, lattices: list[Lattice]) -> None:
     )
 
 
-def warp_of(context, ob, prepared: dict | None = None) -> WarpSolution:
+def warp_of(
+    context: bpy.types.Context, ob: bpy.types.Object, prepared: dict | None = None
+) -> WarpSolution:
     """The warp of a Spacewarp lattice object's captured motion as the lattice is
     now. ``prepared``: kept between many warps of the same capture (variations),
     it holds the ``Solver`` of the stored samples made by the first of them."""
@@ -335,7 +358,13 @@ def warp_of(context, ob, prepared: dict | None = None) -> WarpSolution:
     )
 
 
-def start_bake(context, ob, settings: BakeSettings, sources_in_place: bool = False, prepared=None):
+def start_bake(
+    context: bpy.types.Context,
+    ob: bpy.types.Object,
+    settings: BakeSettings,
+    sources_in_place: bool = False,
+    prepared=None,
+):
     """Check and prepare a bake of Spacewarp lattice ``ob``; InputError
     (nothing changed) when it cannot run. Returns the bake as a generator that
     yields (done, total) after each step and returns the ``BakeReport``.
@@ -358,7 +387,9 @@ def start_bake(context, ob, settings: BakeSettings, sources_in_place: bool = Fal
     return _bake(context, ob, warp, settings, sources_in_place)
 
 
-def _bake_layer(context, ob, warp: WarpSolution, settings: BakeSettings):
+def _bake_layer(
+    context: bpy.types.Context, ob: bpy.types.Object, warp: WarpSolution, settings: BakeSettings
+):
     """``_bake`` onto NLA layer tracks (``layer.bake_layer``), the source untouched
     (an earlier bake of this lattice into the actions is undone first)."""
     owners = list(dict.fromkeys(ref.object() for ref in warp.samples.controls))
@@ -381,13 +412,19 @@ def _bake_layer(context, ob, warp: WarpSolution, settings: BakeSettings):
     return report
 
 
-def _forget_revert(ob) -> None:
+def _forget_revert(ob: bpy.types.Object) -> None:
     """A bake wrote: the next revert has something to give back."""
     if REVERTED_KEY in ob:
         del ob[REVERTED_KEY]
 
 
-def _bake(context, ob, warp: WarpSolution, settings: BakeSettings, sources_in_place=False):
+def _bake(
+    context: bpy.types.Context,
+    ob: bpy.types.Object,
+    warp: WarpSolution,
+    settings: BakeSettings,
+    sources_in_place=False,
+):
     owners = list(dict.fromkeys(ref.object() for ref in warp.samples.controls))
     with preview.paused(context):
         controls = warp.samples.controls
@@ -456,7 +493,9 @@ def locked_controls(report: BakeReport, settings: BakeSettings) -> str:
     )
 
 
-def _between(context, ob, warp: WarpSolution, settings: BakeSettings):
+def _between(
+    context: bpy.types.Context, ob: bpy.types.Object, warp: WarpSolution, settings: BakeSettings
+):
     """The warp at quarter frames of the controls a bake leaves sparse, from the
     source (evaluated before anything is written), or None."""
     if not settings.sparse:
@@ -474,10 +513,10 @@ def _between(context, ob, warp: WarpSolution, settings: BakeSettings):
 
 
 def bake(
-    context,
-    ob,
+    context: bpy.types.Context,
+    ob: bpy.types.Object,
     settings: BakeSettings,
-    progress=None,
+    progress: Callable[[int, int], None] | None = None,
     sources_in_place: bool = False,
     prepared: dict | None = None,
 ) -> BakeReport:
@@ -486,7 +525,7 @@ def bake(
     return run_steps(start_bake(context, ob, settings, sources_in_place, prepared), progress)
 
 
-def missing_sources(ob) -> list[str]:
+def missing_sources(ob: bpy.types.Object) -> list[str]:
     """Objects whose source copy is gone (deleted or renamed away), by name."""
     return [
         entry.target.name
@@ -495,7 +534,7 @@ def missing_sources(ob) -> list[str]:
     ]
 
 
-def revert(ob) -> int:
+def revert(ob: bpy.types.Object) -> int:
     """Give the controls of Spacewarp lattice ``ob`` their source animation back,
     exactly. InputError (nothing changed) when nothing was baked or a source
     copy is missing. Returns the number of objects restored."""

@@ -43,7 +43,7 @@ def variation_seed(seed: int, number: int) -> int:
     return seed + number - 1
 
 
-def _owners(lattice_object):
+def _owners(lattice_object: bpy.types.Object):
     refs = [
         ControlRef(c.target.name, c.bone) for c in lattice_object.spacewarp.controls if c.target
     ]
@@ -56,8 +56,8 @@ def _owners(lattice_object):
 
 
 def make_variations(
-    context,
-    lattice_object,
+    context: bpy.types.Context,
+    lattice_object: bpy.types.Object,
     count: int,
     seed: int,
     amount: float,
@@ -121,7 +121,7 @@ def make_variations(
     return results
 
 
-def _points_of(lattice_object) -> np.ndarray:
+def _points_of(lattice_object: bpy.types.Object) -> np.ndarray:
     """(P * 3,) float32 ``co_deform`` of the lattice's points, as stored."""
     points = lattice_object.data.points
     flat = np.empty(len(points) * 3, dtype=np.float32)
@@ -129,7 +129,7 @@ def _points_of(lattice_object) -> np.ndarray:
     return flat
 
 
-def _put_points(lattice_object, flat: np.ndarray) -> None:
+def _put_points(lattice_object: bpy.types.Object, flat: np.ndarray) -> None:
     """The lattice's points back at ``_points_of``'s values, exactly."""
     lattice_object.data.points.foreach_set("co_deform", flat)
     lattice_object.data.update_tag()

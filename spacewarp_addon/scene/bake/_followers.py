@@ -87,7 +87,9 @@ def predicted_followers(
     return SampleSet(samples.frames, predicted, armatures), predicted
 
 
-def _predicted_parents(ob, arm: ArmatureSamples, mine, leaders, solutions, tolerance):
+def _predicted_parents(
+    ob: bpy.types.Object, arm: ArmatureSamples, mine, leaders, solutions, tolerance
+):
     """The ``_Prediction`` of the risky controls ``mine`` of one armature,
     whose warped controls are ``leaders`` (bone names)."""
     name = ob.name
@@ -133,7 +135,9 @@ def _parent_pose(model: ChainModel, arm: ArmatureSamples, parent: str, new_poses
     return moved[0]
 
 
-def _follower_samples(ob, arm: ArmatureSamples, prediction: _Prediction) -> ArmatureSamples:
+def _follower_samples(
+    ob: bpy.types.Object, arm: ArmatureSamples, prediction: _Prediction
+) -> ArmatureSamples:
     """The samples of the predicted controls and their ancestors below their
     parents' predicted poses."""
     bones = bones_with_ancestors(ob, [r.bone_name for r in prediction.chosen])

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import bpy
+
 import numpy as np
 
 from ...kernel.curves import evaluate as evaluate_spline
@@ -27,6 +29,7 @@ from ..blender.actions import (
     rewrite_range,
     write_keys,
 )
+from ..capture.samples import SampleSet
 from .simplify import simplify_fcurve, simplify_fcurve_to, write_curve
 
 
@@ -95,12 +98,14 @@ def fit_samples(
     return woven(np.asarray(frames, float), at), woven(np.asarray(targets, float), values), per + 1
 
 
-def curve_error(fcurve, samples: np.ndarray, targets: np.ndarray) -> float:
+def curve_error(fcurve: bpy.types.FCurve, samples: np.ndarray, targets: np.ndarray) -> float:
     """Largest difference between the played curve and ``targets`` at ``samples``."""
     return measured(fcurve, samples, targets)[0]
 
 
-def measured(fcurve, samples: np.ndarray, targets: np.ndarray) -> tuple[float, np.ndarray]:
+def measured(
+    fcurve: bpy.types.FCurve, samples: np.ndarray, targets: np.ndarray
+) -> tuple[float, np.ndarray]:
     """(largest difference from ``targets``, the curve's values) at ``samples``
     (``fit_samples``: every frame and the frames between)."""
     # ``evaluate``'s calls, the method looked up once (a third of their cost).
@@ -117,7 +122,9 @@ def _inside(keys, first, last):
 _AUTOMATIC = ("AUTO", "AUTO_CLAMPED")
 
 
-def _restore_handle_types(fcurve, original, samples, wanted, tolerance):
+def _restore_handle_types(
+    fcurve: bpy.types.FCurve, original, samples: SampleSet, wanted, tolerance
+):
     """Give the animator's keys back their automatic handles (Auto, Auto
     Clamped) wherever the curve stays within ``tolerance`` of ``wanted`` at
     ``samples`` with them, a key at a time; returns (error, played) of the curve
@@ -190,7 +197,15 @@ def _set_inside(keys, inside, values, handles=None):
     return out
 
 
-def write_every_frame(fcurve, frames, targets, path, index, simplify_tolerance=None, between=None):
+def write_every_frame(
+    fcurve: bpy.types.FCurve,
+    frames,
+    targets,
+    path,
+    index: int,
+    simplify_tolerance=None,
+    between=None,
+):
     """Key every frame (the curve then passes through every target); with
     ``simplify_tolerance``, simplify the result after and measure its error
     (``between``: see ``fit_samples``)."""
@@ -212,7 +227,9 @@ def write_every_frame(fcurve, frames, targets, path, index, simplify_tolerance=N
     return ChannelFit(path, index, before, keys, error, "all frames", played)
 
 
-def new_channel(fcurve, frames, targets, tolerance, path, index, between=None) -> ChannelFit:
+def new_channel(
+    fcurve: bpy.types.FCurve, frames, targets, tolerance, path, index: int, between=None
+) -> ChannelFit:
     """A channel that had no keys in the range: few keys, in the spirit of KEEP_KEYS."""
     samples, wanted, stride = fit_samples(frames, targets, between)
     curve = simplify(samples, wanted, tolerance, frames)
@@ -267,7 +284,7 @@ class _KeptKeys:
 
 
 def keep_keys(
-    fcurve, frames, targets, tolerance, fallback, path, index, between=None
+    fcurve: bpy.types.FCurve, frames, targets, tolerance, fallback, path, index: int, between=None
 ) -> ChannelFit:
     """Fit ``targets`` (F,) at ``frames`` (F,) into ``fcurve`` keeping its keys
     (``between``: the targets between frames, see ``fit_samples``)."""

@@ -4,6 +4,7 @@ curves leave behind when they are removed again, and putting them back."""
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 
 import bpy
 
@@ -11,7 +12,7 @@ from ..blender.actions import channelbag
 from ..blender.controls import TRANSFORM_CHANNELS
 
 
-def _transform_owners(ob, names=None):
+def _transform_owners(ob: bpy.types.Object, names: Sequence[str] | None = None):
     """(RNA path prefix, owner) of the object and its pose bones; with ``names``
     (bone names, "" for the object itself), of those only."""
     if names is None or "" in names:
@@ -22,7 +23,7 @@ def _transform_owners(ob, names=None):
                 yield f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].', pb
 
 
-def _keyed(ob) -> set[tuple[str, int]]:
+def _keyed(ob: bpy.types.Object) -> set[tuple[str, int]]:
     """(data path, index) of every F-curve of ``ob``'s active action and slot."""
     bag = channelbag(ob, create=False)
     if bag is None:
@@ -30,7 +31,7 @@ def _keyed(ob) -> set[tuple[str, int]]:
     return {(fc.data_path, fc.array_index) for fc in bag.fcurves}
 
 
-def unkeyed_pose(ob, names=None) -> dict[str, list]:
+def unkeyed_pose(ob: bpy.types.Object, names: Sequence[str] | None = None) -> dict[str, list]:
     """{data path: values, None where keyed} of the transform channels of ``ob``
     and its pose bones (with ``names``, of those bones only; "" names the
     object) that its active action has no F-curve for, as they stand now."""
@@ -47,7 +48,7 @@ def unkeyed_pose(ob, names=None) -> dict[str, list]:
     return pose
 
 
-def put_back_pose(ob, pose: dict[str, list]) -> None:
+def put_back_pose(ob: bpy.types.Object, pose: dict[str, list]) -> None:
     """Give the channels of ``pose`` (an ``unkeyed_pose``) that no F-curve of
     ``ob``'s active action drives now their recorded values. Bones since
     renamed or removed are left out."""
@@ -72,7 +73,7 @@ def pose_from_text(text: str) -> dict:
     return json.loads(text) if text else {}
 
 
-def control_names(controls, ob) -> set[str] | None:
+def control_names(controls, ob: bpy.types.Object) -> set[str] | None:
     """The bone names ("" for the object) among ``controls`` (ControlRefs) that
     belong to ``ob``; None (every channel) when ``controls`` is None."""
     if controls is None:

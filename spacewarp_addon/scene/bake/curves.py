@@ -5,6 +5,7 @@ through constraints, and the report."""
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -262,7 +263,17 @@ class BakeSettings:
         return channel_tolerance(channel, index, self.location_tolerance, self.rotation_tolerance)
 
 
-def _fit_component(fcurve, existed, frames, values, tolerance, settings, path, index, between):
+def _fit_component(
+    fcurve: bpy.types.FCurve,
+    existed,
+    frames,
+    values,
+    tolerance,
+    settings: BakeSettings,
+    path,
+    index: int,
+    between,
+):
     if settings.mode == "ALL_FRAMES":
         simplify_tolerance = tolerance if settings.simplify else None
         if simplify_tolerance is not None and path == "location":
@@ -372,7 +383,9 @@ class _ComponentFitter:
     between: object  # a BetweenFrames or None
     curves: ComponentCurves
 
-    def fit(self, component: ChangedComponent, shrink=1.0, settings=None) -> ChannelFit:
+    def fit(
+        self, component: ChangedComponent, shrink=1.0, settings: BakeSettings | None = None
+    ) -> ChannelFit:
         """The fit of ``component`` at ``shrink`` times the bake's tolerance,
         with ``settings``' mode and fallback (default the bake's)."""
         name, index, values = component
@@ -422,7 +435,9 @@ def _write_solution(solution: ControlSolution, frames, settings: BakeSettings, b
     return list(results.values())
 
 
-def _exact_fits(solution, components, curves: ComponentCurves, frames, settings) -> dict:
+def _exact_fits(
+    solution, components, curves: ComponentCurves, frames, settings: BakeSettings
+) -> dict:
     """{(channel, index): ChannelFit} of the components an affine warp maps
     exactly, written (Keep Keys only; none otherwise)."""
     if settings.mode != "KEEP_KEYS":
@@ -460,7 +475,7 @@ def _refit_rotation(fitter: _ComponentFitter, rotation: list, results: dict) -> 
             break
 
 
-def _component_curves(ref, components, settings: BakeSettings) -> ComponentCurves:
+def _component_curves(ref: ControlRef, components, settings: BakeSettings) -> ComponentCurves:
     """The ``ComponentCurves`` of one control's changed components."""
     bag = channelbag(ref.object(), create=True)
     originals, curves = {}, {}
@@ -475,7 +490,7 @@ def _component_curves(ref, components, settings: BakeSettings) -> ComponentCurve
     return ComponentCurves(bag, originals, curves)
 
 
-def _unroll_broken_cycles(curves, originals, components, settings) -> dict:
+def _unroll_broken_cycles(curves, originals, components, settings: BakeSettings) -> dict:
     """Drop the Cycles modifier of curves that repeat plainly but whose warped
     motion no longer does (it would jump at every loop): past the range they
     then hold. Returns {(channel, index): note} of those."""
@@ -493,7 +508,9 @@ def _unroll_broken_cycles(curves, originals, components, settings) -> dict:
     return notes
 
 
-def _cycle_new_channels(ref, curves, originals, components, settings) -> dict:
+def _cycle_new_channels(
+    ref: ControlRef, curves, originals, components, settings: BakeSettings
+) -> dict:
     """Give new channels of a control whose channels repeat plainly the same
     Cycles modifier, where their warped motion repeats too. Returns
     {(channel, index): note} of those."""
@@ -519,7 +536,7 @@ class GroupSources(NamedTuple):
     originals: dict[tuple[str, int], OriginalKeys]
 
 
-def _group_sources(bag, ref, solution, curves) -> GroupSources:
+def _group_sources(bag, ref: ControlRef, solution, curves) -> GroupSources:
     """The ``GroupSources`` of one control: the keyed components not in
     ``curves`` (the changed ones) of its location and quaternion channels."""
     found, keys = {}, {}
@@ -552,7 +569,9 @@ def _constraint_targets(owner, con) -> list[tuple]:
     return [(target, getattr(con, "subtarget", ""))] if target is not None else []
 
 
-def _bones_moved_by_constraints(ob, controls: set[str], moved_objects: set[str]) -> set[str]:
+def _bones_moved_by_constraints(
+    ob: bpy.types.Object, controls: set[str], moved_objects: set[str]
+) -> set[str]:
     """Bones of armature ``ob`` that move with the warp through a constraint (or
     hang below such a bone): the hierarchy model does not predict them. A bone
     that hangs below a control counts too when a constraint of its own follows
@@ -560,7 +579,7 @@ def _bones_moved_by_constraints(ob, controls: set[str], moved_objects: set[str])
     bones = ob.data.bones
     children = {b.name: [c.name for c in b.children] for b in bones}
 
-    def with_descendants(names):
+    def with_descendants(names: Sequence[str]):
         out, stack = set(), list(names)
         while stack:
             name = stack.pop()
@@ -635,7 +654,12 @@ def _depend_on_each_other(refs: list[ControlRef]) -> bool:
     return bool(object_controls(refs)) and len(refs) > 1
 
 
-def bake_steps(context, warp: WarpSolution, settings: BakeSettings = BakeSettings(), between=None):
+def bake_steps(
+    context: bpy.types.Context,
+    warp: WarpSolution,
+    settings: BakeSettings = BakeSettings(),
+    between=None,
+):
     """Write the warp into the controls' F-curves in the bake's mode, one control
     at a time: a generator that yields (done, total) after each control, for
     progress and cancelling, and returns the report.
@@ -672,7 +696,9 @@ def bake_steps(context, warp: WarpSolution, settings: BakeSettings = BakeSetting
     return _report(context, warp, solutions, written, before, passes, between)
 
 
-def _mispredicted(context, predicted, solutions, frames, settings) -> list[ControlRef]:
+def _mispredicted(
+    context: bpy.types.Context, predicted, solutions, frames, settings: BakeSettings
+) -> list[ControlRef]:
     """The predicted followers that miss their targets on a few frames as
     Blender evaluates what was written."""
     if not predicted:
@@ -688,7 +714,7 @@ def _mispredicted(context, predicted, solutions, frames, settings) -> list[Contr
     ]
 
 
-def _correct(context, risky, solutions, written, frames, settings):
+def _correct(context: bpy.types.Context, risky, solutions, written, frames, settings: BakeSettings):
     """Correction passes for the controls at risk, as Blender evaluates them
     with what was written; updates ``solutions`` and ``written``. Yields like
     ``bake_steps``; returns the number of passes in all (the first write included)."""
@@ -728,7 +754,7 @@ def _written_curves(ref: ControlRef, fits) -> dict:
     return found
 
 
-def _curve_errors_by_label(samples, solutions, written) -> dict:
+def _curve_errors_by_label(samples: SampleSet, solutions, written) -> dict:
     """Label -> (distance, angle) ``curve_errors`` of every control's written
     curves at the sample frames, worked out together (``many_curve_errors``)."""
     controls = []
@@ -740,7 +766,9 @@ def _curve_errors_by_label(samples, solutions, written) -> dict:
     return {ref.label: e for ref, e in zip(samples.controls, errors, strict=True)}
 
 
-def _report(context, warp, solutions, written, before, passes, between=None) -> BakeReport:
+def _report(
+    context: bpy.types.Context, warp, solutions, written, before, passes, between=None
+) -> BakeReport:
     """The bake's report; ``between`` (BetweenFrames or None) has the warp at
     quarter frames of the controls measured there too."""
     samples = warp.samples
@@ -792,12 +820,17 @@ def _report(context, warp, solutions, written, before, passes, between=None) -> 
     return report
 
 
-def bake_warp(context, warp: WarpSolution, settings: BakeSettings = BakeSettings(), progress=None):
+def bake_warp(
+    context: bpy.types.Context,
+    warp: WarpSolution,
+    settings: BakeSettings = BakeSettings(),
+    progress: Callable[[int, int], None] | None = None,
+):
     """``bake_steps`` run to the end; ``progress(done, total)`` after each step."""
     return run_steps(bake_steps(context, warp, settings), progress)
 
 
-def run_steps(steps, progress=None):
+def run_steps(steps, progress: Callable[[int, int], None] | None = None):
     """A bake generator run to the end: its report. ``progress(done, total)``
     is called after each step."""
     while True:

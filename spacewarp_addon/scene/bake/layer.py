@@ -38,6 +38,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import bpy
@@ -49,7 +50,8 @@ from ...kernel.errors import InputError
 from ...kernel.piecewise import Piecewise, as_keys, union_knots
 from ..blender import compat
 from ..blender.actions import copy_cycles, enum_value, evaluate, is_cyclic, read_keys, write_keys
-from ..blender.controls import TRANSFORM_CHANNELS
+from ..blender.controls import TRANSFORM_CHANNELS, ControlRef
+from ..capture.samples import SampleSet
 from ..feet.plants import plant_setup_of
 from ._keyfit import keep_keys, new_channel, write_every_frame
 from .curves import BakeReport, BakeSettings, bake_steps
@@ -115,7 +117,7 @@ def layer_tracks(owner) -> list:
     return [t for t in adt.nla_tracks if layer_lattice(t) is not None]
 
 
-def _named(owner, name):
+def _named(owner, name: str):
     adt = owner.animation_data
     if adt is None:
         return None
@@ -231,18 +233,18 @@ def change(family: str, lower: np.ndarray, warped: np.ndarray) -> np.ndarray:
     return warped - lower
 
 
-def _strip_influence(strip, samples) -> np.ndarray:
+def _strip_influence(strip, samples: SampleSet) -> np.ndarray:
     fcurve = strip.fcurves.find("influence") if strip.use_animated_influence else None
     if fcurve is not None and len(fcurve.keyframe_points):
         return evaluate(fcurve, samples)
     return np.full(len(samples), strip.influence if strip.use_animated_influence else 1.0)
 
 
-def _bag(action, slot):
+def _bag(action: bpy.types.Action, slot):
     return action_get_channelbag_for_slot(action, slot)
 
 
-def _curve(bag, data_path, index):
+def _curve(bag, data_path: str, index: int):
     if bag is None:
         return None
     fcurve = bag.fcurves.find(data_path, index=index)
@@ -314,14 +316,14 @@ class _Layer:
         self.made = []
 
 
-def _span(context, action, frames) -> tuple[int, int]:
+def _span(context: bpy.types.Context, action: bpy.types.Action, frames) -> tuple[int, int]:
     scene = context.scene
     first = min(scene.frame_start, action.frame_range[0], frames[0])
     last = max(scene.frame_end, action.frame_range[1], frames[-1])
     return int(np.floor(first)), int(np.ceil(last))
 
 
-def _strip(track, name, action, slot, span, blend="REPLACE"):
+def _strip(track, name: str, action: bpy.types.Action, slot, span, blend="REPLACE"):
     """A strip of ``action`` on ``track`` playing its frames one to one over ``span``."""
     strip = track.strips.new(name, span[0], action)
     strip.action_slot = slot
@@ -332,7 +334,7 @@ def _strip(track, name, action, slot, span, blend="REPLACE"):
     return strip
 
 
-def _transform_paths(owner, refs) -> list[tuple[str, int]]:
+def _transform_paths(owner, refs: Sequence[ControlRef]) -> list[tuple[str, int]]:
     paths = []
     for ref in refs:
         for name in TRANSFORM_CHANNELS:
@@ -340,7 +342,7 @@ def _transform_paths(owner, refs) -> list[tuple[str, int]]:
     return paths
 
 
-def _base_values(owner, refs) -> dict:
+def _base_values(owner, refs: Sequence[ControlRef]) -> dict:
     """(data_path, index) -> the value the source pose has, of every transform
     channel of ``refs``: from the base track where it holds one, else the
     property as it is (nothing animates it)."""
@@ -361,7 +363,9 @@ def _base_values(owner, refs) -> dict:
     return values
 
 
-def prepare(context, owner, lattice, refs, frames) -> _Layer:
+def prepare(
+    context: bpy.types.Context, owner, lattice, refs: Sequence[ControlRef], frames
+) -> _Layer:
     """Mute this lattice's earlier layer and those above it, and play a working
     copy of the source on top for the bake to write into (on the first layer,
     ``finish`` puts the source on its track)."""
@@ -397,7 +401,9 @@ def _layer_bag(track):
     return _bag(strip.action, strip.action_slot)
 
 
-def _lower(layer: _Layer, data_path: str, family: str, samples, below=None) -> np.ndarray:
+def _lower(
+    layer: _Layer, data_path: str, family: str, samples: SampleSet, below=None
+) -> np.ndarray:
     """(S, width) what the stack below the new layer plays on a channel: the
     source (or its base) and the layer tracks ``below`` (default: every
     unmuted one; a bake mutes its own and those above)."""
@@ -435,7 +441,7 @@ def _lower(layer: _Layer, data_path: str, family: str, samples, below=None) -> n
     return values
 
 
-def _play(fcurve, frames) -> np.ndarray:
+def _play(fcurve: bpy.types.FCurve, frames) -> np.ndarray:
     """(S,) what ``fcurve`` plays at ``frames`` (S,): from its keys in NumPy
     where it is a piecewise cubic (under a Cycles modifier: within its keys),
     else as Blender evaluates it, frame by frame."""
@@ -462,7 +468,7 @@ def _at_knots(piece: Piecewise) -> np.ndarray:
     return values
 
 
-def _warped(layer: _Layer, data_path, width, samples, lower) -> np.ndarray:
+def _warped(layer: _Layer, data_path: str, width, samples: SampleSet, lower) -> np.ndarray:
     """(S, width) what the working copy plays on a channel (the stack below
     where it has no curve)."""
     bag = layer.work_bag()
@@ -483,7 +489,16 @@ def _tight(settings: BakeSettings, diagonal: float) -> BakeSettings:
     )
 
 
-def _fit_change(fcurve, seed, frames, samples, values, settings, name, index):
+def _fit_change(
+    fcurve: bpy.types.FCurve,
+    seed,
+    frames,
+    samples: SampleSet,
+    values,
+    settings: BakeSettings,
+    name: str,
+    index: int,
+):
     """Fit one component of the change, (S,) ``values`` at every frame and half
     frame, into ``fcurve`` in the bake's mode; ``seed`` is the working copy's
     curve (its keys are the ones Keep Keys keeps), or None."""
@@ -504,7 +519,7 @@ def _fit_change(fcurve, seed, frames, samples, values, settings, name, index):
     return keep_keys(fcurve, frames, at_frames, tolerance, "REFINE", name, index, between)
 
 
-def _written(layer: _Layer, report: BakeReport, refs) -> dict:
+def _written(layer: _Layer, report: BakeReport, refs: Sequence[ControlRef]) -> dict:
     """{data_path: (channel, group, [index])} of every channel component the
     bake wrote for this object."""
     by_label = {ref.label: ref for ref in refs}
@@ -521,7 +536,7 @@ def _written(layer: _Layer, report: BakeReport, refs) -> dict:
     return {path: (f, g, sorted(i)) for path, (f, g, i) in paths.items()}
 
 
-def _new_action(name, owner, marker_key, marker):
+def _new_action(name: str, owner, marker_key, marker):
     action = bpy.data.actions.new(name)
     slot = action.slots.new(owner.id_type, owner.name)
     action[marker_key] = marker
@@ -537,7 +552,7 @@ def _enum(attribute: str, identifier: str) -> int:
     return enum_value(attribute, identifier)
 
 
-def _write_bezier(fcurve, knots, values, left, right) -> None:
+def _write_bezier(fcurve: bpy.types.FCurve, knots, values, left, right) -> None:
     """Replace every key of ``fcurve`` by Bezier keys at ``knots`` (M,) with
     ``values`` (M,) and free (M, 2) handles, in one bulk write."""
     m = len(knots)
@@ -552,7 +567,7 @@ def _write_bezier(fcurve, knots, values, left, right) -> None:
     write_keys(fcurve, keys)
 
 
-def _piecewise(fcurve, cycles: bool = False) -> Piecewise | None:
+def _piecewise(fcurve: bpy.types.FCurve, cycles: bool = False) -> Piecewise | None:
     """The curve as the piecewise cubic it plays, or None where it is not one
     (other interpolations, modifiers, linear extrapolation). With ``cycles``, a
     Cycles modifier is allowed (the caller repeats the result the same way)."""
@@ -652,7 +667,7 @@ def _left_product(p: np.ndarray) -> np.ndarray:
     return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
 
 
-def _exact_linear(layer: _Layer, bag, data_path, family, group, indices, below) -> bool:
+def _exact_linear(layer: _Layer, bag, data_path: str, family, group, indices, below) -> bool:
     """Write the change of components over a still lower exactly, where it is a
     linear map of the warped curves: ``normalize(lower)^-1 @ warped`` for a
     quaternion (COMBINE normalizes both), ``warped / lower`` for scale.
@@ -780,7 +795,7 @@ def _as_change_action(layer: _Layer, kept: set) -> tuple:
     return work, slot
 
 
-def _change_action(layer: _Layer, written, frames, settings) -> tuple:
+def _change_action(layer: _Layer, written, frames, settings: BakeSettings) -> tuple:
     """(action, slot, [ChannelFit]) the layer's change, fitted in the bake's mode."""
     if settings.mode == "ALL_FRAMES" and not settings.simplify:
         made = _change_in_place(layer, written)
@@ -885,7 +900,9 @@ def _ensure_base(layer: _Layer, channels) -> None:
         fcurve.keyframe_points.insert(layer.span[0], value).interpolation = "CONSTANT"
 
 
-def finish(layer: _Layer, report: BakeReport, refs, frames, settings) -> object:
+def finish(
+    layer: _Layer, report: BakeReport, refs: Sequence[ControlRef], frames, settings: BakeSettings
+) -> object:
     """Turn the bake's working copy into the layer's track; returns the track."""
     adt = layer.owner.animation_data
     written = _written(layer, report, refs)
@@ -919,7 +936,7 @@ def finish(layer: _Layer, report: BakeReport, refs, frames, settings) -> object:
     return track, fits
 
 
-def _baked_span(action, frames, span) -> tuple[int, int]:
+def _baked_span(action: bpy.types.Action, frames, span) -> tuple[int, int]:
     """The frames a change plays over: the baked frames, or, where its curves
     cycle (as the warped ones do), the source strip's ``span``."""
     bag = _bag(action, action.slots[0])
@@ -998,7 +1015,7 @@ def name_tracks(owner) -> None:
 # -- The bake, revert and apply ---------------------------------------------------------
 
 
-def bake_layer(context, lattice, warp, settings: BakeSettings, between_of):
+def bake_layer(context: bpy.types.Context, lattice, warp, settings: BakeSettings, between_of):
     """Bake the warp of ``lattice`` onto a layer track of each warped object (see
     the module): a generator like ``bake_steps``, returning the report, whose
     ``layers`` name each object's track. ``between_of()`` gives the warp between
@@ -1108,7 +1125,7 @@ def apply_problem(lattice) -> str | None:
     return None
 
 
-def _conjugated(owner, track, data_path, frames, source, merged) -> np.ndarray:
+def _conjugated(owner, track, data_path: str, frames, source, merged) -> np.ndarray:
     """(S, 4) the source quaternion that, under the unmuted layers below
     ``track`` (their product B), plays what the stack through ``track`` played:
     ``normalize(source) @ B @ C @ B^-1``, where ``merged`` (S, 4) is
@@ -1208,7 +1225,9 @@ def apply_layer(lattice, settings: BakeSettings | None = None) -> int:
     return len(merged)
 
 
-def _merge(lattice, owner, played, groups, frames, samples, settings) -> None:
+def _merge(
+    lattice, owner, played, groups, frames, samples: SampleSet, settings: BakeSettings
+) -> None:
     """Fit ``played`` ({data_path: (S, width)} at ``samples``) into ``owner``'s
     active action with Keep Keys, its source kept first for Revert."""
     ensure_sources(lattice.spacewarp, [owner])

@@ -4,6 +4,7 @@ within a maximum value error of the original at every frame and quarter frame.""
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import bpy
@@ -32,7 +33,7 @@ def sample_frames(first: float, last: float) -> np.ndarray:
     return np.linspace(first, last, count)
 
 
-def write_curve(fcurve, curve: HermiteCurve, first: float, last: float) -> None:
+def write_curve(fcurve: bpy.types.FCurve, curve: HermiteCurve, first: float, last: float) -> None:
     """Replace the keys of ``fcurve`` in [first, last] by the spline's knots, with
     its handles: ALIGNED for a smooth spline, FREE where tangents break."""
     rewrite_range(
@@ -46,7 +47,9 @@ def write_curve(fcurve, curve: HermiteCurve, first: float, last: float) -> None:
     )
 
 
-def simplify_fcurve(fcurve, tolerance: float, first=None, last=None) -> SimplifyResult:
+def simplify_fcurve(
+    fcurve: bpy.types.FCurve, tolerance: float, first=None, last=None
+) -> SimplifyResult:
     """Reduce the keys of ``fcurve`` between ``first`` and ``last`` (default: its
     first and last key) so that its value stays within ``tolerance`` of what it
     was, at every frame and quarter frame. Keys outside stay as they were."""
@@ -61,7 +64,9 @@ def simplify_fcurve(fcurve, tolerance: float, first=None, last=None) -> Simplify
     return simplify_fcurve_to(fcurve, frames, sample(fcurve, frames), tolerance, first, last)
 
 
-def simplify_fcurve_to(fcurve, frames, targets, tolerance: float, first, last) -> SimplifyResult:
+def simplify_fcurve_to(
+    fcurve: bpy.types.FCurve, frames, targets, tolerance: float, first, last
+) -> SimplifyResult:
     """``simplify_fcurve`` against given ``targets`` (S,) at ``frames`` (S,)
     (every frame and frames between, in [first, last]): the fewest keys whose
     curve stays within ``tolerance`` of them there. Keys outside stay as they were."""
@@ -97,7 +102,7 @@ def simplify_fcurve_to(fcurve, frames, targets, tolerance: float, first, last) -
     return SimplifyResult(before, len(fcurve.keyframe_points), error)
 
 
-def _holds_its_ends(fcurve, keys: np.ndarray, first: float, last: float) -> bool:
+def _holds_its_ends(fcurve: bpy.types.FCurve, keys: np.ndarray, first: float, last: float) -> bool:
     """Whether [first, last] is the whole curve and it holds its end values
     beyond (constant extrapolation, no modifier): a single key then plays the
     same everywhere."""
@@ -116,13 +121,17 @@ class SimplifySummary:
     skipped: tuple[str, ...] = ()
 
 
-def editable_fcurves(fcurves) -> list:
+def editable_fcurves(fcurves: Sequence[bpy.types.FCurve]) -> list:
     """The F-curves that may be changed: not locked, not from a library."""
     return [fc for fc in fcurves if fc.id_data.library is None and not fc.lock]
 
 
 def simplify_fcurves(
-    fcurves, location_tolerance: float, rotation_tolerance: float, first=None, last=None
+    fcurves: Sequence[bpy.types.FCurve],
+    location_tolerance: float,
+    rotation_tolerance: float,
+    first=None,
+    last=None,
 ) -> SimplifySummary:
     """Simplify each editable F-curve within its channel's tolerance
     (``channel_tolerance``: scene units for locations and other values, degrees
@@ -149,13 +158,13 @@ def simplify_fcurves(
 WRITTEN_KEY = "_spacewarp_written"
 
 
-def remember_written(lattice_object, report) -> None:
+def remember_written(lattice_object: bpy.types.Object, report) -> None:
     """Keep which channels a bake wrote (what Simplify on baked channels takes)."""
     written = [[c.label, f.path, f.index] for c in report.controls for f in c.channels]
     lattice_object[WRITTEN_KEY] = json.dumps(written)
 
 
-def baked_fcurves(lattice_object) -> tuple[list, tuple[int, int]]:
+def baked_fcurves(lattice_object: bpy.types.Object) -> tuple[list, tuple[int, int]]:
     """The F-curves the lattice's last bake wrote (none before a bake), and its
     frame range: channels the warp did not change are never touched."""
     settings = lattice_object.spacewarp
@@ -171,7 +180,7 @@ def baked_fcurves(lattice_object) -> tuple[list, tuple[int, int]]:
     return curves, (settings.frame_start, settings.frame_end)
 
 
-def object_fcurves(ob) -> list | None:
+def object_fcurves(ob: bpy.types.Object) -> list | None:
     """Every F-curve of the object's active action and slot; None without one."""
     adt = ob.animation_data if ob is not None else None
     if adt is None or adt.action is None:

@@ -13,7 +13,7 @@ from ._pose_values import control_names, pose_from_text, pose_to_text, put_back_
 SOURCE_SUFFIX = ".spacewarp_source"
 
 
-def _channelbags(action):
+def _channelbags(action: bpy.types.Action):
     """{slot identifier: channelbag} of an action's first layer and strip."""
     out = {}
     for slot in action.slots:
@@ -47,7 +47,7 @@ def copy_keys(source_bag, target_bag) -> None:
             copy_cycles(twin, fcurve)
 
 
-def ensure_sources(settings, objects, controls=None) -> int:
+def ensure_sources(settings: bpy.types.PropertyGroup, objects, controls=None) -> int:
     """Keep an untouched copy of each object's action on the first bake (with a
     fake user, listed in the lattice's settings), and the values of the
     transform channels it does not key (of ``controls``, ControlRefs, the
@@ -73,7 +73,7 @@ def ensure_sources(settings, objects, controls=None) -> int:
     return created
 
 
-def restore_sources(settings, remove_created: bool = True) -> None:
+def restore_sources(settings: bpy.types.PropertyGroup, remove_created: bool = True) -> None:
     """Give every warped object's action back the keys of its source, exactly,
     and the channels the source does not key their values before the first
     bake. An action a bake created (the object had none) is unassigned and
@@ -87,7 +87,7 @@ def restore_sources(settings, remove_created: bool = True) -> None:
         put_back_pose(ob, pose_from_text(entry.pose))
 
 
-def restore_poses(settings) -> None:
+def restore_poses(settings: bpy.types.PropertyGroup) -> None:
     """The channels the sources do not key back at their values before the
     first bake (after playing a baked copy, as variations do)."""
     for entry in settings.sources:
@@ -95,7 +95,7 @@ def restore_poses(settings) -> None:
             put_back_pose(entry.target, pose_from_text(entry.pose))
 
 
-def _restore_keys(entry, ob, remove_created: bool) -> None:
+def _restore_keys(entry, ob: bpy.types.Object, remove_created: bool) -> None:
     """One entry's object's active action back to its source's keys."""
     adt = ob.animation_data
     action = adt.action if adt is not None else None
@@ -137,7 +137,7 @@ def _bag_in_place(source_bag, target_bag) -> bool:
     return all(_same_keys(channels[c], targets[c]) for c in channels)
 
 
-def sources_in_place(settings) -> bool:
+def sources_in_place(settings: bpy.types.PropertyGroup) -> bool:
     """Whether ``restore_sources(settings, remove_created=False)`` would change
     nothing now: every warped object's action already holds its source's keys
     (a variation's action copied from an untouched one). Costs about one
@@ -160,7 +160,7 @@ def sources_in_place(settings) -> bool:
     return True
 
 
-def forget_sources(settings, count: int) -> None:
+def forget_sources(settings: bpy.types.PropertyGroup, count: int) -> None:
     """Remove the last ``count`` source entries and their copies: those a bake
     that did not complete made (``ensure_sources`` appends them)."""
     for _ in range(count):

@@ -36,7 +36,7 @@ def enum_name(attribute: str, value: int) -> str:
     return next(item.identifier for item in items if item.value == int(value))
 
 
-def channelbag(ob, create: bool):
+def channelbag(ob: bpy.types.Object, create: bool):
     """The channelbag of ``ob``'s active action and slot; with ``create``, an
     action, slot and channelbag are made when missing. None if there is none."""
     adt = ob.animation_data
@@ -59,7 +59,7 @@ def channelbag(ob, create: bool):
     return action_get_channelbag_for_slot(action, adt.action_slot)
 
 
-def animated_bones(ob) -> set[str]:
+def animated_bones(ob: bpy.types.Object) -> set[str]:
     """Names of the bones of armature ``ob`` that its active action or its NLA
     strips animate."""
     names = set()
@@ -72,7 +72,7 @@ def animated_bones(ob) -> set[str]:
     return names
 
 
-def animation_sources(ob) -> list[tuple]:
+def animation_sources(ob: bpy.types.Object) -> list[tuple]:
     """(action, slot) of the object's active action and of each unmuted NLA strip."""
     adt = ob.animation_data
     if adt is None:
@@ -87,7 +87,7 @@ def animation_sources(ob) -> list[tuple]:
     return out
 
 
-def animation_span(ob) -> tuple[float, float] | None:
+def animation_span(ob: bpy.types.Object) -> tuple[float, float] | None:
     """(first, last) frame the object's active action and NLA strips cover, in
     scene frames; None when it has no animation."""
     adt = ob.animation_data
@@ -113,7 +113,7 @@ def path_bone(data_path: str) -> str | None:
     return bpy.utils.unescape_identifier(match.group(1)) if match else None
 
 
-def driven_paths(ob) -> set[tuple[str, int]]:
+def driven_paths(ob: bpy.types.Object) -> set[tuple[str, int]]:
     """(data_path, index) of every driven property of ``ob``."""
     adt = ob.animation_data
     if adt is None:
@@ -121,7 +121,7 @@ def driven_paths(ob) -> set[tuple[str, int]]:
     return {(d.data_path, d.array_index) for d in adt.drivers}
 
 
-def read_keys(fcurve) -> dict[str, np.ndarray]:
+def read_keys(fcurve: bpy.types.FCurve) -> dict[str, np.ndarray]:
     """Every key of ``fcurve``, attribute by attribute as flat ``foreach_get``
     arrays, enough for ``write_keys`` to restore them exactly."""
     points = fcurve.keyframe_points
@@ -140,7 +140,7 @@ class NonFiniteKeys(InputError):
     transaction has put every action back."""
 
 
-def same_keys(fcurve, keys: dict[str, np.ndarray]) -> bool:
+def same_keys(fcurve: bpy.types.FCurve, keys: dict[str, np.ndarray]) -> bool:
     """Whether ``fcurve`` holds exactly ``keys`` (as ``read_keys`` gives them),
     every attribute bit for bit; reads no more than it needs to tell."""
     points = fcurve.keyframe_points
@@ -154,7 +154,9 @@ def same_keys(fcurve, keys: dict[str, np.ndarray]) -> bool:
     return True
 
 
-def write_keys(fcurve, keys: dict[str, np.ndarray], check_finite: bool = True) -> None:
+def write_keys(
+    fcurve: bpy.types.FCurve, keys: dict[str, np.ndarray], check_finite: bool = True
+) -> None:
     """Replace every key of ``fcurve`` by ``keys`` as ``read_keys`` gives them;
     NonFiniteKeys (nothing written) for a position or handle that is not a
     finite number, unless ``check_finite`` is False (putting keys back as they were)."""
@@ -175,14 +177,14 @@ def write_keys(fcurve, keys: dict[str, np.ndarray], check_finite: bool = True) -
 
 
 def rewrite_range(
-    fcurve,
+    fcurve: bpy.types.FCurve,
     frames: np.ndarray,
     values: np.ndarray,
     first: float,
     last: float,
     handles: tuple[np.ndarray, np.ndarray] | None = None,
     handle_type: str = "AUTO_CLAMPED",
-):
+) -> None:
     """Replace every key of ``fcurve`` with first <= frame <= last by new BEZIER keys
     at ``frames`` (K,) with ``values`` (K,); ``handles`` gives their (K, 2) left
     and right handles (default: flat, a third of a frame out, recomputed by
@@ -228,13 +230,13 @@ def rewrite_range(
     write_keys(fcurve, merged)
 
 
-def evaluate(fcurve, frames) -> np.ndarray:
+def evaluate(fcurve: bpy.types.FCurve, frames) -> np.ndarray:
     """The F-curve's values (S,) at ``frames`` as Blender plays them, modifiers
     (Cycles) included. RNA has no batch evaluation: one call per frame."""
     return np.array([fcurve.evaluate(f) for f in np.asarray(frames, float)])
 
 
-def sample(fcurve, frames) -> np.ndarray:
+def sample(fcurve: bpy.types.FCurve, frames) -> np.ndarray:
     """The F-curve's own values (S,) at ``frames``, its modifiers muted (they
     stay on top of whatever keys are written)."""
     muted = [m for m in fcurve.modifiers if not m.mute]
@@ -247,17 +249,17 @@ def sample(fcurve, frames) -> np.ndarray:
             modifier.mute = False
 
 
-def is_cyclic(fcurve) -> bool:
+def is_cyclic(fcurve: bpy.types.FCurve) -> bool:
     """Whether a Cycles modifier repeats the curve beyond its keys."""
     return cycles_modifier(fcurve) is not None
 
 
-def cycles_modifier(fcurve):
+def cycles_modifier(fcurve: bpy.types.FCurve):
     """The curve's first unmuted Cycles modifier, or None."""
     return next((m for m in fcurve.modifiers if m.type == "CYCLES" and not m.mute), None)
 
 
-def repeats_plainly(fcurve) -> bool:
+def repeats_plainly(fcurve: bpy.types.FCurve) -> bool:
     """Whether a Cycles modifier repeats the curve as it is (no offset): its
     first and last keys must then agree, or the motion jumps at the loop."""
     cycles = cycles_modifier(fcurve)
@@ -278,7 +280,7 @@ def copy_cycles(source, target) -> None:
             setattr(twin, name, getattr(modifier, name))
 
 
-def key_values(fcurve) -> np.ndarray:
+def key_values(fcurve: bpy.types.FCurve) -> np.ndarray:
     """(K, 2) frame, value of every key."""
     flat = np.empty(2 * len(fcurve.keyframe_points), dtype=np.float32)
     fcurve.keyframe_points.foreach_get("co", flat)

@@ -20,7 +20,7 @@ from bpy_extras import anim_utils
 POSE_BONE_SELECT = "select" in bpy.types.PoseBone.bl_rna.properties
 
 
-def _ensure_channelbag(action, slot):
+def _ensure_channelbag(action: bpy.types.Action, slot):
     """The channelbag of ``slot`` in ``action``, made with a layer and a keyframe
     strip when missing (what 5.0's ``action_ensure_channelbag_for_slot`` does)."""
     layer = action.layers[0] if len(action.layers) else action.layers.new("Layer")
@@ -51,11 +51,11 @@ def ensure_fcurve(bag, data_path: str, index: int, group_name: str = ""):
     return fcurve
 
 
-def is_bone_selected(pose_bone) -> bool:
+def is_bone_selected(pose_bone: bpy.types.PoseBone) -> bool:
     return pose_bone.select if POSE_BONE_SELECT else pose_bone.bone.select
 
 
-def set_bone_selected(pose_bone, selected: bool) -> None:
+def set_bone_selected(pose_bone: bpy.types.PoseBone, selected: bool) -> None:
     if POSE_BONE_SELECT:
         pose_bone.select = selected
     else:

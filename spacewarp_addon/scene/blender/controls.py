@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fnmatch
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import bpy
@@ -92,7 +93,7 @@ class ControlRef:
         paths = {prefix + name for name in TRANSFORM_CHANNELS}
         return [fc for fc in bag.fcurves if fc.data_path in paths]
 
-    def select(self, context) -> None:
+    def select(self, context: bpy.types.Context) -> None:
         """Select it: in Pose Mode its bone alone, else the bone or the object
         (made active in Object Mode)."""
         owner = self.transform_owner()
@@ -108,7 +109,7 @@ class ControlRef:
             compat.set_bone_selected(owner, True)
 
 
-def selected_controls(context) -> list[ControlRef]:
+def selected_controls(context: bpy.types.Context) -> list[ControlRef]:
     """The selected pose bones of every armature in pose mode, and the selected
     objects that are not in pose mode (and not lattices), armatures first."""
     refs: list[ControlRef] = []
@@ -123,7 +124,7 @@ def selected_controls(context) -> list[ControlRef]:
     return refs
 
 
-def editable_problem(ob) -> str | None:
+def editable_problem(ob: bpy.types.Object) -> str | None:
     """Why the animation of ``ob`` cannot be written so that Blender plays what
     is written, or None: linked data, an action blended over the NLA (Add,
     Combine, partial influence) or edited in tweak mode, or an action slot that
@@ -207,7 +208,7 @@ def resolve_control_specs(specs) -> list[ControlRef]:
     return list(dict.fromkeys(refs))
 
 
-def default_controls(scene) -> list[ControlRef]:
+def default_controls(scene: bpy.types.Scene) -> list[ControlRef]:
     """Every animated armature's bones that move in world space: the animated
     bones with no animated ancestor (the root and IK controls)."""
     refs = []
@@ -221,7 +222,7 @@ def default_controls(scene) -> list[ControlRef]:
     return refs
 
 
-def bones_by_armature(refs) -> dict[str, list[str]]:
+def bones_by_armature(refs: Sequence[ControlRef]) -> dict[str, list[str]]:
     """Armature object name -> its bone controls' names, in ``refs`` order."""
     out: dict[str, list[str]] = {}
     for ref in refs:
@@ -230,7 +231,7 @@ def bones_by_armature(refs) -> dict[str, list[str]]:
     return out
 
 
-def object_controls(refs) -> list[str]:
+def object_controls(refs: Sequence[ControlRef]) -> list[str]:
     """The names of the object controls (not bones) among ``refs``, in order."""
     return [ref.object_name for ref in refs if not ref.is_bone]
 
@@ -256,7 +257,7 @@ def ordered(refs: list[ControlRef]) -> list[ControlRef]:
     return sorted(unique, key=depth)
 
 
-def bone_rests(ob, names) -> list[BoneRest]:
+def bone_rests(ob: bpy.types.Object, names: Sequence[str]) -> list[BoneRest]:
     """The kernel's rest data (``BoneRest``) of armature ``ob``'s bones ``names``
     (armature space; parents as indices among ``names``, -1 for none), without
     their offsets from their parents."""

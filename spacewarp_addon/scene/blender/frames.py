@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import contextlib
 
+import bpy
+
 import numpy as np
 
 _suspended = 0
@@ -32,14 +34,14 @@ def is_suspended() -> bool:
     return _suspended > 0
 
 
-def set_frame(scene, frame: float) -> None:
+def set_frame(scene: bpy.types.Scene, frame: float) -> None:
     """Evaluate ``scene`` at ``frame``, a whole or fractional frame number."""
     whole = int(np.floor(frame))
     scene.frame_set(whole, subframe=float(frame - whole))
 
 
 @contextlib.contextmanager
-def evaluating_only(scene, objects):
+def evaluating_only(scene: bpy.types.Scene, objects):
     """Within the block, the depsgraph evaluates only ``objects`` and what they
     depend on: every other object is disabled in viewports, which Blender skips
     unless something visible depends on it (a skinned body, props). Restores

@@ -3,8 +3,10 @@ collection properties shown with an active index."""
 
 from __future__ import annotations
 
+import bpy
 
-def remove_item(settings, items: str, active: str, index: int) -> bool:
+
+def remove_item(settings: bpy.types.PropertyGroup, items: str, active: str, index: int) -> bool:
     """Remove item ``index`` of the collection ``settings.<items>`` and make its
     successor (else the new last item) active in ``settings.<active>``; 0 once
     the list is empty, as a list that never held anything. False when there is

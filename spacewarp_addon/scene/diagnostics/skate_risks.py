@@ -26,7 +26,7 @@ PLANT_STEP = 0.005
 PLANT_HEIGHT = 0.07
 
 
-def footskate(context, lattice_object) -> dict:
+def footskate(context: bpy.types.Context, lattice_object: bpy.types.Object) -> dict:
     """Per risk: kind ("overreach" or "slide"), the control, the bone, the
     severity per frame (F,), and the warped positions (F, 3) to mark."""
     if RISKS_KEY not in lattice_object or not has_samples(lattice_object):
@@ -102,7 +102,7 @@ def _overreach(lattice, arm, name: str, chain: dict, world, column) -> dict | No
     }
 
 
-def _planted_bones(lattice_object) -> set[str]:
+def _planted_bones(lattice_object: bpy.types.Object) -> set[str]:
     """Bones kept still during their contacts: the feet of the planted legs and
     every bone below them (by name)."""
     if not lattice_object.spacewarp.plants:

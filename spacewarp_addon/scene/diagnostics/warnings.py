@@ -6,6 +6,8 @@ from the lattice as its settings evaluate it (interpolation and Outside mode).""
 
 from __future__ import annotations
 
+import bpy
+
 import numpy as np
 
 from ...kernel import Lattice, StretchThresholds, cell_stretch, deform, point_stretch
@@ -28,7 +30,9 @@ WARNING_KINDS = ("stretch", "shrink", "fold", "outside", "overreach", "slide")
 _cache: dict = {}
 
 
-def _cached(context, lattice_object, product: str, extra_key, compute):
+def _cached(
+    context: bpy.types.Context, lattice_object: bpy.types.Object, product: str, extra_key, compute
+):
     """``compute(lattice)`` for the lattice as Blender evaluates it now, kept
     until the lattice, its settings or ``extra_key`` change."""
     options = warp_options(lattice_object.spacewarp)
@@ -49,7 +53,10 @@ def _cached(context, lattice_object, product: str, extra_key, compute):
 
 
 def warning_geometry(
-    context, lattice_object, thresholds, colors=DEFAULT_COLORS
+    context: bpy.types.Context,
+    lattice_object: bpy.types.Object,
+    thresholds: StretchThresholds,
+    colors=DEFAULT_COLORS,
 ) -> tuple[OverlayGeometry, OverlayGeometry, OverlayGeometry] | None:
     """(cells, paths, foot-skate risks) geometry of ``lattice_object`` as Blender
     evaluates it now, cached until the lattice or the thresholds change; None
@@ -73,7 +80,9 @@ def warning_geometry(
     return _cached(context, lattice_object, "geometry", key, compute)
 
 
-def control_warnings(context, lattice_object, thresholds) -> list[dict]:
+def control_warnings(
+    context: bpy.types.Context, lattice_object: bpy.types.Object, thresholds: StretchThresholds
+) -> list[dict]:
     """[{kind, control, frames (whole frame numbers)}] of every warning of the
     lattice as it is now: "stretch", "shrink", "fold" and "outside" per control
     where its source positions meet them, then the foot-skate risks
@@ -92,7 +101,10 @@ def control_warnings(context, lattice_object, thresholds) -> list[dict]:
 
 
 def stretch_warnings(
-    lattice: Lattice, lattice_object, samples: SampleSet, thresholds: StretchThresholds
+    lattice: Lattice,
+    lattice_object: bpy.types.Object,
+    samples: SampleSet,
+    thresholds: StretchThresholds,
 ) -> list[dict]:
     """[{kind, control, frames (whole frame numbers)}] per control of ``samples``
     (the lattice object's captured motion), in their order, where its source
@@ -122,7 +134,9 @@ def stretch_warnings(
     return out
 
 
-def warnings(context, lattice_object, thresholds) -> dict:
+def warnings(
+    context: bpy.types.Context, lattice_object: bpy.types.Object, thresholds: StretchThresholds
+) -> dict:
     """Per warning kind ("stretch", "shrink", "fold", "outside", and the foot-skate
     risks "overreach" and "slide"), the frames where some control meets it."""
     out: dict[str, set] = {kind: set() for kind in WARNING_KINDS}

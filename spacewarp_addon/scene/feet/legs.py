@@ -14,6 +14,8 @@ from __future__ import annotations
 import fnmatch
 from dataclasses import asdict, dataclass
 
+import bpy
+
 import numpy as np
 
 #: A limb bone is at least this share of the skeleton's size long.
@@ -69,24 +71,24 @@ class IKFoot:
         return asdict(self)
 
 
-def _rest_points(ob) -> np.ndarray:
+def _rest_points(ob: bpy.types.Object) -> np.ndarray:
     """(2B, 3) the rest skeleton's heads then tails (armature space)."""
     bones = ob.data.bones
     return np.array([b.head_local for b in bones] + [b.tail_local for b in bones]).reshape(-1, 3)
 
 
-def _world(ob, points: np.ndarray) -> np.ndarray:
+def _world(ob: bpy.types.Object, points: np.ndarray) -> np.ndarray:
     matrix = np.array(ob.matrix_world)
     return points @ matrix[:3, :3].T + matrix[:3, 3]
 
 
-def _posed_points(ob) -> np.ndarray:
+def _posed_points(ob: bpy.types.Object) -> np.ndarray:
     """(2B, 3) the posed skeleton's heads then tails (world space, as posed now)."""
     pose = ob.pose.bones
     return _world(ob, np.array([p.head for p in pose] + [p.tail for p in pose]).reshape(-1, 3))
 
 
-def character_height(ob) -> float:
+def character_height(ob: bpy.types.Object) -> float:
     """Height of the skeleton (world units, the object's transform applied): the
     vertical extent of its rest or its current pose, whichever is taller (a BVH
     or an FBX whose rest lies down stands in its pose)."""
@@ -103,7 +105,7 @@ def foot_level(points: np.ndarray) -> float:
     return float(z.min() + FOOT_HEIGHT * np.ptp(z))
 
 
-def at_foot_level(ob, points) -> np.ndarray:
+def at_foot_level(ob: bpy.types.Object, points) -> np.ndarray:
     """(N,) whether each of ``points`` (N, 3), armature ``ob``'s armature space,
     is at a foot's level in the rest skeleton: ``foot_level`` of its rest heads
     and tails, all with the object's transform applied (up is the world's)."""
@@ -111,19 +113,19 @@ def at_foot_level(ob, points) -> np.ndarray:
     return _world(ob, np.reshape(points, (-1, 3)))[:, 2] <= level
 
 
-def world_scale(ob) -> float:
+def world_scale(ob: bpy.types.Object) -> float:
     """How many world units one armature unit of ``ob`` is: its world matrix's
     largest axis scale (lengths along its bones, such as a chain's)."""
     return float(np.abs(np.array(ob.matrix_world.to_scale())).max())
 
 
-def skeleton_size(ob) -> float:
+def skeleton_size(ob: bpy.types.Object) -> float:
     """The rest skeleton's largest extent along an axis (armature units): its
     height or its arm span, whichever way it lies."""
     return float(np.ptp(_rest_points(ob), axis=0).max()) if len(ob.data.bones) else 0.0
 
 
-def constrained(pose_bone) -> bool:
+def constrained(pose_bone: bpy.types.PoseBone) -> bool:
     """Whether constraints (enabled, with influence) move the pose bone."""
     return any(c.enabled and c.influence > 0 for c in pose_bone.constraints)
 
@@ -153,7 +155,7 @@ class _Skeleton:
     with the longest chain of limb bones below it (helpers count nothing), so
     a twist or share bone beside the thigh is never the leg's next joint."""
 
-    def __init__(self, ob):
+    def __init__(self, ob: bpy.types.Object):
         self.bones = ob.data.bones
         self.size = skeleton_size(ob)
         self.helper = {b.name: is_helper(b, self.size) for b in self.bones}
@@ -216,11 +218,11 @@ def _parents_first(bones) -> list:
     return out
 
 
-def _leg(ob, thigh, shin, foot) -> Leg:
+def _leg(ob: bpy.types.Object, thigh, shin, foot) -> Leg:
     return Leg(ob.name, thigh.name, shin.name, foot.name, (0.0, float(foot.length), 0.0))
 
 
-def _leg_of_foot(ob, foot) -> Leg | None:
+def _leg_of_foot(ob: bpy.types.Object, foot) -> Leg | None:
     """The leg above a foot bone named by the animator: its nearest limb bones
     above (twist and helper bones skipped)."""
     size = skeleton_size(ob)
@@ -228,13 +230,13 @@ def _leg_of_foot(ob, foot) -> Leg | None:
     return _leg(ob, above[1], above[0], foot) if len(above) == 2 else None
 
 
-def _free(ob, leg: Leg) -> bool:
+def _free(ob: bpy.types.Object, leg: Leg) -> bool:
     """Whether the leg's own channels decide its pose (no constraint moves it)."""
     pose = ob.pose.bones
     return not any(constrained(pose[b]) for b in (leg.thigh, leg.shin, leg.foot))
 
 
-def find_legs(ob, patterns: str = "") -> list[Leg]:
+def find_legs(ob: bpy.types.Object, patterns: str = "") -> list[Leg]:
     """The FK legs of armature object ``ob``: the feet named by ``patterns``
     (``;``-separated globs of foot bone names), or found from the skeleton."""
     bones = ob.data.bones
@@ -255,7 +257,7 @@ def find_legs(ob, patterns: str = "") -> list[Leg]:
     return _distinct(ob, legs)
 
 
-def why_no_legs(ob) -> str:
+def why_no_legs(ob: bpy.types.Object) -> str:
     """Why ``find_legs`` finds no leg on armature ``ob``, in a phrase."""
     limbs = list(_Skeleton(ob).limbs()) if len(ob.data.bones) else []
     if not limbs:
@@ -272,7 +274,7 @@ def _names(leg: Leg) -> tuple[str, str, str]:
     return leg.thigh, leg.shin, leg.foot
 
 
-def _standing_limbs(ob, limbs) -> list[Leg]:
+def _standing_limbs(ob: bpy.types.Object, limbs) -> list[Leg]:
     """The limbs that are legs: their foot low and below their hip, in the rest
     skeleton if any limb stands there, else as posed now (where a hand may be
     low too, so only the limbs that hang nearest the root, hips before
@@ -325,7 +327,7 @@ def _twins(a, b) -> bool:
     return same and _attachment(a[0]) == _attachment(b[0])
 
 
-def _distinct(ob, legs: list[Leg]) -> list[Leg]:
+def _distinct(ob: bpy.types.Object, legs: list[Leg]) -> list[Leg]:
     """Legs without duplicates: of chains whose hip and foot coincide, the one
     whose names carry no ORG/MCH/DEF/IK/FK mark."""
     size, bones = skeleton_size(ob), ob.data.bones
@@ -364,7 +366,7 @@ class IKChain:
     length: float
 
 
-def ik_chains(ob, controls) -> list[IKChain]:
+def ik_chains(ob: bpy.types.Object, controls) -> list[IKChain]:
     """The IK chains of armature ``ob`` that the bone names ``controls`` drive."""
     controls, bones, out = set(controls), ob.data.bones, []
     for pb in ob.pose.bones:
@@ -382,7 +384,7 @@ def ik_chains(ob, controls) -> list[IKChain]:
     return out
 
 
-def find_ik_feet(ob, controls) -> list[IKFoot]:
+def find_ik_feet(ob: bpy.types.Object, controls) -> list[IKFoot]:
     """IK-driven feet among the bone names ``controls`` of armature ``ob``: the
     control an IK constraint's target hangs from (or is), for chains that end
     near the ground."""

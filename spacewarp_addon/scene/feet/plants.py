@@ -244,7 +244,9 @@ def detect_contacts(samples: SampleSet, setup: PlantSetup, fps: float) -> list[C
     return out
 
 
-def contact_parts(lattice_object, contacts: list[Contact], fps: float | None = None) -> dict:
+def contact_parts(
+    lattice_object: bpy.types.Object, contacts: list[Contact], fps: float | None = None
+) -> dict:
     """{contact: "heel", "toe", "heel and toe" or "control"}: what of the foot
     stands during each contact in the source motion (an edited contact where
     neither does: "")."""
@@ -675,18 +677,18 @@ def _plant_legs(pose: _Pose, legs, feet, root_column, limit: float, report, solv
     return missed
 
 
-def scene_fps(scene) -> float:
+def scene_fps(scene: bpy.types.Scene) -> float:
     """Frames per second of a scene."""
     return scene.render.fps / (scene.render.fps_base or 1.0)
 
 
-def plant_setup_of(lattice_object) -> PlantSetup:
+def plant_setup_of(lattice_object: bpy.types.Object) -> PlantSetup:
     """The feet stored on a Spacewarp lattice (none on one built before plants)."""
     text = lattice_object.get(PLANTS_KEY)
     return PlantSetup.from_json(text) if text else PlantSetup()
 
 
-def store_contacts(settings, contacts: list[Contact]) -> None:
+def store_contacts(settings: bpy.types.PropertyGroup, contacts: list[Contact]) -> None:
     """Keep contacts on a lattice's settings (saved with the file, editable)."""
     settings.contacts.clear()
     for contact in sorted(contacts, key=lambda c: (c.foot, c.start)):
@@ -694,13 +696,15 @@ def store_contacts(settings, contacts: list[Contact]) -> None:
         item.foot, item.start, item.end = contact.foot, contact.start, contact.end
 
 
-def stored_contacts(settings) -> list[Contact]:
+def stored_contacts(settings: bpy.types.PropertyGroup) -> list[Contact]:
     """The contacts on a lattice's settings, as the animator left them (a range
     given backwards counts from its smaller end)."""
     return [Contact(c.foot, min(c.start, c.end), max(c.start, c.end)) for c in settings.contacts]
 
 
-def redetect_contacts(context, lattice_object) -> list[Contact]:
+def redetect_contacts(
+    context: bpy.types.Context, lattice_object: bpy.types.Object
+) -> list[Contact]:
     """Detect the contacts again from the captured source motion and store them
     (the animator's edits are replaced)."""
     from ..capture.samples import stored_samples
@@ -711,14 +715,14 @@ def redetect_contacts(context, lattice_object) -> list[Contact]:
     return contacts
 
 
-def add_contact(settings, foot: str, start: int, end: int) -> None:
+def add_contact(settings: bpy.types.PropertyGroup, foot: str, start: int, end: int) -> None:
     """A new contact of ``foot`` (a label) from ``start`` to ``end`` (scene frames)."""
     item = settings.contacts.add()
     item.foot, item.start, item.end = foot, min(start, end), max(start, end)
     settings.active_contact = len(settings.contacts) - 1
 
 
-def remove_contact(settings, index: int) -> bool:
+def remove_contact(settings: bpy.types.PropertyGroup, index: int) -> bool:
     """Remove contact ``index``; False when there is none there."""
     return remove_item(settings, "contacts", "active_contact", index)
 
@@ -727,12 +731,12 @@ def remove_contact(settings, index: int) -> bool:
 PLANT_REPORT_KEY = "_spacewarp_plant_report"
 
 
-def remember_plants(lattice_object, plants) -> None:
+def remember_plants(lattice_object: bpy.types.Object, plants) -> None:
     """Keep what a bake's planting did (a ``PlantReport``, or None) on the lattice."""
     lattice_object[PLANT_REPORT_KEY] = json.dumps(plants.as_dict() if plants is not None else {})
 
 
-def feet_rows(lattice_object) -> list[tuple[str, str]]:
+def feet_rows(lattice_object: bpy.types.Object) -> list[tuple[str, str]]:
     """(text, icon) lines the panel draws of a lattice's feet, from what is
     stored: per armature its feet (or why none, and that the Feet field names
     them), per foot its contacts, and after a bake the contacts it kept on the

@@ -37,7 +37,7 @@ def _grid_from_rest(rest_local: np.ndarray):
     return start, (corner - start) / counts
 
 
-def warp_options(settings) -> dict:
+def warp_options(settings: bpy.types.PropertyGroup) -> dict:
     """``kernel_lattice`` options of a Spacewarp lattice's settings: how it
     interpolates and what it does outside its box. Every evaluation of its warp
     (bake, preview, overlays, warnings) uses them."""
@@ -49,7 +49,11 @@ def warp_options(settings) -> dict:
 
 
 def kernel_lattice(
-    lattice_object, depsgraph=None, interpolation=None, rest=None, **options
+    lattice_object: bpy.types.Object,
+    depsgraph: bpy.types.Depsgraph | None = None,
+    interpolation=None,
+    rest=None,
+    **options,
 ) -> Lattice:
     """The kernel lattice of a Blender lattice object, as Blender evaluates it.
 
@@ -82,7 +86,7 @@ def kernel_lattice(
     return Lattice(matrix, start, step, world, interpolation, **options)
 
 
-def write_points(lattice_object, lattice: Lattice) -> None:
+def write_points(lattice_object: bpy.types.Object, lattice: Lattice) -> None:
     """Set the Blender lattice's ``co_deform`` to the kernel lattice's control points.
 
     The kernel lattice must share the object's resolution; its points are
@@ -122,13 +126,13 @@ def create_lattice_object(collection, lattice: Lattice, name: str = "Spacewarp")
     return ob
 
 
-def is_spacewarp_lattice(ob) -> bool:
+def is_spacewarp_lattice(ob: bpy.types.Object) -> bool:
     """Whether ``ob`` is a lattice object that Spacewarp built (or adopted); its
     captured motion is under ``SAMPLES_KEY``."""
     return ob is not None and ob.type == "LATTICE" and ob.spacewarp.is_warp
 
 
-def lattice_of_selection(context):
+def lattice_of_selection(context: bpy.types.Context):
     """The Spacewarp lattice of the selected controls (pose bones, objects) or,
     failing that, of the active object: the one holding most of them, the
     latest built on a tie; None when no lattice warps any of them. What Bake
@@ -150,7 +154,7 @@ def lattice_of_selection(context):
     return best
 
 
-def select_points_of_cells(ob, cell_mask) -> None:
+def select_points_of_cells(ob: bpy.types.Object, cell_mask) -> None:
     """Select the corner points of every cell in ``cell_mask`` (l-1, m-1, n-1)
     of lattice object ``ob`` and deselect the others, in Edit Mode too."""
     data = ob.data
@@ -172,7 +176,7 @@ def select_points_of_cells(ob, cell_mask) -> None:
         bpy.ops.object.mode_set(mode="EDIT")
 
 
-def is_animated(lattice_object) -> bool:
+def is_animated(lattice_object: bpy.types.Object) -> bool:
     """Whether the lattice can differ from frame to frame (animation, drivers,
     shape keys, hooks, constraints or a parent)."""
     data = lattice_object.data
@@ -189,7 +193,9 @@ def is_animated(lattice_object) -> bool:
     )
 
 
-def lattices_at(context, lattice_object, frames, **options) -> list[Lattice]:
+def lattices_at(
+    context: bpy.types.Context, lattice_object: bpy.types.Object, frames, **options
+) -> list[Lattice]:
     """The kernel lattice as Blender evaluates it at each of ``frames``; a single
     one when the lattice is not animated."""
     if not is_animated(lattice_object):

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import bpy
+
 import numpy as np
 from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
@@ -53,7 +55,7 @@ class Pin:
     path: bool = False  # made by Follow Path (replaced by the next one)
 
 
-def stored_pins(settings) -> list[Pin]:
+def stored_pins(settings: bpy.types.PropertyGroup) -> list[Pin]:
     return [
         Pin(
             p.control,
@@ -72,7 +74,7 @@ def stored_pins(settings) -> list[Pin]:
 _storing = False
 
 
-def store_pins(settings, pins: list[Pin]) -> None:
+def store_pins(settings: bpy.types.PropertyGroup, pins: list[Pin]) -> None:
     """Replace the pins on a lattice's settings (saved with the file)."""
     global _storing
     _storing = True
@@ -82,7 +84,7 @@ def store_pins(settings, pins: list[Pin]) -> None:
         _storing = False
 
 
-def _write_pins(settings, pins: list[Pin]) -> None:
+def _write_pins(settings: bpy.types.PropertyGroup, pins: list[Pin]) -> None:
     settings.pins.clear()
     for pin in pins:
         item = settings.pins.add()
@@ -94,7 +96,7 @@ def _write_pins(settings, pins: list[Pin]) -> None:
     settings.active_pin = max(len(settings.pins) - 1, 0)
 
 
-def remove_pin(settings, index: int) -> bool:
+def remove_pin(settings: bpy.types.PropertyGroup, index: int) -> bool:
     """Remove pin ``index``; False when there is none there."""
     return remove_item(settings, "pins", "active_pin", index)
 
@@ -308,7 +310,7 @@ def clear_point_keys(data) -> None:
         bag.fcurves.remove(fcurve)
 
 
-def _key_points(ob, lattices, frames) -> None:
+def _key_points(ob: bpy.types.Object, lattices, frames) -> None:
     data = ob.data
     paths = _point_paths(data)
     for lattice, frame in zip(lattices, frames, strict=True):
@@ -318,7 +320,10 @@ def _key_points(ob, lattices, frames) -> None:
 
 
 def solve_lattice(
-    context, lattice_object, still: bool | None = None, tolerance: float | None = None
+    context: bpy.types.Context,
+    lattice_object: bpy.types.Object,
+    still: bool | None = None,
+    tolerance: float | None = None,
 ) -> PinReport:
     """Solve the lattice to meet its pins (InputError, nothing changed, when they
     cannot be solved). ``still`` None takes the lattice's setting; a pin may
@@ -353,7 +358,7 @@ def solve_lattice(
     return _report(pins, solutions, frames, tolerance)
 
 
-def solve_live(context, lattice_object) -> PinReport | None:
+def solve_live(context: bpy.types.Context, lattice_object: bpy.types.Object) -> PinReport | None:
     """Solve the pins of a lattice whose live preview is on (the preview then
     shows the result); None when it is off or the pins cannot be solved now
     (the panel's Solve Pins says why)."""
@@ -407,7 +412,7 @@ def _report(pins, solutions: list[PinSolution], frames, tolerance: float, still=
     )
 
 
-def current_world(context, ref: ControlRef) -> np.ndarray:
+def current_world(context: bpy.types.Context, ref: ControlRef) -> np.ndarray:
     """(4, 4) the control's world matrix as Blender evaluates it now."""
     ob = ref.object().evaluated_get(context.evaluated_depsgraph_get())
     world = np.array(ob.matrix_world, dtype=float)
@@ -416,7 +421,9 @@ def current_world(context, ref: ControlRef) -> np.ndarray:
     return world
 
 
-def pin_where_it_is(context, lattice_object, ref: ControlRef) -> Pin:
+def pin_where_it_is(
+    context: bpy.types.Context, lattice_object: bpy.types.Object, ref: ControlRef
+) -> Pin:
     """Pin a control at the current frame where it is now, replacing a pin of
     it at that frame (a control dragged in the viewport while the preview is on)."""
     world = current_world(context, ref)
@@ -430,7 +437,12 @@ def pin_where_it_is(context, lattice_object, ref: ControlRef) -> Pin:
 
 
 def add_pin(
-    context, lattice_object, control: str, to_cursor=False, with_rotation=False, weight=1.0
+    context: bpy.types.Context,
+    lattice_object: bpy.types.Object,
+    control: str,
+    to_cursor=False,
+    with_rotation=False,
+    weight=1.0,
 ) -> Pin:
     """Pin ``control`` (a label) at the current frame where it is now (after the
     animator moved it) or at the 3D cursor; with its orientation if asked."""

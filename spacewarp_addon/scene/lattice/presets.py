@@ -20,17 +20,19 @@ from .pins import Pin, solve_lattice, store_pins, stored_pins
 KEY_SPACING = 0.01
 
 
-def _frame(settings, time: float) -> float:
+def _frame(settings: bpy.types.PropertyGroup, time: float) -> float:
     return settings.frame_start + time * (settings.frame_end - settings.frame_start)
 
 
-def preset_of(context, lattice_object) -> Preset:
+def preset_of(context: bpy.types.Context, lattice_object: bpy.types.Object) -> Preset:
     """The warp of a Spacewarp lattice as a preset (keyed over normalised time
     when the lattice is animated)."""
     return keyed_preset(context, lattice_object)[0]
 
 
-def keyed_preset(context, lattice_object) -> tuple[Preset, str]:
+def keyed_preset(
+    context: bpy.types.Context, lattice_object: bpy.types.Object
+) -> tuple[Preset, str]:
     """The warp of a Spacewarp lattice as a preset, keyed at the normalised
     times of the lattice's own keys when it is animated (at most ``MAX_KEYS``
     of them, evenly spread), and a note saying how far a preset thinned that
@@ -63,7 +65,7 @@ def keyed_preset(context, lattice_object) -> tuple[Preset, str]:
     return preset, note
 
 
-def save_frames(lattice_object) -> np.ndarray:
+def save_frames(lattice_object: bpy.types.Object) -> np.ndarray:
     """Increasing frames (K,) an animated lattice is saved at: every frame where
     its object, data or shape keys are keyed, within the lattice's frame range
     (its ends added when keys lie beyond them); every frame of the range when
@@ -79,7 +81,7 @@ def save_frames(lattice_object) -> np.ndarray:
     return frames if len(frames) else np.array([start])
 
 
-def _keyed_frames(lattice_object) -> np.ndarray:
+def _keyed_frames(lattice_object: bpy.types.Object) -> np.ndarray:
     """Distinct frames (sorted) of every key in the actions of the lattice's
     object, data and shape keys (their assigned slots)."""
     owners = (lattice_object, lattice_object.data, lattice_object.data.shape_keys)
@@ -94,13 +96,13 @@ def _keyed_frames(lattice_object) -> np.ndarray:
     return np.unique(np.concatenate(out))
 
 
-def _box(lattice_object):
+def _box(lattice_object: bpy.types.Object):
     """(local-to-world (4, 4), box corner (3,), box extent (3,)) of the rest box."""
     rest = kernel_lattice(lattice_object)
     return rest.matrix_world, rest.box_corner_local, rest.box_extent_local
 
 
-def _preset_pins(lattice_object) -> tuple[PresetPin, ...]:
+def _preset_pins(lattice_object: bpy.types.Object) -> tuple[PresetPin, ...]:
     """The lattice's pins in box fractions and normalised time, each control as
     its index among the lattice's controls."""
     settings = lattice_object.spacewarp
@@ -126,7 +128,7 @@ def _preset_pins(lattice_object) -> tuple[PresetPin, ...]:
     return tuple(out)
 
 
-def preset_pins(lattice_object, preset: Preset) -> list[Pin]:
+def preset_pins(lattice_object: bpy.types.Object, preset: Preset) -> list[Pin]:
     """A preset's pins on this lattice: its controls, frames and box. InputError
     for a pin whose control the lattice does not have."""
     settings = lattice_object.spacewarp
@@ -148,7 +150,9 @@ def preset_pins(lattice_object, preset: Preset) -> list[Pin]:
     return out
 
 
-def apply_preset(lattice_object, preset: Preset, context=None) -> None:
+def apply_preset(
+    lattice_object: bpy.types.Object, preset: Preset, context: bpy.types.Context | None = None
+) -> None:
     """Deform the lattice object by the preset; keyed over its frame range when
     the preset is; its pins then stored and solved on top. Raises InputError
     (nothing changed) on a resolution mismatch or a pin of a missing control."""
@@ -166,7 +170,7 @@ def apply_preset(lattice_object, preset: Preset, context=None) -> None:
         solve_lattice(context or bpy.context, lattice_object)
 
 
-def _apply_offsets(lattice_object, preset: Preset) -> None:
+def _apply_offsets(lattice_object: bpy.types.Object, preset: Preset) -> None:
     data = lattice_object.data
     rest = kernel_lattice(lattice_object)
     rest = rest.with_points(rest.rest_points)

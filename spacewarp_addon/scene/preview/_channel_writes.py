@@ -108,7 +108,7 @@ class ChannelWrites:
             moved += [ref for ref, d in zip(block.refs, differs, strict=True) if d]
         return list(dict.fromkeys(moved))
 
-    def _read(self, ob, block: _Block) -> np.ndarray:
+    def _read(self, ob: bpy.types.Object, block: _Block) -> np.ndarray:
         """(bones, width) float32 the armature's channel ``block.path``, every bone."""
         bones = ob.pose.bones
         if block.rows is None:
@@ -131,7 +131,9 @@ class ChannelWrites:
         return buffer.reshape(len(bones), -1)
 
 
-def _set_object(ob, path: str, values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def _set_object(
+    ob: bpy.types.Object, path: str, values: np.ndarray, mask: np.ndarray
+) -> np.ndarray:
     """Set the components ``mask`` of an object's channel; what it shows then."""
     if mask.all():
         setattr(ob, path, values)

@@ -40,7 +40,7 @@ class Preview:
     """The live preview of one Spacewarp lattice object (InputError when it
     holds no captured motion)."""
 
-    def __init__(self, lattice_object):
+    def __init__(self, lattice_object: bpy.types.Object):
         self.name = lattice_object.name
         settings = lattice_object.spacewarp
         self.options = warp_options(settings)
@@ -78,7 +78,12 @@ class Preview:
                         out[(ref, name, i)] = value
         return out
 
-    def refresh(self, context, whole_range: bool = True, depsgraph=None) -> None:
+    def refresh(
+        self,
+        context: bpy.types.Context,
+        whole_range: bool = True,
+        depsgraph: bpy.types.Depsgraph | None = None,
+    ) -> None:
         """Recompute the warped channels if the lattice changed since last time:
         of the whole range (cached for scrubbing), or with ``whole_range`` False
         of the current frame only (what an edit must show at once; the range
@@ -142,7 +147,7 @@ class Preview:
             self._frame_weights = None
             return self._frame_warp(index, lattice)
 
-    def _planted(self, ob, targets, lattices, rows):
+    def _planted(self, ob: bpy.types.Object, targets, lattices, rows):
         """The targets with the feet kept planted as the lattice says now."""
         if not (self.plants.legs or self.plants.ik_feet):
             return targets
@@ -160,7 +165,7 @@ class Preview:
         )
         return planted
 
-    def _set(self, index, solutions) -> None:
+    def _set(self, index: int, solutions) -> None:
         """Keep the solutions' channels to set: over the range the components
         the warp changes (the others keep playing from their F-curves between
         frames); at one frame every writable one (the same values, without a
@@ -185,7 +190,7 @@ class Preview:
             components.append((s.ref, listed))
         self.solutions = (index, ChannelWrites(components, self._lookups))
 
-    def _read(self, ob, depsgraph):
+    def _read(self, ob: bpy.types.Object, depsgraph: bpy.types.Depsgraph | None):
         """The lattice as evaluated, its rest points read once."""
         data = ob.data
         shape = (data.points_u, data.points_v, data.points_w)
@@ -199,7 +204,7 @@ class Preview:
             return None
         return int(np.argmin(np.abs(self.frames - frame)))
 
-    def apply(self, context) -> None:
+    def apply(self, context: bpy.types.Context) -> None:
         """Set the controls' channels to their warped values at the current frame."""
         if self.solutions is None:
             return
@@ -221,7 +226,7 @@ class Preview:
         animator moved them (in the viewport) since."""
         return [] if self.solutions is None else self.solutions[1].moved()
 
-    def restore(self, context) -> None:
+    def restore(self, context: bpy.types.Context) -> None:
         """Give every control its source state: static channels their values,
         animated ones what their F-curves say at the current frame."""
         for (ref, name, i), value in self._static.items():
@@ -236,7 +241,7 @@ class Preview:
 running: dict[str, Preview] = {}
 
 
-def start(context, lattice_object) -> Preview:
+def start(context: bpy.types.Context, lattice_object: bpy.types.Object) -> Preview:
     preview = running.get(lattice_object.name)
     if preview is None:
         preview = running[lattice_object.name] = Preview(lattice_object)
@@ -245,19 +250,19 @@ def start(context, lattice_object) -> Preview:
     return preview
 
 
-def stop(context, name: str) -> None:
+def stop(context: bpy.types.Context, name: str) -> None:
     preview = running.pop(name, None)
     if preview is not None:
         preview.restore(context)
 
 
-def stop_all(context) -> None:
+def stop_all(context: bpy.types.Context) -> None:
     for name in list(running):
         stop(context, name)
 
 
 @contextlib.contextmanager
-def paused(context):
+def paused(context: bpy.types.Context):
     """Every preview off (source state) within the block, back on after it."""
     names = list(running)
     stop_all(context)

@@ -12,12 +12,15 @@ whole frames). Shapes: S subframes; (S, 4, 4) world matrices per control.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+
+import bpy
 
 import numpy as np
 
 from ..blender.controls import ControlRef
-from ..capture.samples import capture
+from ..capture.samples import SampleSet, capture
 from ..lattice.lattice_object import is_animated, lattices_at, warp_options
 from .warp import KEEP_AXIS, ControlSolution, solve, warp_targets
 
@@ -39,7 +42,7 @@ def quarter_frames(frames: np.ndarray) -> np.ndarray:
     return np.sort(np.concatenate([frames[:-1] + q for q in QUARTERS]))
 
 
-def _planted_labels(lattice_object, setup) -> set[str]:
+def _planted_labels(lattice_object: bpy.types.Object, setup) -> set[str]:
     """Controls whose targets keeping the feet planted changes: FK legs and
     their roots, and IK feet held through an animated lattice."""
     labels = set(setup.added)
@@ -70,7 +73,13 @@ def keyed_on_every_frame(ref: ControlRef, frames: np.ndarray) -> bool:
     return True
 
 
-def warp_between(context, lattice_object, samples, refs, setup) -> BetweenFrames | None:
+def warp_between(
+    context: bpy.types.Context,
+    lattice_object: bpy.types.Object,
+    samples: SampleSet,
+    refs: Sequence[ControlRef],
+    setup,
+) -> BetweenFrames | None:
     """The warp of ``refs`` (controls of ``samples``) at the quarter frames of
     the samples' range, evaluated now (the source state), leaving out the
     controls whose targets the feet's planting changes; None when none is left

@@ -313,7 +313,7 @@ class ControlChannels:
 
 
 def _bone_control(
-    ob, arm: ArmatureSamples, ref: ControlRef, driven, locked=frozenset()
+    ob: bpy.types.Object, arm: ArmatureSamples, ref: ControlRef, driven, locked=frozenset()
 ) -> ControlChannels:
     b = arm.bones.index(ref.bone_name)
     pb = ob.pose.bones[ref.bone_name]
@@ -760,7 +760,7 @@ def solve(samples: SampleSet, targets: np.ndarray) -> list[ControlSolution]:
     return Solver(samples).solve(targets)
 
 
-def _object_delta(ob):
+def _object_delta(ob: bpy.types.Object):
     """(delta rotation (3, 3), delta location (3,), delta scale (3,)) of an object."""
     mode = ob.rotation_mode
     if mode == "QUATERNION":
@@ -781,7 +781,9 @@ def _strip_deltas(basis, d_rot, d_loc, d_scale):
     return plain
 
 
-def _solve_object(ref, samples, targets, column, solved, frames=slice(None)) -> ControlSolution:
+def _solve_object(
+    ref: ControlRef, samples: SampleSet, targets, column, solved, frames=slice(None)
+) -> ControlSolution:
     ob = bpy.data.objects[ref.object_name]
     full = samples.objects[ref.object_name]
     data = type(full)(
