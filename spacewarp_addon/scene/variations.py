@@ -135,7 +135,7 @@ def _put_points(lattice_object: bpy.types.Object, flat: np.ndarray) -> None:
     lattice_object.data.update_tag()
 
 
-def _play_copies(sources, number: int, made: list) -> dict[str, str]:
+def _play_copies(sources: dict[bpy.types.Object, tuple], number: int, made: list) -> dict[str, str]:
     """Each object plays a copy of its source action named ``<action>.varNN``
     (appended to ``made``); returns object name -> its copy's name."""
     actions = {}
@@ -150,7 +150,7 @@ def _play_copies(sources, number: int, made: list) -> dict[str, str]:
     return actions
 
 
-def _play(sources) -> None:
+def _play(sources: dict[bpy.types.Object, tuple]) -> None:
     """Every object plays its source action again."""
     for ob, (action, slot) in sources.items():
         ob.animation_data.action = action

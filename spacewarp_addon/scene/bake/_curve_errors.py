@@ -9,9 +9,16 @@ import numpy as np
 from ...kernel.channels import compose_basis
 from ...kernel.rotation import affine_inverse, rotation_angle
 from ..blender.actions import evaluate
+from ..solve.warp import ControlSolution
 
 
-def played_channels(solution, fits, fcurves: dict, frames, use_fitted: bool = True):
+def played_channels(
+    solution: ControlSolution,
+    fits: dict,
+    fcurves: dict,
+    frames: np.ndarray,
+    use_fitted: bool = True,
+):
     """The solution's channels (F, width) with every component a bake wrote as
     its curve plays it at ``frames``, modifiers included: ``fits`` are the
     ChannelFits written (their ``played`` values at the sample frames where the
@@ -30,7 +37,13 @@ def played_channels(solution, fits, fcurves: dict, frames, use_fitted: bool = Tr
     return played
 
 
-def curve_errors(solution, fits, fcurves: dict, frames, use_fitted=True) -> tuple[float, float]:
+def curve_errors(
+    solution: ControlSolution,
+    fits: dict,
+    fcurves: dict,
+    frames: np.ndarray,
+    use_fitted: bool = True,
+) -> tuple[float, float]:
     """(largest distance in scene units, largest angle in degrees) between the
     world matrices the written curves give and those the solved channels give,
     at ``frames`` (the sample frames of ``solution``; ``use_fitted`` False
@@ -46,7 +59,7 @@ def curve_errors(solution, fits, fcurves: dict, frames, use_fitted=True) -> tupl
     return float(distance.max()), float(rotation_angle(played, solution.achieved).max())
 
 
-def many_curve_errors(controls: list[tuple], frames) -> list[tuple[float, float]]:
+def many_curve_errors(controls: list[tuple], frames: np.ndarray) -> list[tuple[float, float]]:
     """``curve_errors`` of many controls, ``controls`` (solution, fits, fcurves)
     all at ``frames`` (their sample frames): the same numbers, those of one
     rotation mode worked out together (every step is frame by frame, so

@@ -18,6 +18,7 @@ Spaces: armature (pose matrices). Shapes: (F, 4, 4) per bone.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import bpy
@@ -88,7 +89,12 @@ def predicted_followers(
 
 
 def _predicted_parents(
-    ob: bpy.types.Object, arm: ArmatureSamples, mine, leaders, solutions, tolerance
+    ob: bpy.types.Object,
+    arm: ArmatureSamples,
+    mine: Sequence[ControlRef],
+    leaders: Sequence[str],
+    solutions: dict,
+    tolerance: float,
 ):
     """The ``_Prediction`` of the risky controls ``mine`` of one armature,
     whose warped controls are ``leaders`` (bone names)."""
@@ -116,7 +122,9 @@ def _predicted_parents(
     return _Prediction(chosen, parents)
 
 
-def _parent_pose(model: ChainModel, arm: ArmatureSamples, parent: str, new_poses, tolerance):
+def _parent_pose(
+    model: ChainModel, arm: ArmatureSamples, parent: str, new_poses: dict, tolerance: float
+):
     """The warped pose (F, 4, 4) of ``parent``: the constraints on the way,
     modeled as Blender evaluates them; where they are not, the pose of the
     warped control the source shows it moving rigidly with (``new_poses``:
@@ -162,7 +170,9 @@ def check_frames(frames: np.ndarray) -> np.ndarray:
     return frames[picks.astype(int)]
 
 
-def missed(solution: ControlSolution, rows, actual: np.ndarray, tolerances) -> bool:
+def missed(
+    solution: ControlSolution, rows: np.ndarray, actual: np.ndarray, tolerances: tuple[float, float]
+) -> bool:
     """Whether the evaluated world matrices (K, 4, 4) at sample ``rows`` miss the
     solution's targets beyond the location or rotation tolerance."""
     target = solution.target[rows]

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 import bpy
 
 from ..blender.actions import channelbag
-from ..blender.controls import TRANSFORM_CHANNELS
+from ..blender.controls import TRANSFORM_CHANNELS, ControlRef
 
 
 def _transform_owners(ob: bpy.types.Object, names: Sequence[str] | None = None):
@@ -73,7 +73,7 @@ def pose_from_text(text: str) -> dict:
     return json.loads(text) if text else {}
 
 
-def control_names(controls, ob: bpy.types.Object) -> set[str] | None:
+def control_names(controls: Sequence[ControlRef] | None, ob: bpy.types.Object) -> set[str] | None:
     """The bone names ("" for the object) among ``controls`` (ControlRefs) that
     belong to ``ob``; None (every channel) when ``controls`` is None."""
     if controls is None:

@@ -48,7 +48,10 @@ def write_curve(fcurve: bpy.types.FCurve, curve: HermiteCurve, first: float, las
 
 
 def simplify_fcurve(
-    fcurve: bpy.types.FCurve, tolerance: float, first=None, last=None
+    fcurve: bpy.types.FCurve,
+    tolerance: float,
+    first: float | None = None,
+    last: float | None = None,
 ) -> SimplifyResult:
     """Reduce the keys of ``fcurve`` between ``first`` and ``last`` (default: its
     first and last key) so that its value stays within ``tolerance`` of what it
@@ -65,7 +68,12 @@ def simplify_fcurve(
 
 
 def simplify_fcurve_to(
-    fcurve: bpy.types.FCurve, frames, targets, tolerance: float, first, last
+    fcurve: bpy.types.FCurve,
+    frames: np.ndarray,
+    targets: np.ndarray,
+    tolerance: float,
+    first: float | None,
+    last: float | None,
 ) -> SimplifyResult:
     """``simplify_fcurve`` against given ``targets`` (S,) at ``frames`` (S,)
     (every frame and frames between, in [first, last]): the fewest keys whose
@@ -130,8 +138,8 @@ def simplify_fcurves(
     fcurves: Sequence[bpy.types.FCurve],
     location_tolerance: float,
     rotation_tolerance: float,
-    first=None,
-    last=None,
+    first: float | None = None,
+    last: float | None = None,
 ) -> SimplifySummary:
     """Simplify each editable F-curve within its channel's tolerance
     (``channel_tolerance``: scene units for locations and other values, degrees
@@ -158,7 +166,7 @@ def simplify_fcurves(
 WRITTEN_KEY = "_spacewarp_written"
 
 
-def remember_written(lattice_object: bpy.types.Object, report) -> None:
+def remember_written(lattice_object: bpy.types.Object, report: object) -> None:
     """Keep which channels a bake wrote (what Simplify on baked channels takes)."""
     written = [[c.label, f.path, f.index] for c in report.controls for f in c.channels]
     lattice_object[WRITTEN_KEY] = json.dumps(written)

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import bpy
 
 from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
 from ..blender import compat
 from ..blender.actions import copy_cycles, read_keys, same_keys, write_keys
+from ..blender.controls import ControlRef
 from ._pose_values import control_names, pose_from_text, pose_to_text, put_back_pose, unkeyed_pose
 
 SOURCE_SUFFIX = ".spacewarp_source"
@@ -23,7 +26,9 @@ def _channelbags(action: bpy.types.Action):
     return out
 
 
-def copy_keys(source_bag, target_bag) -> None:
+def copy_keys(
+    source_bag: bpy.types.ActionChannelbag, target_bag: bpy.types.ActionChannelbag
+) -> None:
     """Make every F-curve of ``target_bag`` hold exactly the keys and Cycles
     modifiers of its twin in ``source_bag``; F-curves the source does not have
     are removed."""
@@ -47,7 +52,11 @@ def copy_keys(source_bag, target_bag) -> None:
             copy_cycles(twin, fcurve)
 
 
-def ensure_sources(settings: bpy.types.PropertyGroup, objects, controls=None) -> int:
+def ensure_sources(
+    settings: bpy.types.PropertyGroup,
+    objects: Sequence[bpy.types.Object],
+    controls: Sequence[ControlRef] | None = None,
+) -> int:
     """Keep an untouched copy of each object's action on the first bake (with a
     fake user, listed in the lattice's settings), and the values of the
     transform channels it does not key (of ``controls``, ControlRefs, the
@@ -95,7 +104,9 @@ def restore_poses(settings: bpy.types.PropertyGroup) -> None:
             put_back_pose(entry.target, pose_from_text(entry.pose))
 
 
-def _restore_keys(entry, ob: bpy.types.Object, remove_created: bool) -> None:
+def _restore_keys(
+    entry: bpy.types.PropertyGroup, ob: bpy.types.Object, remove_created: bool
+) -> None:
     """One entry's object's active action back to its source's keys."""
     adt = ob.animation_data
     action = adt.action if adt is not None else None
@@ -117,7 +128,7 @@ def _restore_keys(entry, ob: bpy.types.Object, remove_created: bool) -> None:
             copy_keys(sources[identifier], bag)
 
 
-def _same_keys(source, target) -> bool:
+def _same_keys(source: bpy.types.FCurve, target: bpy.types.FCurve) -> bool:
     """Whether ``target`` holds exactly the keys of ``source``, bit for bit, and
     neither has a Cycles modifier (``copy_cycles`` would make those again)."""
     if any(m.type == "CYCLES" for m in (*source.modifiers, *target.modifiers)):
@@ -128,7 +139,9 @@ def _same_keys(source, target) -> bool:
     return all(mine.tobytes() == theirs[name].tobytes() for name, mine in read_keys(source).items())
 
 
-def _bag_in_place(source_bag, target_bag) -> bool:
+def _bag_in_place(
+    source_bag: bpy.types.ActionChannelbag, target_bag: bpy.types.ActionChannelbag
+) -> bool:
     """Whether ``copy_keys(source_bag, target_bag)`` would change nothing."""
     channels = {(f.data_path, f.array_index): f for f in source_bag.fcurves}
     targets = {(f.data_path, f.array_index): f for f in target_bag.fcurves}
@@ -176,7 +189,9 @@ class ActionSnapshot:
     they do not key, to be put back exactly if what follows fails (a second
     bake keeps the first one)."""
 
-    def __init__(self, objects, controls=None):
+    def __init__(
+        self, objects: Sequence[bpy.types.Object], controls: Sequence[ControlRef] | None = None
+    ):
         self._entries = []
         self._poses = [(ob, unkeyed_pose(ob, control_names(controls, ob))) for ob in objects]
         for ob in objects:

@@ -4,6 +4,7 @@ in bulk while every key outside the written range stays exactly as it was."""
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 
 import bpy
 
@@ -36,7 +37,7 @@ def enum_name(attribute: str, value: int) -> str:
     return next(item.identifier for item in items if item.value == int(value))
 
 
-def channelbag(ob: bpy.types.Object, create: bool):
+def channelbag(ob: bpy.types.Object, create: bool) -> bpy.types.ActionChannelbag | None:
     """The channelbag of ``ob``'s active action and slot; with ``create``, an
     action, slot and channelbag are made when missing. None if there is none."""
     adt = ob.animation_data
@@ -230,13 +231,13 @@ def rewrite_range(
     write_keys(fcurve, merged)
 
 
-def evaluate(fcurve: bpy.types.FCurve, frames) -> np.ndarray:
+def evaluate(fcurve: bpy.types.FCurve, frames: Sequence[float] | np.ndarray) -> np.ndarray:
     """The F-curve's values (S,) at ``frames`` as Blender plays them, modifiers
     (Cycles) included. RNA has no batch evaluation: one call per frame."""
     return np.array([fcurve.evaluate(f) for f in np.asarray(frames, float)])
 
 
-def sample(fcurve: bpy.types.FCurve, frames) -> np.ndarray:
+def sample(fcurve: bpy.types.FCurve, frames: Sequence[float] | np.ndarray) -> np.ndarray:
     """The F-curve's own values (S,) at ``frames``, its modifiers muted (they
     stay on top of whatever keys are written)."""
     muted = [m for m in fcurve.modifiers if not m.mute]
@@ -254,7 +255,7 @@ def is_cyclic(fcurve: bpy.types.FCurve) -> bool:
     return cycles_modifier(fcurve) is not None
 
 
-def cycles_modifier(fcurve: bpy.types.FCurve):
+def cycles_modifier(fcurve: bpy.types.FCurve) -> bpy.types.FModifier | None:
     """The curve's first unmuted Cycles modifier, or None."""
     return next((m for m in fcurve.modifiers if m.type == "CYCLES" and not m.mute), None)
 
@@ -270,7 +271,7 @@ def repeats_plainly(fcurve: bpy.types.FCurve) -> bool:
 _CYCLES_SETTINGS = ("mode_before", "mode_after", "cycles_before", "cycles_after", "mute")
 
 
-def copy_cycles(source, target) -> None:
+def copy_cycles(source: bpy.types.FCurve, target: bpy.types.FCurve) -> None:
     """Give ``target`` exactly the Cycles modifiers of ``source`` (none if it has none)."""
     for modifier in [m for m in target.modifiers if m.type == "CYCLES"]:
         target.modifiers.remove(modifier)

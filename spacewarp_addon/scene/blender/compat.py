@@ -20,7 +20,7 @@ from bpy_extras import anim_utils
 POSE_BONE_SELECT = "select" in bpy.types.PoseBone.bl_rna.properties
 
 
-def _ensure_channelbag(action: bpy.types.Action, slot):
+def _ensure_channelbag(action: bpy.types.Action, slot: bpy.types.ActionSlot):
     """The channelbag of ``slot`` in ``action``, made with a layer and a keyframe
     strip when missing (what 5.0's ``action_ensure_channelbag_for_slot`` does)."""
     layer = action.layers[0] if len(action.layers) else action.layers.new("Layer")
@@ -36,7 +36,9 @@ ensure_channelbag = getattr(anim_utils, "action_ensure_channelbag_for_slot", _en
 FCURVES_ENSURE = "ensure" in bpy.types.ActionChannelbagFCurves.bl_rna.functions
 
 
-def ensure_fcurve(bag, data_path: str, index: int, group_name: str = ""):
+def ensure_fcurve(
+    bag: bpy.types.ActionChannelbag, data_path: str, index: int, group_name: str = ""
+) -> bpy.types.FCurve:
     """The F-curve of ``data_path[index]`` in channelbag ``bag``, made when missing
     (in the group ``group_name``, made when missing too)."""
     fcurve = bag.fcurves.find(data_path, index=index)

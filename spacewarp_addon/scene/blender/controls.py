@@ -67,7 +67,7 @@ class ControlRef:
             raise InputError(f"control {self.label}: '{ob.name}' has no bone '{self.bone_name}'")
         return pb
 
-    def transform_owner(self):
+    def transform_owner(self) -> bpy.types.PoseBone | bpy.types.Object:
         """The pose bone or object whose channels hold this control's transform."""
         return self.pose_bone() if self.is_bone else self.object()
 
@@ -178,7 +178,7 @@ def split_object_name(spec: str) -> tuple[str, str]:
     return name, rest
 
 
-def resolve_control_specs(specs) -> list[ControlRef]:
+def resolve_control_specs(specs: Sequence[str]) -> list[ControlRef]:
     """Controls from specs ``ARMATURE:BONE_GLOB``, ``ARMATURE:@BONE_COLLECTION``
     or ``OBJECT``, without duplicates; InputError naming a spec that matches
     nothing."""

@@ -10,6 +10,7 @@ Spacewarp module.
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Iterator, Sequence
 
 import bpy
 
@@ -19,7 +20,7 @@ _suspended = 0
 
 
 @contextlib.contextmanager
-def suspended():
+def suspended() -> Iterator[None]:
     """No live preview reacts within the block (Spacewarp's own frame loops)."""
     global _suspended
     _suspended += 1
@@ -41,7 +42,7 @@ def set_frame(scene: bpy.types.Scene, frame: float) -> None:
 
 
 @contextlib.contextmanager
-def evaluating_only(scene: bpy.types.Scene, objects):
+def evaluating_only(scene: bpy.types.Scene, objects: Sequence[bpy.types.Object]) -> Iterator[None]:
     """Within the block, the depsgraph evaluates only ``objects`` and what they
     depend on: every other object is disabled in viewports, which Blender skips
     unless something visible depends on it (a skinned body, props). Restores

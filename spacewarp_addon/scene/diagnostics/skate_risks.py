@@ -10,11 +10,11 @@ import bpy
 
 import numpy as np
 
-from ...kernel import deform, warp_matrices
+from ...kernel import Lattice, deform, warp_matrices
 from ...kernel.footskate import plants, reach_ratio, reach_severity, slide_severity, slide_speed
 from ...kernel.overlay import DEFAULT_COLORS, OverlayGeometry
 from ...kernel.rotation import affine_inverse
-from ..capture.samples import has_samples, stored_samples
+from ..capture.samples import ArmatureSamples, has_samples, stored_samples
 from ..feet.plants import plant_setup_of
 from ..feet.skate_bones import RISKS_KEY
 from ..lattice.lattice_object import kernel_lattice, warp_options
@@ -78,7 +78,14 @@ def footskate(context: bpy.types.Context, lattice_object: bpy.types.Object) -> d
     return {"risks": risks, "frames": samples.frames}
 
 
-def _overreach(lattice, arm, name: str, chain: dict, world, column) -> dict | None:
+def _overreach(
+    lattice: Lattice,
+    arm: ArmatureSamples,
+    name: str,
+    chain: dict,
+    world: np.ndarray,
+    column: dict[str, int],
+) -> dict | None:
     """The overreach risk of one IK chain ({kind, control, bone, severity (F,),
     positions (F, 3)}), from the controls' source world matrices (F, C, 4, 4)
     and their columns by label; None where its bones were not captured."""
@@ -116,7 +123,7 @@ def _planted_bones(lattice_object: bpy.types.Object) -> set[str]:
     return out
 
 
-def risk_geometry(result: dict, colors=DEFAULT_COLORS) -> OverlayGeometry:
+def risk_geometry(result: dict, colors: np.ndarray = DEFAULT_COLORS) -> OverlayGeometry:
     """A dot per frame where a risk warns, coloured by its severity."""
     points, point_colors = [], []
     for risk in result["risks"]:

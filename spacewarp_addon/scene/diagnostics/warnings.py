@@ -6,6 +6,8 @@ from the lattice as its settings evaluate it (interpolation and Outside mode).""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import bpy
 
 import numpy as np
@@ -31,7 +33,11 @@ _cache: dict = {}
 
 
 def _cached(
-    context: bpy.types.Context, lattice_object: bpy.types.Object, product: str, extra_key, compute
+    context: bpy.types.Context,
+    lattice_object: bpy.types.Object,
+    product: str,
+    extra_key: object,
+    compute: Callable[[Lattice], object],
 ):
     """``compute(lattice)`` for the lattice as Blender evaluates it now, kept
     until the lattice, its settings or ``extra_key`` change."""
@@ -56,7 +62,7 @@ def warning_geometry(
     context: bpy.types.Context,
     lattice_object: bpy.types.Object,
     thresholds: StretchThresholds,
-    colors=DEFAULT_COLORS,
+    colors: np.ndarray = DEFAULT_COLORS,
 ) -> tuple[OverlayGeometry, OverlayGeometry, OverlayGeometry] | None:
     """(cells, paths, foot-skate risks) geometry of ``lattice_object`` as Blender
     evaluates it now, cached until the lattice or the thresholds change; None
@@ -64,7 +70,7 @@ def warning_geometry(
     if not has_samples(lattice_object):
         return None
 
-    def compute(lattice):
+    def compute(lattice: Lattice):
         samples = stored_samples(lattice_object)
         source = samples.world_matrices()[..., :3, 3]
         flat = source.reshape(-1, 3)
@@ -91,7 +97,7 @@ def control_warnings(
     if not has_samples(lattice_object):
         return []
 
-    def compute(lattice):
+    def compute(lattice: Lattice):
         samples = stored_samples(lattice_object)
         out = stretch_warnings(lattice, lattice_object, samples, thresholds)
         return out + footskate_warnings(footskate(context, lattice_object))

@@ -203,7 +203,7 @@ def _check_key_spacing(frames: np.ndarray, times: np.ndarray) -> None:
         )
 
 
-def key_points(data, frames: np.ndarray, points: np.ndarray) -> None:
+def key_points(data: bpy.types.Lattice, frames: np.ndarray, points: np.ndarray) -> None:
     """Key the lattice data's point positions at ``frames`` (K,) to ``points``
     (K, N, 3), local space, all at once: one F-curve per point and axis, filled
     with ``foreach_set`` (replacing its keys), keyed as Blender's keyframe
@@ -231,7 +231,7 @@ def key_points(data, frames: np.ndarray, points: np.ndarray) -> None:
             fcurve.update()  # handles from their types
 
 
-def _lattice_channelbag(data):
+def _lattice_channelbag(data: bpy.types.Lattice):
     """The channelbag of the lattice data's action and slot, made when missing."""
     adt = data.animation_data or data.animation_data_create()
     if adt.action is None:

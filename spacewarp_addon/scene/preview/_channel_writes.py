@@ -11,6 +11,7 @@ keep what they show.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import bpy
@@ -50,7 +51,7 @@ class ChannelWrites:
     """Values for the channels of many controls over some frames, set a frame
     (``row``) at a time."""
 
-    def __init__(self, components, lookups: dict | None = None):
+    def __init__(self, components: Sequence[tuple], lookups: dict | None = None):
         """``components``: per control, (ref, [(channel path, values (F, width),
         mask (width,) of components to set)]), every transform channel listed
         (a mask of False keeps the channel as it plays, but watches it).

@@ -9,12 +9,13 @@ change then only sets the cached values.
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Iterator, Sequence
 
 import bpy
 
 import numpy as np
 
-from ...kernel import MatrixWarp
+from ...kernel import Lattice, MatrixWarp
 from ...kernel.errors import RestLatticeChanged
 from ..blender.actions import channelbag
 from ..blender.controls import TRANSFORM_CHANNELS
@@ -32,7 +33,7 @@ from ..solve.warp import KEEP_AXIS, Solver, changed_masks, warp_targets
 from ._channel_writes import ChannelWrites
 
 
-def _lattice_key(lattice) -> bytes:
+def _lattice_key(lattice: Lattice) -> bytes:
     return lattice.matrix_world.tobytes() + lattice.points.tobytes()
 
 
@@ -61,7 +62,7 @@ class Preview:
         self._static = self._static_values()
 
     @property
-    def lattice_object(self):
+    def lattice_object(self) -> bpy.types.Object | None:
         return bpy.data.objects.get(self.name)
 
     def _static_values(self) -> dict:
@@ -134,7 +135,7 @@ class Preview:
         self._set(None, self.solver.solve(targets, achieved=False))
         self._key = key
 
-    def _frame_warp(self, index: int, lattice) -> np.ndarray:
+    def _frame_warp(self, index: int, lattice: Lattice) -> np.ndarray:
         """(1, C, 4, 4) the warped world matrices at frame ``index``: while the
         animator edits at one frame, its weights are computed once."""
         cached = self._frame_weights
@@ -147,7 +148,13 @@ class Preview:
             self._frame_weights = None
             return self._frame_warp(index, lattice)
 
-    def _planted(self, ob: bpy.types.Object, targets, lattices, rows):
+    def _planted(
+        self,
+        ob: bpy.types.Object,
+        targets: np.ndarray,
+        lattices: Sequence[Lattice],
+        rows: np.ndarray,
+    ):
         """The targets with the feet kept planted as the lattice says now."""
         if not (self.plants.legs or self.plants.ik_feet):
             return targets
@@ -165,7 +172,7 @@ class Preview:
         )
         return planted
 
-    def _set(self, index: int, solutions) -> None:
+    def _set(self, index: int, solutions: dict) -> None:
         """Keep the solutions' channels to set: over the range the components
         the warp changes (the others keep playing from their F-curves between
         frames); at one frame every writable one (the same values, without a
@@ -262,7 +269,7 @@ def stop_all(context: bpy.types.Context) -> None:
 
 
 @contextlib.contextmanager
-def paused(context: bpy.types.Context):
+def paused(context: bpy.types.Context) -> Iterator[None]:
     """Every preview off (source state) within the block, back on after it."""
     names = list(running)
     stop_all(context)

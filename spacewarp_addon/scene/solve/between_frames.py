@@ -21,6 +21,7 @@ import numpy as np
 
 from ..blender.controls import ControlRef
 from ..capture.samples import SampleSet, capture
+from ..feet.plants import PlantSetup
 from ..lattice.lattice_object import is_animated, lattices_at, warp_options
 from .warp import KEEP_AXIS, ControlSolution, solve, warp_targets
 
@@ -42,7 +43,7 @@ def quarter_frames(frames: np.ndarray) -> np.ndarray:
     return np.sort(np.concatenate([frames[:-1] + q for q in QUARTERS]))
 
 
-def _planted_labels(lattice_object: bpy.types.Object, setup) -> set[str]:
+def _planted_labels(lattice_object: bpy.types.Object, setup: PlantSetup | None) -> set[str]:
     """Controls whose targets keeping the feet planted changes: FK legs and
     their roots, and IK feet held through an animated lattice."""
     labels = set(setup.added)
@@ -78,7 +79,7 @@ def warp_between(
     lattice_object: bpy.types.Object,
     samples: SampleSet,
     refs: Sequence[ControlRef],
-    setup,
+    setup: PlantSetup | None,
 ) -> BetweenFrames | None:
     """The warp of ``refs`` (controls of ``samples``) at the quarter frames of
     the samples' range, evaluated now (the source state), leaving out the
