@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import fnmatch
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass, field
 
 import bpy
@@ -148,7 +148,12 @@ def _orientation(refs: Sequence[ControlRef], samples: SampleSet, options: Lattic
 
 
 def _store(
-    ob: bpy.types.Object, refs: Sequence[ControlRef], start, end, options: LatticeOptions, captured
+    ob: bpy.types.Object,
+    refs: Sequence[ControlRef],
+    start: int,
+    end: int,
+    options: LatticeOptions,
+    captured: object,
 ) -> None:
     """A Spacewarp lattice's settings and captured motion, saved with the file."""
     samples, risks, setup = captured.samples, captured.risks, captured.setup
@@ -240,9 +245,9 @@ def build_lattice(
     refs: list[ControlRef],
     start: int,
     end: int,
-    options=LatticeOptions(),
+    options: LatticeOptions = LatticeOptions(),
     progress: Callable[[int, int], None] | None = None,
-):
+) -> bpy.types.Object:
     """A Spacewarp lattice object enclosing the controls' motion over frames
     start..end, its settings and captured source motion stored on it."""
     check_resolution(tuple(options.resolution))
@@ -269,8 +274,8 @@ def adopt_lattice(
     start: int,
     end: int,
     interpolation: str | None = None,
-    plants=None,
-):
+    plants: LatticeOptions | None = None,
+) -> bpy.types.Object:
     """Make a plain lattice object (its shape and box as they are) the Spacewarp
     lattice of the controls over start..end. ``interpolation`` None keeps the
     lattice's own Blender type (of its U axis); ``plants`` (a LatticeOptions)
@@ -363,8 +368,8 @@ def start_bake(
     ob: bpy.types.Object,
     settings: BakeSettings,
     sources_in_place: bool = False,
-    prepared=None,
-):
+    prepared: object = None,
+) -> Generator[tuple[int, int], None, BakeReport]:
     """Check and prepare a bake of Spacewarp lattice ``ob``; InputError
     (nothing changed) when it cannot run. Returns the bake as a generator that
     yields (done, total) after each step and returns the ``BakeReport``.
@@ -423,7 +428,7 @@ def _bake(
     ob: bpy.types.Object,
     warp: WarpSolution,
     settings: BakeSettings,
-    sources_in_place=False,
+    sources_in_place: bool = False,
 ):
     owners = list(dict.fromkeys(ref.object() for ref in warp.samples.controls))
     with preview.paused(context):

@@ -15,12 +15,13 @@ the source curves mapped the same way at every quarter frame.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..blender.actions import cycles_modifier, evaluate, is_cyclic, repeats_plainly, write_keys
+from ..solve.warp import ControlSolution
 from .simplify import sample_frames
 
 #: Relative size of what a channel map may miss and still count as exact:
@@ -79,7 +80,15 @@ def _same_structure(a: dict, b: dict) -> bool:
     )
 
 
-def affine_fits(solution, components, curves, originals, frames, tolerance, make_fit) -> dict:
+def affine_fits(
+    solution: ControlSolution,
+    components: Sequence[tuple],
+    curves: dict,
+    originals: dict,
+    frames: np.ndarray,
+    tolerance: Callable[[str, int], float],
+    make_fit: Callable[..., object],
+) -> dict:
     """Write exactly the components of ``solution`` that an affine warp maps.
 
     ``components`` are (channel, index, values) the warp changes, ``curves`` and
@@ -114,7 +123,9 @@ def affine_fits(solution, components, curves, originals, frames, tolerance, make
     return written
 
 
-def _source_curves(group, width, curves, originals, first, last) -> dict[int, SourceCurve]:
+def _source_curves(
+    group: str, width: int, curves: dict, originals: dict, first: float, last: float
+) -> dict[int, SourceCurve]:
     """Component -> its ``SourceCurve``: ``UNKEYED`` where it has no keys, marked
     ``outside`` where it has keys outside [first, last]."""
     out = {}

@@ -12,6 +12,7 @@ which hangs from the control).
 from __future__ import annotations
 
 import fnmatch
+from collections.abc import Collection, Sequence
 from dataclasses import asdict, dataclass
 
 import bpy
@@ -105,7 +106,7 @@ def foot_level(points: np.ndarray) -> float:
     return float(z.min() + FOOT_HEIGHT * np.ptp(z))
 
 
-def at_foot_level(ob: bpy.types.Object, points) -> np.ndarray:
+def at_foot_level(ob: bpy.types.Object, points: np.ndarray) -> np.ndarray:
     """(N,) whether each of ``points`` (N, 3), armature ``ob``'s armature space,
     is at a foot's level in the rest skeleton: ``foot_level`` of its rest heads
     and tails, all with the object's transform applied (up is the world's)."""
@@ -130,7 +131,9 @@ def constrained(pose_bone: bpy.types.PoseBone) -> bool:
     return any(c.enabled and c.influence > 0 for c in pose_bone.constraints)
 
 
-def control_above(bone, controls, include_self: bool = False) -> str:
+def control_above(
+    bone: bpy.types.Bone | bpy.types.PoseBone, controls: Collection[str], include_self: bool = False
+) -> str:
     """The nearest ancestor of ``bone`` (or the bone itself, ``include_self``)
     whose name is among ``controls``; "" for none."""
     chain = (bone, *bone.parent_recursive) if include_self else bone.parent_recursive
@@ -143,7 +146,7 @@ def base_name(name: str) -> str:
     return name.rsplit(":", 1)[-1].rsplit("|", 1)[-1].lower()
 
 
-def is_helper(bone, size: float) -> bool:
+def is_helper(bone: bpy.types.Bone | bpy.types.PoseBone, size: float) -> bool:
     """Whether a bone does not bend a limb: near-zero length, or named as a
     twist, roll, share or helper bone."""
     name = base_name(bone.name)
@@ -165,11 +168,11 @@ class _Skeleton:
             below = (self.below[c.name] for c in bone.children)
             self.below[bone.name] = own + max(below, default=0.0)
 
-    def main_child(self, bone):
+    def main_child(self, bone: bpy.types.Bone | bpy.types.PoseBone):
         children = sorted(bone.children, key=lambda c: (self.helper[c.name], -self.below[c.name]))
         return children[0] if children and self.below[children[0].name] > 0 else None
 
-    def branches(self, bone) -> bool:
+    def branches(self, bone: bpy.types.Bone | bpy.types.PoseBone) -> bool:
         """Whether more than one limb hangs from ``bone`` (a spine's legs and
         neck; a twist bone beside the main child is no limb)."""
         main = self.main_child(bone)
@@ -209,7 +212,7 @@ class _Skeleton:
                 yield chain[i], chain[i + 1], chain[i + 2]
 
 
-def _parents_first(bones) -> list:
+def _parents_first(bones: Sequence) -> list:
     out, stack = [], [b for b in bones if b.parent is None]
     while stack:
         bone = stack.pop()
@@ -218,11 +221,16 @@ def _parents_first(bones) -> list:
     return out
 
 
-def _leg(ob: bpy.types.Object, thigh, shin, foot) -> Leg:
+def _leg(
+    ob: bpy.types.Object,
+    thigh: bpy.types.Bone | bpy.types.PoseBone,
+    shin: bpy.types.Bone | bpy.types.PoseBone,
+    foot: bpy.types.Bone | bpy.types.PoseBone,
+) -> Leg:
     return Leg(ob.name, thigh.name, shin.name, foot.name, (0.0, float(foot.length), 0.0))
 
 
-def _leg_of_foot(ob: bpy.types.Object, foot) -> Leg | None:
+def _leg_of_foot(ob: bpy.types.Object, foot: bpy.types.Bone | bpy.types.PoseBone) -> Leg | None:
     """The leg above a foot bone named by the animator: its nearest limb bones
     above (twist and helper bones skipped)."""
     size = skeleton_size(ob)
@@ -274,7 +282,7 @@ def _names(leg: Leg) -> tuple[str, str, str]:
     return leg.thigh, leg.shin, leg.foot
 
 
-def _standing_limbs(ob: bpy.types.Object, limbs) -> list[Leg]:
+def _standing_limbs(ob: bpy.types.Object, limbs: Sequence[tuple]) -> list[Leg]:
     """The limbs that are legs: their foot low and below their hip, in the rest
     skeleton if any limb stands there, else as posed now (where a hand may be
     low too, so only the limbs that hang nearest the root, hips before
@@ -285,12 +293,16 @@ def _standing_limbs(ob: bpy.types.Object, limbs) -> list[Leg]:
     order = {id(rest): ob.data.bones, id(posed): ob.pose.bones}
     rows = {key: {b.name: i for i, b in enumerate(seq)} for key, seq in order.items()}
 
-    def stands(points, thigh, foot):
+    def stands(
+        points: np.ndarray,
+        thigh: bpy.types.Bone | bpy.types.PoseBone,
+        foot: bpy.types.Bone | bpy.types.PoseBone,
+    ):
         row = rows[id(points)]
         down = points[row[thigh.name]] - points[row[foot.name]]
         return down[2] > 0.5 * np.linalg.norm(down)
 
-    def low(points, foot):
+    def low(points: np.ndarray, foot: bpy.types.Bone | bpy.types.PoseBone):
         return points[rows[id(points)][foot.name], 2] <= foot_level(points)
 
     upright = any(stands(rest, thigh, foot) for thigh, _, foot in limbs)
@@ -315,12 +327,12 @@ def _standing_limbs(ob: bpy.types.Object, limbs) -> list[Leg]:
     return [_leg(ob, *limb) for limb in limbs if limb in chosen]
 
 
-def _attachment(bone):
+def _attachment(bone: bpy.types.Bone | bpy.types.PoseBone):
     """The nearest ancestor of ``bone`` that branches (more than one child)."""
     return next((b for b in bone.parent_recursive if len(b.children) > 1), None)
 
 
-def _twins(a, b) -> bool:
+def _twins(a: tuple, b: tuple) -> bool:
     """Whether limbs ``a`` and ``b`` (thigh, shin, foot) mirror each other."""
     pairs = zip(a, b, strict=True)
     same = all(abs(x.length - y.length) <= 0.05 * max(x.length, y.length) for x, y in pairs)
@@ -332,7 +344,7 @@ def _distinct(ob: bpy.types.Object, legs: list[Leg]) -> list[Leg]:
     whose names carry no ORG/MCH/DEF/IK/FK mark."""
     size, bones = skeleton_size(ob), ob.data.bones
 
-    def marked(leg):
+    def marked(leg: Leg):
         return sum(_is_marked(b) for b in _names(leg))
 
     out: list[Leg] = []
@@ -366,7 +378,7 @@ class IKChain:
     length: float
 
 
-def ik_chains(ob: bpy.types.Object, controls) -> list[IKChain]:
+def ik_chains(ob: bpy.types.Object, controls: Collection[str]) -> list[IKChain]:
     """The IK chains of armature ``ob`` that the bone names ``controls`` drive."""
     controls, bones, out = set(controls), ob.data.bones, []
     for pb in ob.pose.bones:
@@ -384,7 +396,7 @@ def ik_chains(ob: bpy.types.Object, controls) -> list[IKChain]:
     return out
 
 
-def find_ik_feet(ob: bpy.types.Object, controls) -> list[IKFoot]:
+def find_ik_feet(ob: bpy.types.Object, controls: Collection[str]) -> list[IKFoot]:
     """IK-driven feet among the bone names ``controls`` of armature ``ob``: the
     control an IK constraint's target hangs from (or is), for chains that end
     near the ground."""

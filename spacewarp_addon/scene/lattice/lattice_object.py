@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import bpy
 
 import numpy as np
@@ -21,7 +23,9 @@ BLENDER_TO_KERNEL = {
 KERNEL_TO_BLENDER = {v: k for k, v in BLENDER_TO_KERNEL.items()}
 
 
-def point_array(points, attribute: str, shape) -> np.ndarray:
+def point_array(
+    points: bpy.types.bpy_prop_collection, attribute: str, shape: Sequence[int]
+) -> np.ndarray:
     """(l, m, n, 3) array of a lattice point attribute (Blender orders u fastest)."""
     flat = np.empty(len(points) * 3, dtype=np.float32)
     points.foreach_get(attribute, flat)
@@ -51,8 +55,8 @@ def warp_options(settings: bpy.types.PropertyGroup) -> dict:
 def kernel_lattice(
     lattice_object: bpy.types.Object,
     depsgraph: bpy.types.Depsgraph | None = None,
-    interpolation=None,
-    rest=None,
+    interpolation: str | Sequence[str] | None = None,
+    rest: np.ndarray | None = None,
     **options,
 ) -> Lattice:
     """The kernel lattice of a Blender lattice object, as Blender evaluates it.
@@ -105,7 +109,9 @@ def write_points(lattice_object: bpy.types.Object, lattice: Lattice) -> None:
     data.update_tag()
 
 
-def create_lattice_object(collection, lattice: Lattice, name: str = "Spacewarp"):
+def create_lattice_object(
+    collection: bpy.types.Collection, lattice: Lattice, name: str = "Spacewarp"
+) -> bpy.types.Object:
     """A new Blender lattice object with the kernel lattice's box, resolution,
     points and (for Blender's types) interpolation, linked into ``collection``."""
     data = bpy.data.lattices.new(name)
@@ -132,7 +138,7 @@ def is_spacewarp_lattice(ob: bpy.types.Object) -> bool:
     return ob is not None and ob.type == "LATTICE" and ob.spacewarp.is_warp
 
 
-def lattice_of_selection(context: bpy.types.Context):
+def lattice_of_selection(context: bpy.types.Context) -> bpy.types.Object | None:
     """The Spacewarp lattice of the selected controls (pose bones, objects) or,
     failing that, of the active object: the one holding most of them, the
     latest built on a tie; None when no lattice warps any of them. What Bake
@@ -154,7 +160,7 @@ def lattice_of_selection(context: bpy.types.Context):
     return best
 
 
-def select_points_of_cells(ob: bpy.types.Object, cell_mask) -> None:
+def select_points_of_cells(ob: bpy.types.Object, cell_mask: np.ndarray) -> None:
     """Select the corner points of every cell in ``cell_mask`` (l-1, m-1, n-1)
     of lattice object ``ob`` and deselect the others, in Edit Mode too."""
     data = ob.data
@@ -194,7 +200,10 @@ def is_animated(lattice_object: bpy.types.Object) -> bool:
 
 
 def lattices_at(
-    context: bpy.types.Context, lattice_object: bpy.types.Object, frames, **options
+    context: bpy.types.Context,
+    lattice_object: bpy.types.Object,
+    frames: Sequence[float] | np.ndarray,
+    **options,
 ) -> list[Lattice]:
     """The kernel lattice as Blender evaluates it at each of ``frames``; a single
     one when the lattice is not animated."""

@@ -14,6 +14,7 @@ Spaces: world. Targets (3,) in scene units; orientations as quaternions (w, x, y
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import bpy
@@ -21,6 +22,7 @@ import bpy
 import numpy as np
 from bpy_extras.anim_utils import action_get_channelbag_for_slot
 
+from ...kernel import Lattice
 from ...kernel.errors import InputError
 from ...kernel.pins import Pins, PinSolution, solve_pins
 from ...kernel.rotation import matrix_to_quaternion, quaternion_to_matrix
@@ -293,11 +295,11 @@ class PinReport:
         return text
 
 
-def _point_paths(data) -> list[str]:
+def _point_paths(data: bpy.types.Lattice) -> list[str]:
     return [f"points[{i}].co_deform" for i in range(len(data.points))]
 
 
-def clear_point_keys(data) -> None:
+def clear_point_keys(data: bpy.types.Lattice) -> None:
     """Remove the keys of the lattice data's point positions (an earlier solve's)."""
     adt = data.animation_data
     if adt is None or adt.action is None:
@@ -310,7 +312,9 @@ def clear_point_keys(data) -> None:
         bag.fcurves.remove(fcurve)
 
 
-def _key_points(ob: bpy.types.Object, lattices, frames) -> None:
+def _key_points(
+    ob: bpy.types.Object, lattices: Sequence[Lattice], frames: np.ndarray | None
+) -> None:
     data = ob.data
     paths = _point_paths(data)
     for lattice, frame in zip(lattices, frames, strict=True):
@@ -371,8 +375,8 @@ def solve_live(context: bpy.types.Context, lattice_object: bpy.types.Object) -> 
         return None
 
 
-def _subset(pins: Pins, chosen) -> Pins:
-    def take(a):
+def _subset(pins: Pins, chosen: np.ndarray) -> Pins:
+    def take(a: np.ndarray):
         return None if a is None else a[chosen]
 
     return Pins(
@@ -385,7 +389,13 @@ def _subset(pins: Pins, chosen) -> Pins:
     )
 
 
-def _report(pins, solutions: list[PinSolution], frames, tolerance: float, still=False):
+def _report(
+    pins: list[Pin],
+    solutions: list[PinSolution],
+    frames: np.ndarray | None,
+    tolerance: float,
+    still: bool = False,
+):
     """The PinReport of pins (list[Pin]) met by solutions, keyed at ``frames``
     (none: one still lattice, ``still`` when it was asked to be)."""
     if not frames:
@@ -440,9 +450,9 @@ def add_pin(
     context: bpy.types.Context,
     lattice_object: bpy.types.Object,
     control: str,
-    to_cursor=False,
-    with_rotation=False,
-    weight=1.0,
+    to_cursor: bool = False,
+    with_rotation: bool = False,
+    weight: float = 1.0,
 ) -> Pin:
     """Pin ``control`` (a label) at the current frame where it is now (after the
     animator moved it) or at the 3D cursor; with its orientation if asked."""
