@@ -16,14 +16,17 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 
 import bpy
 
 import numpy as np
 
+from ...kernel import Lattice
 from ...kernel.contacts import (
     BLEND_FRAMES,
+    ContactThresholds,
     blended,
     default_thresholds,
     find_contacts,
@@ -122,7 +125,7 @@ class PlantSetup:
         they were, the share of the character's height a human leg is."""
         return self.leg_lengths.get(foot, LEG_SHARE * self.heights.get(armature, 0.0))
 
-    def thresholds(self, foot: str, armature: str, fps: float | None = None):
+    def thresholds(self, foot: str, armature: str, fps: float | None = None) -> ContactThresholds:
         """Contact thresholds of a foot at ``fps`` (default the setup's)."""
         return default_thresholds(self.leg_length(foot, armature), fps or self.fps)
 
@@ -318,7 +321,14 @@ class PlantReport:
         return "; ".join(notes)
 
 
-def _held(target, source, runs, lattices, keep_axis, blend=BLEND_FRAMES):
+def _held(
+    target: np.ndarray,
+    source: np.ndarray,
+    runs: np.ndarray | None,
+    lattices: Sequence[Lattice],
+    keep_axis: int | None,
+    blend: int = BLEND_FRAMES,
+):
     """A foot's target (F, 4, 4) with the lattice's animation frozen during its
     contacts (``kernel.contacts.frozen_warp``), blended in and out over
     ``blend`` frames outside them, and the holding weight (F,)."""
@@ -344,7 +354,7 @@ class _Pose:
         """The column of an armature's root control (None for none)."""
         return self.column.get(f"{armature}:{root}") if root else None
 
-    def carry(self, root_column) -> np.ndarray:
+    def carry(self, root_column: int) -> np.ndarray:
         """(F, 4, 4) what moves a bone hanging unchanged from the root (so far)."""
         if root_column is None:
             return np.broadcast_to(np.eye(4), self.targets[:, 0].shape)
@@ -359,11 +369,11 @@ def planted_targets(
     setup: PlantSetup,
     contacts: list[Contact],
     enabled: bool = True,
-    lattices=(),
-    keep_axis=None,
-    rows=None,
-    pinned=(),
-    world=None,
+    lattices: Sequence[Lattice] = (),
+    keep_axis: int | None = None,
+    rows: np.ndarray | None = None,
+    pinned: Collection[str] = (),
+    world: np.ndarray | None = None,
 ) -> tuple[np.ndarray, PlantReport]:
     """The warp's targets (F, C, 4, 4) with the feet kept planted (``enabled``)
     or, off, with the legs captured for it following their roots unchanged.
@@ -408,13 +418,20 @@ class _Holds:
     out once per foot and contacts (the passes of ``_plant_group`` ask again
     for the feet whose contacts they keep)."""
 
-    def __init__(self, pose: _Pose, setup: PlantSetup, contacts, lattices, keep_axis):
+    def __init__(
+        self,
+        pose: _Pose,
+        setup: PlantSetup,
+        contacts: list[Contact],
+        lattices: Sequence[Lattice],
+        keep_axis: int | None,
+    ):
         self.pose, self.setup, self.contacts = pose, setup, contacts
         self.lattices, self.keep_axis = lattices, keep_axis
         self.armature = {foot.label: foot.armature for foot in (*setup.legs, *setup.ik_feet)}
         self.done: dict = {}
 
-    def __call__(self, label: str, runs=None):
+    def __call__(self, label: str, runs: np.ndarray | None = None):
         runs = _runs(self.contacts, label, self.pose.frames) if runs is None else runs
         key = (label, runs.shape, runs.astype(int).tobytes())
         if key not in self.done:
@@ -425,7 +442,13 @@ class _Holds:
         return self.done[key]
 
 
-def _group(pose: _Pose, setup: PlantSetup, contacts, legs: list[Leg], pinned) -> _Group:
+def _group(
+    pose: _Pose,
+    setup: PlantSetup,
+    contacts: list[Contact],
+    legs: list[Leg],
+    pinned: Collection[str],
+) -> _Group:
     """The legs of one root as ``_plant_group`` plants them: their contacts,
     the root's column and how far it may be lowered (not at all when the
     animator pinned it)."""
@@ -446,7 +469,7 @@ def _by_root(legs: list[Leg]) -> dict[tuple[str, str], list[Leg]]:
     return groups
 
 
-def _follow_root(pose: _Pose, legs, root_column, added: set[str]) -> None:
+def _follow_root(pose: _Pose, legs: list[Leg], root_column: int, added: set[str]) -> None:
     """Plants off: the legs' bones captured only for planting hang from their
     root unchanged."""
     carry = pose.carry(root_column)
@@ -473,7 +496,7 @@ class _Group:
     blends: dict[str, int] = field(default_factory=dict)  # label -> hold blend (frames)
 
 
-def _plant_group(pose: _Pose, group: _Group, held, report) -> None:
+def _plant_group(pose: _Pose, group: _Group, held: _Holds, report: PlantReport) -> None:
     """Plant the legs of one root, never worse than off: a contact where the
     planted foot would slide more than the plain warp's (where the leg cannot
     reach its hold, or the hold moves) keeps the plain warp (blended in and
@@ -532,7 +555,9 @@ def _plain_feet(pose: _Pose, group: _Group) -> dict[str, np.ndarray]:
     return out
 
 
-def _worse_contacts(pose: _Pose, group: _Group, solves: _Solves, missed, dropped) -> dict:
+def _worse_contacts(
+    pose: _Pose, group: _Group, solves: _Solves, missed: dict, dropped: dict
+) -> dict:
     """Label -> {(first, last): why} of the contacts (frame indices) held now
     where the planted foot, as solved (the root lowered), travels further than
     the plain warp's (``solves.plain_steps``) over the contact and its blend
@@ -588,7 +613,9 @@ class _Solves:
         self.lowering: tuple | None = None  # (the PlantedLegs, their root lowering)
         self.solved: dict[str, tuple] = {}  # label -> (target, weight, lowering, solve)
 
-    def planted_leg(self, pose: _Pose, leg: Leg, carry, target, weight) -> PlantedLeg:
+    def planted_leg(
+        self, pose: _Pose, leg: Leg, carry: np.ndarray, target: np.ndarray, weight: np.ndarray
+    ) -> PlantedLeg:
         """The leg's ``PlantedLeg`` for its foot's ``target`` (F, 4, 4) and ``weight`` (F,)."""
         last = self.planted.get(leg.label)
         if last is not None and last[0] is target and last[1] is weight:
@@ -611,7 +638,15 @@ class _Solves:
         self.lowering = (planted, lowering)
         return lowering
 
-    def solve(self, pose: _Pose, leg: Leg, carry, target, weight, lowering) -> tuple:
+    def solve(
+        self,
+        pose: _Pose,
+        leg: Leg,
+        carry: np.ndarray,
+        target: np.ndarray,
+        weight: np.ndarray,
+        lowering: np.ndarray,
+    ) -> tuple:
         """``solve_leg`` of a leg for its foot's ``target`` and ``weight``, the
         root lowered by ``lowering`` (F,) and carried by ``carry`` (F, 4, 4)."""
         last = self.solved.get(leg.label)
@@ -638,7 +673,15 @@ class _Solves:
         return solved
 
 
-def _plant_legs(pose: _Pose, legs, feet, root_column, limit: float, report, solves=None) -> dict:
+def _plant_legs(
+    pose: _Pose,
+    legs: list[Leg],
+    feet: dict,
+    root_column: int,
+    limit: float,
+    report: PlantReport,
+    solves: _Solves | None = None,
+) -> dict:
     """Solve the legs of one root (in ``pose.out``) for their feet's held
     targets (label -> ((F, 4, 4), holding weight (F,))), the root lowered
     where a foot on the ground is out of reach, at most ``limit``. Returns
@@ -731,7 +774,7 @@ def remove_contact(settings: bpy.types.PropertyGroup, index: int) -> bool:
 PLANT_REPORT_KEY = "_spacewarp_plant_report"
 
 
-def remember_plants(lattice_object: bpy.types.Object, plants) -> None:
+def remember_plants(lattice_object: bpy.types.Object, plants: PlantReport | None) -> None:
     """Keep what a bake's planting did (a ``PlantReport``, or None) on the lattice."""
     lattice_object[PLANT_REPORT_KEY] = json.dumps(plants.as_dict() if plants is not None else {})
 

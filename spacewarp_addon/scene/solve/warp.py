@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import functools
 from collections import OrderedDict
-from collections.abc import Callable, Hashable, Sequence
+from collections.abc import Callable, Collection, Hashable, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -177,7 +177,7 @@ def changed_masks(
 
 
 @functools.lru_cache(maxsize=256)
-def _tolerance_shares(names: tuple, tolerance) -> np.ndarray:
+def _tolerance_shares(names: tuple, tolerance: Tolerance) -> np.ndarray:
     """(components,) ``UNCHANGED_SHARE`` of each named component's tolerance."""
     return UNCHANGED_SHARE * np.array([tolerance(name, index) for name, index in names])
 
@@ -232,7 +232,13 @@ def _captured_channels(values: dict[str, np.ndarray], rotation_mode: str) -> Cha
     )
 
 
-def _locks(owner, rotation_mode: str, connected: bool, driven: set, prefix: str):
+def _locks(
+    owner: bpy.types.PoseBone | bpy.types.Object,
+    rotation_mode: str,
+    connected: bool,
+    driven: set,
+    prefix: str,
+):
     """Writable components per channel path: False where locked, driven or connected."""
     location = ~np.array(owner.lock_location, dtype=bool)
     if connected:
@@ -264,7 +270,7 @@ def locked_fcurve_paths(ob: bpy.types.Object) -> set[tuple[str, int]]:
     return {(fc.data_path, fc.array_index) for fc in bag.fcurves if fc.lock}
 
 
-def _locked_note(locked, prefix: str, paths) -> list[str]:
+def _locked_note(locked: Collection[str], prefix: str, paths: Sequence[str]) -> list[str]:
     """The note naming the locked F-curves of a control's channels ``paths``
     (data paths after ``prefix``), or none."""
     names = sorted(
@@ -277,7 +283,9 @@ def _locked_note(locked, prefix: str, paths) -> list[str]:
     return [f"F-curves locked in the Graph Editor are not written: {', '.join(names)}"]
 
 
-def _notes(writable, owner, connected: bool, driven_any: bool) -> list[str]:
+def _notes(
+    writable: dict, owner: bpy.types.PoseBone | bpy.types.Object, connected: bool, driven_any: bool
+) -> list[str]:
     notes = []
     if connected:
         notes.append("connected bone: location cannot change")
@@ -313,7 +321,11 @@ class ControlChannels:
 
 
 def _bone_control(
-    ob: bpy.types.Object, arm: ArmatureSamples, ref: ControlRef, driven, locked=frozenset()
+    ob: bpy.types.Object,
+    arm: ArmatureSamples,
+    ref: ControlRef,
+    driven: set,
+    locked: Collection[str] = frozenset(),
 ) -> ControlChannels:
     b = arm.bones.index(ref.bone_name)
     pb = ob.pose.bones[ref.bone_name]
@@ -601,7 +613,9 @@ class Solver:
             )
         return cached
 
-    def _stacked_at(self, plan: _ArmaturePlan, bones: tuple, frames, frames_key):
+    def _stacked_at(
+        self, plan: _ArmaturePlan, bones: tuple, frames: np.ndarray | slice, frames_key: str | tuple
+    ):
         """``_stacked`` at ``frames``, kept while solves at those frames are kept."""
         at = self._cache.at(frames_key)
         key = (plan.samples.name, bones)
@@ -628,7 +642,14 @@ class Solver:
             ]
         return cached
 
-    def _convert(self, plan: _ArmaturePlan, bones, wanted, frames, frames_key) -> _Converted:
+    def _convert(
+        self,
+        plan: _ArmaturePlan,
+        bones: Sequence[str],
+        wanted: np.ndarray,
+        frames: np.ndarray | slice,
+        frames_key: str | tuple,
+    ) -> _Converted:
         """Channels of ``bones`` (n,) from their wanted bases (F, n, 4, 4), the
         captured ones moved by the change and locked components kept."""
         location, rotation, scale = split_basis(wanted)
@@ -649,13 +670,19 @@ class Solver:
             parts.append(_ConvertedPart(group, final, ChangeSize.of(final, *stacked.captured)))
         return _Converted(parts, wanted.shape, wanted.dtype)
 
-    def _settle(self, plan: _ArmaturePlan, frames, frames_key, settled: dict):
+    def _settle(
+        self,
+        plan: _ArmaturePlan,
+        frames: np.ndarray | slice,
+        frames_key: str | tuple,
+        settled: dict,
+    ):
         """The chain's ``settle``: only bones whose locked channels change their
         pose *and* that others hang below are settled within the chain (their
         children follow the settled pose); all others are converted at once
         after it. Their channels go into ``settled`` (bone -> ``_Settled``)."""
 
-        def settle(indices, wanted):
+        def settle(indices: Sequence, wanted: np.ndarray):
             limited = [j for j, b in enumerate(indices) if b in plan.settle_in_chain]
             if not limited:
                 return wanted
@@ -668,7 +695,15 @@ class Solver:
 
         return settle
 
-    def _chain(self, plan: _ArmaturePlan, targets, frames, frames_key, achieved, settled):
+    def _chain(
+        self,
+        plan: _ArmaturePlan,
+        targets: np.ndarray,
+        frames: np.ndarray | slice,
+        frames_key: str | tuple,
+        achieved: bool,
+        settled: dict,
+    ):
         """New poses and wanted bases (F, B, 4, 4) of the plan's bones through
         the chain, for the controls' targets (F, C, 4, 4)."""
         arm = plan.samples
@@ -686,7 +721,12 @@ class Solver:
         )
 
     def _solve_armature(
-        self, plan: _ArmaturePlan, targets, frames, frames_key, achieved: bool
+        self,
+        plan: _ArmaturePlan,
+        targets: np.ndarray,
+        frames: np.ndarray | slice,
+        frames_key: str | tuple,
+        achieved: bool,
     ) -> dict:
         settled: dict[int, _Settled] = {}
         new_pose, wanted = self._chain(plan, targets, frames, frames_key, achieved, settled)
@@ -720,7 +760,9 @@ class Solver:
             )
         return out
 
-    def _records(self, plan: _ArmaturePlan, frames, frames_key) -> list[_Record]:
+    def _records(
+        self, plan: _ArmaturePlan, frames: np.ndarray | slice, frames_key: str | tuple
+    ) -> list[_Record]:
         """The plan's controls at ``frames``, kept while solves at those frames are kept."""
         records = self._cache.at(frames_key).records
         name = plan.samples.name
@@ -772,7 +814,7 @@ def _object_delta(ob: bpy.types.Object):
     return rotation, np.array(ob.delta_location), np.array(ob.delta_scale)
 
 
-def _strip_deltas(basis, d_rot, d_loc, d_scale):
+def _strip_deltas(basis: np.ndarray, d_rot: np.ndarray, d_loc: np.ndarray, d_scale: np.ndarray):
     """matrix_basis = T(loc + dloc) @ D @ R @ S(scale * dscale): the part of the
     channels alone, T(loc) @ R @ S(scale)."""
     plain = basis.copy()
@@ -782,7 +824,12 @@ def _strip_deltas(basis, d_rot, d_loc, d_scale):
 
 
 def _solve_object(
-    ref: ControlRef, samples: SampleSet, targets, column, solved, frames=slice(None)
+    ref: ControlRef,
+    samples: SampleSet,
+    targets: np.ndarray,
+    column: int,
+    solved: dict,
+    frames: np.ndarray | slice = slice(None),
 ) -> ControlSolution:
     ob = bpy.data.objects[ref.object_name]
     full = samples.objects[ref.object_name]
