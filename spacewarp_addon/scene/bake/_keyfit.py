@@ -29,7 +29,6 @@ from ..blender.actions import (
     rewrite_range,
     write_keys,
 )
-from ..capture.samples import SampleSet
 from .simplify import simplify_fcurve, simplify_fcurve_to, write_curve
 
 
@@ -91,7 +90,7 @@ def fit_samples(
     at, values = (np.asarray(a, dtype=float) for a in between)
     per = len(at) // (len(frames) - 1)
 
-    def woven(whole, inner):
+    def woven(whole: dict, inner: dict):
         body = np.concatenate([whole[:-1, None], inner.reshape(-1, per)], axis=1)
         return np.append(body.ravel(), whole[-1])
 
@@ -114,7 +113,7 @@ def measured(
     return float(np.abs(values - targets).max()), values
 
 
-def _inside(keys, first, last):
+def _inside(keys: dict, first: float, last: float):
     frames = keys["co"][0::2]
     return (frames >= first - 1e-4) & (frames <= last + 1e-4)
 
@@ -123,7 +122,11 @@ _AUTOMATIC = ("AUTO", "AUTO_CLAMPED")
 
 
 def _restore_handle_types(
-    fcurve: bpy.types.FCurve, original, samples: SampleSet, wanted, tolerance
+    fcurve: bpy.types.FCurve,
+    original: dict,
+    samples: np.ndarray,
+    wanted: np.ndarray,
+    tolerance: float,
 ):
     """Give the animator's keys back their automatic handles (Auto, Auto
     Clamped) wherever the curve stays within ``tolerance`` of ``wanted`` at
@@ -175,7 +178,12 @@ def _keyed_on_every_frame(key_frames: np.ndarray, frames: np.ndarray) -> bool:
     return len(key_frames) == len(frames) and bool(np.all(np.abs(key_frames - frames) < 1e-3))
 
 
-def _set_inside(keys, inside, values, handles=None):
+def _set_inside(
+    keys: dict,
+    inside: np.ndarray,
+    values: np.ndarray,
+    handles: tuple[np.ndarray, np.ndarray] | None = None,
+):
     """Key dict with the inside keys' values (and handles) replaced."""
     out = {k: v.copy() for k, v in keys.items()}
     co = out["co"].reshape(-1, 2)
@@ -199,12 +207,12 @@ def _set_inside(keys, inside, values, handles=None):
 
 def write_every_frame(
     fcurve: bpy.types.FCurve,
-    frames,
-    targets,
-    path,
+    frames: np.ndarray,
+    targets: np.ndarray,
+    path: str,
     index: int,
-    simplify_tolerance=None,
-    between=None,
+    simplify_tolerance: float | None = None,
+    between: tuple[np.ndarray, np.ndarray] | None = None,
 ):
     """Key every frame (the curve then passes through every target); with
     ``simplify_tolerance``, simplify the result after and measure its error
@@ -228,7 +236,13 @@ def write_every_frame(
 
 
 def new_channel(
-    fcurve: bpy.types.FCurve, frames, targets, tolerance, path, index: int, between=None
+    fcurve: bpy.types.FCurve,
+    frames: np.ndarray,
+    targets: np.ndarray,
+    tolerance: float,
+    path: str,
+    index: int,
+    between: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> ChannelFit:
     """A channel that had no keys in the range: few keys, in the spirit of KEEP_KEYS."""
     samples, wanted, stride = fit_samples(frames, targets, between)
@@ -284,7 +298,14 @@ class _KeptKeys:
 
 
 def keep_keys(
-    fcurve: bpy.types.FCurve, frames, targets, tolerance, fallback, path, index: int, between=None
+    fcurve: bpy.types.FCurve,
+    frames: np.ndarray,
+    targets: np.ndarray,
+    tolerance: float,
+    fallback: str,
+    path: str,
+    index: int,
+    between: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> ChannelFit:
     """Fit ``targets`` (F,) at ``frames`` (F,) into ``fcurve`` keeping its keys
     (``between``: the targets between frames, see ``fit_samples``)."""
@@ -322,7 +343,7 @@ def keep_keys(
     return kept.result(len(fcurve.keyframe_points), error, played, "channel")
 
 
-def _kept_values(kept: _KeptKeys, frames, targets) -> ChannelFit | None:
+def _kept_values(kept: _KeptKeys, frames: np.ndarray, targets: np.ndarray) -> ChannelFit | None:
     """1. The keys' own values at their frames, their own handles; None where
     that misses."""
     write_keys(kept.fcurve, _set_inside(kept.original, kept.inside, kept.values))
@@ -359,7 +380,7 @@ def _kept_handles(kept: _KeptKeys) -> ChannelFit | None:
     return kept.result(kept.before, error, played, "handles")
 
 
-def _refined(kept: _KeptKeys, frames, first: float, last: float) -> ChannelFit | None:
+def _refined(kept: _KeptKeys, frames: np.ndarray, first: float, last: float) -> ChannelFit | None:
     """3. REFINE: the fewest extra keys where the error is largest; None (the
     original keys back) where that misses."""
     fcurve, tolerance = kept.fcurve, kept.tolerance

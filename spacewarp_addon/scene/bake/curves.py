@@ -5,7 +5,7 @@ through constraints, and the report."""
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -32,6 +32,7 @@ from ..blender.actions import (
 )
 from ..blender.controls import ControlRef, bones_by_armature, editable_problem, object_controls
 from ..capture.samples import SampleSet, capture, dependency_bones
+from ..solve.between_frames import BetweenFrames
 from ..solve.warp import ChangedComponent, ControlSolution, WarpSolution, solve
 from ._affine_keys import affine_fits
 from ._curve_errors import curve_errors, many_curve_errors
@@ -265,14 +266,14 @@ class BakeSettings:
 
 def _fit_component(
     fcurve: bpy.types.FCurve,
-    existed,
-    frames,
-    values,
-    tolerance,
+    existed: bool,
+    frames: np.ndarray,
+    values: np.ndarray,
+    tolerance: float,
     settings: BakeSettings,
-    path,
+    path: str,
     index: int,
-    between,
+    between: tuple[np.ndarray, np.ndarray] | None,
 ):
     if settings.mode == "ALL_FRAMES":
         simplify_tolerance = tolerance if settings.simplify else None
@@ -286,7 +287,9 @@ def _fit_component(
     return keep_keys(fcurve, frames, values, tolerance, settings.fallback, path, index, between)
 
 
-def _between_values(between, solution: ControlSolution, name: str, index: int):
+def _between_values(
+    between: BetweenFrames | None, solution: ControlSolution, name: str, index: int
+):
     """(frames, values) of one channel component between frames from the warp
     there (a ``BetweenFrames``), or None: none for this control, or an
     axis-angle rotation (whose sign the two solves may choose apart)."""
@@ -309,7 +312,9 @@ def _between_values(between, solution: ControlSolution, name: str, index: int):
     return between.frames, values
 
 
-def _rotation_error(solution: ControlSolution, fcurves: dict, frames, fits=None) -> float:
+def _rotation_error(
+    solution: ControlSolution, fcurves: dict, frames: np.ndarray, fits: dict | None = None
+) -> float:
     """Largest angle (degrees) between the rotation the F-curves give and the
     target; ``fits`` ((channel, index) -> ChannelFit) give what a curve plays
     where its fit measured it (``ChannelFit.played``), as the report takes it."""
@@ -332,7 +337,7 @@ def write_solutions(
     solutions: list[ControlSolution],
     frames: np.ndarray,
     settings: BakeSettings = BakeSettings(),
-    between=None,
+    between: BetweenFrames | None = None,
 ) -> dict:
     """Write the channels the warp changes, in the bake's mode; ``between``
     (a ``BetweenFrames`` or None) gives the targets between frames of the
@@ -384,7 +389,7 @@ class _ComponentFitter:
     curves: ComponentCurves
 
     def fit(
-        self, component: ChangedComponent, shrink=1.0, settings: BakeSettings | None = None
+        self, component: ChangedComponent, shrink: float = 1.0, settings: BakeSettings | None = None
     ) -> ChannelFit:
         """The fit of ``component`` at ``shrink`` times the bake's tolerance,
         with ``settings``' mode and fallback (default the bake's)."""
@@ -406,7 +411,12 @@ class _ComponentFitter:
         )
 
 
-def _write_solution(solution: ControlSolution, frames, settings: BakeSettings, between) -> list:
+def _write_solution(
+    solution: ControlSolution,
+    frames: np.ndarray,
+    settings: BakeSettings,
+    between: BetweenFrames | None,
+) -> list:
     """The ``ChannelFit`` of every channel component of one control the warp
     changes; NonFiniteKeys (nothing written) where the warp is not a number."""
     if not np.isfinite(solution.channels.components()).all():
@@ -436,7 +446,11 @@ def _write_solution(solution: ControlSolution, frames, settings: BakeSettings, b
 
 
 def _exact_fits(
-    solution, components, curves: ComponentCurves, frames, settings: BakeSettings
+    solution: ControlSolution,
+    components: Sequence[tuple],
+    curves: ComponentCurves,
+    frames: np.ndarray,
+    settings: BakeSettings,
 ) -> dict:
     """{(channel, index): ChannelFit} of the components an affine warp maps
     exactly, written (Keep Keys only; none otherwise)."""
@@ -475,7 +489,9 @@ def _refit_rotation(fitter: _ComponentFitter, rotation: list, results: dict) -> 
             break
 
 
-def _component_curves(ref: ControlRef, components, settings: BakeSettings) -> ComponentCurves:
+def _component_curves(
+    ref: ControlRef, components: Sequence[tuple], settings: BakeSettings
+) -> ComponentCurves:
     """The ``ComponentCurves`` of one control's changed components."""
     bag = channelbag(ref.object(), create=True)
     originals, curves = {}, {}
@@ -490,7 +506,9 @@ def _component_curves(ref: ControlRef, components, settings: BakeSettings) -> Co
     return ComponentCurves(bag, originals, curves)
 
 
-def _unroll_broken_cycles(curves, originals, components, settings: BakeSettings) -> dict:
+def _unroll_broken_cycles(
+    curves: dict, originals: dict, components: Sequence[tuple], settings: BakeSettings
+) -> dict:
     """Drop the Cycles modifier of curves that repeat plainly but whose warped
     motion no longer does (it would jump at every loop): past the range they
     then hold. Returns {(channel, index): note} of those."""
@@ -509,7 +527,11 @@ def _unroll_broken_cycles(curves, originals, components, settings: BakeSettings)
 
 
 def _cycle_new_channels(
-    ref: ControlRef, curves, originals, components, settings: BakeSettings
+    ref: ControlRef,
+    curves: dict,
+    originals: dict,
+    components: Sequence[tuple],
+    settings: BakeSettings,
 ) -> dict:
     """Give new channels of a control whose channels repeat plainly the same
     Cycles modifier, where their warped motion repeats too. Returns
@@ -536,7 +558,9 @@ class GroupSources(NamedTuple):
     originals: dict[tuple[str, int], OriginalKeys]
 
 
-def _group_sources(bag, ref: ControlRef, solution, curves) -> GroupSources:
+def _group_sources(
+    bag: bpy.types.ActionChannelbag, ref: ControlRef, solution: ControlSolution, curves: dict
+) -> GroupSources:
     """The ``GroupSources`` of one control: the keyed components not in
     ``curves`` (the changed ones) of its location and quaternion channels."""
     found, keys = {}, {}
@@ -554,7 +578,9 @@ def _group_sources(bag, ref: ControlRef, solution, curves) -> GroupSources:
     return GroupSources(found, keys)
 
 
-def _constraint_targets(owner, con) -> list[tuple]:
+def _constraint_targets(
+    owner: bpy.types.Object | bpy.types.PoseBone, con: bpy.types.Constraint
+) -> list[tuple]:
     """(target object, subtarget) pairs through which ``con`` can move its owner.
 
     Influences and Armature target weights are read as Blender evaluated them at
@@ -658,8 +684,8 @@ def bake_steps(
     context: bpy.types.Context,
     warp: WarpSolution,
     settings: BakeSettings = BakeSettings(),
-    between=None,
-):
+    between: BetweenFrames | None = None,
+) -> Generator[tuple[int, int], None, BakeReport]:
     """Write the warp into the controls' F-curves in the bake's mode, one control
     at a time: a generator that yields (done, total) after each control, for
     progress and cancelling, and returns the report.
@@ -697,7 +723,11 @@ def bake_steps(
 
 
 def _mispredicted(
-    context: bpy.types.Context, predicted, solutions, frames, settings: BakeSettings
+    context: bpy.types.Context,
+    predicted: Sequence[ControlRef],
+    solutions: dict,
+    frames: np.ndarray,
+    settings: BakeSettings,
 ) -> list[ControlRef]:
     """The predicted followers that miss their targets on a few frames as
     Blender evaluates what was written."""
@@ -714,7 +744,14 @@ def _mispredicted(
     ]
 
 
-def _correct(context: bpy.types.Context, risky, solutions, written, frames, settings: BakeSettings):
+def _correct(
+    context: bpy.types.Context,
+    risky: Sequence[ControlRef],
+    solutions: dict,
+    written: dict,
+    frames: np.ndarray,
+    settings: BakeSettings,
+):
     """Correction passes for the controls at risk, as Blender evaluates them
     with what was written; updates ``solutions`` and ``written``. Yields like
     ``bake_steps``; returns the number of passes in all (the first write included)."""
@@ -743,7 +780,7 @@ def _correct(context: bpy.types.Context, risky, solutions, written, frames, sett
     return passes
 
 
-def _written_curves(ref: ControlRef, fits) -> dict:
+def _written_curves(ref: ControlRef, fits: dict | None) -> dict:
     """(channel, index) -> F-curve of every component a bake wrote."""
     bag = channelbag(ref.object(), create=False)
     found = {}
@@ -754,7 +791,7 @@ def _written_curves(ref: ControlRef, fits) -> dict:
     return found
 
 
-def _curve_errors_by_label(samples: SampleSet, solutions, written) -> dict:
+def _curve_errors_by_label(samples: SampleSet, solutions: dict, written: dict) -> dict:
     """Label -> (distance, angle) ``curve_errors`` of every control's written
     curves at the sample frames, worked out together (``many_curve_errors``)."""
     controls = []
@@ -767,7 +804,13 @@ def _curve_errors_by_label(samples: SampleSet, solutions, written) -> dict:
 
 
 def _report(
-    context: bpy.types.Context, warp, solutions, written, before, passes, between=None
+    context: bpy.types.Context,
+    warp: WarpSolution,
+    solutions: dict,
+    written: dict,
+    before: dict,
+    passes: int,
+    between: BetweenFrames | None = None,
 ) -> BakeReport:
     """The bake's report; ``between`` (BetweenFrames or None) has the warp at
     quarter frames of the controls measured there too."""
@@ -825,12 +868,12 @@ def bake_warp(
     warp: WarpSolution,
     settings: BakeSettings = BakeSettings(),
     progress: Callable[[int, int], None] | None = None,
-):
+) -> BakeReport:
     """``bake_steps`` run to the end; ``progress(done, total)`` after each step."""
     return run_steps(bake_steps(context, warp, settings), progress)
 
 
-def run_steps(steps, progress: Callable[[int, int], None] | None = None):
+def run_steps(steps: Generator, progress: Callable[[int, int], None] | None = None) -> BakeReport:
     """A bake generator run to the end: its report. ``progress(done, total)``
     is called after each step."""
     while True:

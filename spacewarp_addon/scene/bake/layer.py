@@ -38,7 +38,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
-from collections.abc import Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import bpy
@@ -51,8 +51,8 @@ from ...kernel.piecewise import Piecewise, as_keys, union_knots
 from ..blender import compat
 from ..blender.actions import copy_cycles, enum_value, evaluate, is_cyclic, read_keys, write_keys
 from ..blender.controls import TRANSFORM_CHANNELS, ControlRef
-from ..capture.samples import SampleSet
 from ..feet.plants import plant_setup_of
+from ..solve.warp import WarpSolution
 from ._keyfit import keep_keys, new_channel, write_every_frame
 from .curves import BakeReport, BakeSettings, bake_steps
 from .sources import ensure_sources
@@ -76,24 +76,24 @@ ROTATION_DEGREES = 0.001
 # -- Finding the tracks -------------------------------------------------------------
 
 
-def _action_of(track):
+def _action_of(track: bpy.types.NlaTrack):
     return track.strips[0].action if len(track.strips) else None
 
 
-def layer_lattice(track):
+def layer_lattice(track: bpy.types.NlaTrack) -> bpy.types.Object | None:
     """The lattice object whose layer ``track`` holds, or None."""
     action = _action_of(track)
     return action.get(LAYER_KEY) if action is not None else None
 
 
-def find_layer(owner, lattice):
+def find_layer(owner: bpy.types.Object, lattice: bpy.types.Object) -> bpy.types.NlaTrack | None:
     """``owner``'s track of ``lattice``'s layer (by its action's reference to
     the lattice, whatever the track is called), or None."""
     return next((t for t in layer_tracks(owner) if layer_lattice(t) == lattice), None)
 
 
 @contextlib.contextmanager
-def sources_only(objects=None):
+def sources_only(objects: Sequence[bpy.types.Object] | None = None) -> Iterator[None]:
     """Within the block every Spacewarp layer track of ``objects`` (default:
     every object) muted, so the scene plays the sources: what a lattice
     captures, as each layer's change is measured against the source."""
@@ -109,7 +109,7 @@ def sources_only(objects=None):
             track.mute = mute
 
 
-def layer_tracks(owner) -> list:
+def layer_tracks(owner: bpy.types.Object) -> list:
     """The Spacewarp layer tracks of ``owner``, bottom first."""
     adt = owner.animation_data
     if adt is None:
@@ -117,19 +117,19 @@ def layer_tracks(owner) -> list:
     return [t for t in adt.nla_tracks if layer_lattice(t) is not None]
 
 
-def _named(owner, name: str):
+def _named(owner: bpy.types.Object, name: str):
     adt = owner.animation_data
     if adt is None:
         return None
     return next((t for t in adt.nla_tracks if t.name == name and len(t.strips) <= 1), None)
 
 
-def source_track(owner):
+def source_track(owner: bpy.types.Object) -> bpy.types.NlaTrack | None:
     """The track that plays ``owner``'s source under its layers, or None."""
     return _named(owner, SOURCE_TRACK)
 
 
-def lattice_layers(lattice) -> list[tuple]:
+def lattice_layers(lattice: bpy.types.Object) -> list[tuple]:
     """(owner, track) of every layer of Spacewarp lattice ``lattice``."""
     found = []
     for owner in bpy.data.objects:
@@ -137,7 +137,7 @@ def lattice_layers(lattice) -> list[tuple]:
     return found
 
 
-def _ours(owner) -> set:
+def _ours(owner: bpy.types.Object) -> set:
     tracks = set(layer_tracks(owner))
     for name in (SOURCE_TRACK, BASE_TRACK):
         track = _named(owner, name)
@@ -146,7 +146,9 @@ def _ours(owner) -> set:
     return tracks
 
 
-def problem(lattice, owners, target: str) -> str | None:
+def problem(
+    lattice: bpy.types.Object, owners: Sequence[bpy.types.Object], target: str
+) -> str | None:
     """Why a bake with ``target`` ('ACTION' or 'LAYER') cannot run on ``owners``,
     or None."""
     if target != "LAYER":
@@ -210,7 +212,7 @@ def _qpow(q: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.column_stack([np.cos(angle), axis * np.sin(angle)[:, None]])
 
 
-def combine(family: str, lower: np.ndarray, value: np.ndarray, influence) -> np.ndarray:
+def combine(family: str, lower: np.ndarray, value: np.ndarray, influence: np.ndarray) -> np.ndarray:
     """What Blender's COMBINE blend gives from ``lower`` and a strip's ``value``
     ((S,) per component, (S, 4) for quaternions) at ``influence`` (S,)."""
     influence = np.broadcast_to(np.asarray(influence, float), (len(lower),))
@@ -233,18 +235,18 @@ def change(family: str, lower: np.ndarray, warped: np.ndarray) -> np.ndarray:
     return warped - lower
 
 
-def _strip_influence(strip, samples: SampleSet) -> np.ndarray:
+def _strip_influence(strip: bpy.types.NlaStrip, samples: np.ndarray) -> np.ndarray:
     fcurve = strip.fcurves.find("influence") if strip.use_animated_influence else None
     if fcurve is not None and len(fcurve.keyframe_points):
         return evaluate(fcurve, samples)
     return np.full(len(samples), strip.influence if strip.use_animated_influence else 1.0)
 
 
-def _bag(action: bpy.types.Action, slot):
+def _bag(action: bpy.types.Action, slot: bpy.types.ActionSlot):
     return action_get_channelbag_for_slot(action, slot)
 
 
-def _curve(bag, data_path: str, index: int):
+def _curve(bag: bpy.types.ActionChannelbag, data_path: str, index: int):
     if bag is None:
         return None
     fcurve = bag.fcurves.find(data_path, index=index)
@@ -316,14 +318,23 @@ class _Layer:
         self.made = []
 
 
-def _span(context: bpy.types.Context, action: bpy.types.Action, frames) -> tuple[int, int]:
+def _span(
+    context: bpy.types.Context, action: bpy.types.Action, frames: np.ndarray
+) -> tuple[int, int]:
     scene = context.scene
     first = min(scene.frame_start, action.frame_range[0], frames[0])
     last = max(scene.frame_end, action.frame_range[1], frames[-1])
     return int(np.floor(first)), int(np.ceil(last))
 
 
-def _strip(track, name: str, action: bpy.types.Action, slot, span, blend="REPLACE"):
+def _strip(
+    track: bpy.types.NlaTrack,
+    name: str,
+    action: bpy.types.Action,
+    slot: bpy.types.ActionSlot,
+    span: tuple[int, int],
+    blend: str = "REPLACE",
+):
     """A strip of ``action`` on ``track`` playing its frames one to one over ``span``."""
     strip = track.strips.new(name, span[0], action)
     strip.action_slot = slot
@@ -334,7 +345,7 @@ def _strip(track, name: str, action: bpy.types.Action, slot, span, blend="REPLAC
     return strip
 
 
-def _transform_paths(owner, refs: Sequence[ControlRef]) -> list[tuple[str, int]]:
+def _transform_paths(owner: bpy.types.Object, refs: Sequence[ControlRef]) -> list[tuple[str, int]]:
     paths = []
     for ref in refs:
         for name in TRANSFORM_CHANNELS:
@@ -342,7 +353,7 @@ def _transform_paths(owner, refs: Sequence[ControlRef]) -> list[tuple[str, int]]
     return paths
 
 
-def _base_values(owner, refs: Sequence[ControlRef]) -> dict:
+def _base_values(owner: bpy.types.Object, refs: Sequence[ControlRef]) -> dict:
     """(data_path, index) -> the value the source pose has, of every transform
     channel of ``refs``: from the base track where it holds one, else the
     property as it is (nothing animates it)."""
@@ -364,7 +375,11 @@ def _base_values(owner, refs: Sequence[ControlRef]) -> dict:
 
 
 def prepare(
-    context: bpy.types.Context, owner, lattice, refs: Sequence[ControlRef], frames
+    context: bpy.types.Context,
+    owner: bpy.types.Object,
+    lattice: bpy.types.Object,
+    refs: Sequence[ControlRef],
+    frames: np.ndarray,
 ) -> _Layer:
     """Mute this lattice's earlier layer and those above it, and play a working
     copy of the source on top for the bake to write into (on the first layer,
@@ -396,13 +411,17 @@ def prepare(
     return layer
 
 
-def _layer_bag(track):
+def _layer_bag(track: bpy.types.NlaTrack):
     strip = track.strips[0]
     return _bag(strip.action, strip.action_slot)
 
 
 def _lower(
-    layer: _Layer, data_path: str, family: str, samples: SampleSet, below=None
+    layer: _Layer,
+    data_path: str,
+    family: str,
+    samples: np.ndarray,
+    below: Sequence[bpy.types.NlaTrack] | None = None,
 ) -> np.ndarray:
     """(S, width) what the stack below the new layer plays on a channel: the
     source (or its base) and the layer tracks ``below`` (default: every
@@ -441,7 +460,7 @@ def _lower(
     return values
 
 
-def _play(fcurve: bpy.types.FCurve, frames) -> np.ndarray:
+def _play(fcurve: bpy.types.FCurve, frames: np.ndarray) -> np.ndarray:
     """(S,) what ``fcurve`` plays at ``frames`` (S,): from its keys in NumPy
     where it is a piecewise cubic (under a Cycles modifier: within its keys),
     else as Blender evaluates it, frame by frame."""
@@ -468,7 +487,9 @@ def _at_knots(piece: Piecewise) -> np.ndarray:
     return values
 
 
-def _warped(layer: _Layer, data_path: str, width, samples: SampleSet, lower) -> np.ndarray:
+def _warped(
+    layer: _Layer, data_path: str, width: int, samples: np.ndarray, lower: np.ndarray
+) -> np.ndarray:
     """(S, width) what the working copy plays on a channel (the stack below
     where it has no curve)."""
     bag = layer.work_bag()
@@ -491,10 +512,10 @@ def _tight(settings: BakeSettings, diagonal: float) -> BakeSettings:
 
 def _fit_change(
     fcurve: bpy.types.FCurve,
-    seed,
-    frames,
-    samples: SampleSet,
-    values,
+    seed: bpy.types.FCurve | None,
+    frames: np.ndarray,
+    samples: np.ndarray,
+    values: np.ndarray,
     settings: BakeSettings,
     name: str,
     index: int,
@@ -536,7 +557,7 @@ def _written(layer: _Layer, report: BakeReport, refs: Sequence[ControlRef]) -> d
     return {path: (f, g, sorted(i)) for path, (f, g, i) in paths.items()}
 
 
-def _new_action(name: str, owner, marker_key, marker):
+def _new_action(name: str, owner: bpy.types.Object, marker_key: str, marker: str):
     action = bpy.data.actions.new(name)
     slot = action.slots.new(owner.id_type, owner.name)
     action[marker_key] = marker
@@ -552,7 +573,13 @@ def _enum(attribute: str, identifier: str) -> int:
     return enum_value(attribute, identifier)
 
 
-def _write_bezier(fcurve: bpy.types.FCurve, knots, values, left, right) -> None:
+def _write_bezier(
+    fcurve: bpy.types.FCurve,
+    knots: np.ndarray,
+    values: np.ndarray,
+    left: np.ndarray,
+    right: np.ndarray,
+) -> None:
     """Replace every key of ``fcurve`` by Bezier keys at ``knots`` (M,) with
     ``values`` (M,) and free (M, 2) handles, in one bulk write."""
     m = len(knots)
@@ -594,7 +621,7 @@ def _piecewise(fcurve: bpy.types.FCurve, cycles: bool = False) -> Piecewise | No
 _CYCLES_SETTINGS = ("mode_before", "mode_after", "cycles_before", "cycles_after")
 
 
-def _same_cycles(a, b) -> bool:
+def _same_cycles(a: bpy.types.FCurve, b: bpy.types.FCurve) -> bool:
     """Whether curves ``a`` and ``b`` repeat alike: one Cycles modifier each, the
     same settings, keys over the same frames."""
     if a is None or b is None or not len(a.modifiers) or not len(b.modifiers):
@@ -608,7 +635,13 @@ def _same_cycles(a, b) -> bool:
     return bool(np.allclose(ends[0], ends[1], atol=1e-4))
 
 
-def _exact_change(layer: _Layer, out, data_path: str, index: int, below) -> bool:
+def _exact_change(
+    layer: _Layer,
+    out: bpy.types.FCurve,
+    data_path: str,
+    index: int,
+    below: Sequence[bpy.types.NlaTrack] | None,
+) -> bool:
     """Write ``warped - lower`` of an additive component into ``out`` exactly,
     as a piecewise cubic on the union of the keys of the curves involved (the
     warped curve's keys, for a Keep Keys bake), where each of them is one and
@@ -646,7 +679,9 @@ def _exact_change(layer: _Layer, out, data_path: str, index: int, below) -> bool
     return True
 
 
-def _constant_lower(layer: _Layer, data_path: str, index: int, below) -> float | None:
+def _constant_lower(
+    layer: _Layer, data_path: str, index: int, below: Sequence[bpy.types.NlaTrack] | None
+) -> float | None:
     """The value the stack below plays on a component where it holds still (no
     layer below animates it, the source keys it with one value or not at all),
     else None."""
@@ -667,7 +702,15 @@ def _left_product(p: np.ndarray) -> np.ndarray:
     return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
 
 
-def _exact_linear(layer: _Layer, bag, data_path: str, family, group, indices, below) -> bool:
+def _exact_linear(
+    layer: _Layer,
+    bag: bpy.types.ActionChannelbag,
+    data_path: str,
+    family: str,
+    group: str,
+    indices: Sequence[int],
+    below: Sequence[bpy.types.NlaTrack] | None,
+) -> bool:
     """Write the change of components over a still lower exactly, where it is a
     linear map of the warped curves: ``normalize(lower)^-1 @ warped`` for a
     quaternion (COMBINE normalizes both), ``warped / lower`` for scale.
@@ -704,7 +747,7 @@ def _exact_linear(layer: _Layer, bag, data_path: str, family, group, indices, be
     return True
 
 
-def _every_frame_keys(layer: _Layer, written) -> dict | None:
+def _every_frame_keys(layer: _Layer, written: dict) -> dict | None:
     """{(data_path, index): (F-curve, (K, 2) keys)} of the working copy's curves
     of ``written``, every component of a quaternion (which COMBINE blends
     whole) keyed on the same frames; None where one is missing or they differ,
@@ -730,7 +773,7 @@ def _every_frame_keys(layer: _Layer, written) -> dict | None:
     return found
 
 
-def _change_in_place(layer: _Layer, written) -> tuple | None:
+def _change_in_place(layer: _Layer, written: dict) -> tuple | None:
     """(action, slot) the working copy turned into the layer's change, where an
     All Frames bake keyed it on every frame (automatic handles): each key's
     value becomes the change there, so the curves are written once. None (the
@@ -765,7 +808,7 @@ def _change_in_place(layer: _Layer, written) -> tuple | None:
     return _as_change_action(layer, set(keyed))
 
 
-def _auto_clamped(points, count: int) -> None:
+def _auto_clamped(points: bpy.types.bpy_prop_collection, count: int) -> None:
     """Every one of ``count`` keyframe ``points`` Auto Clamped on both sides,
     written only where one is not (an All Frames bake keys them so already)."""
     auto = _enum("handle_left_type", "AUTO_CLAMPED")
@@ -795,7 +838,9 @@ def _as_change_action(layer: _Layer, kept: set) -> tuple:
     return work, slot
 
 
-def _change_action(layer: _Layer, written, frames, settings: BakeSettings) -> tuple:
+def _change_action(
+    layer: _Layer, written: dict, frames: np.ndarray, settings: BakeSettings
+) -> tuple:
     """(action, slot, [ChannelFit]) the layer's change, fitted in the bake's mode."""
     if settings.mode == "ALL_FRAMES" and not settings.simplify:
         made = _change_in_place(layer, written)
@@ -845,7 +890,7 @@ def _change_action(layer: _Layer, written, frames, settings: BakeSettings) -> tu
     return action, slot, fits
 
 
-def _base_channels(layer: _Layer, bag) -> list[tuple[str, int]]:
+def _base_channels(layer: _Layer, bag: bpy.types.ActionChannelbag) -> list[tuple[str, int]]:
     """The channels the layer animates that nothing below it keys."""
     source_bag = layer.source_bag()
     below = [t for t in layer_tracks(layer.owner) if not t.mute]
@@ -857,7 +902,7 @@ def _base_channels(layer: _Layer, bag) -> list[tuple[str, int]]:
     return out
 
 
-def _source_tracks(layer: _Layer, channels) -> None:
+def _source_tracks(layer: _Layer, channels: Sequence[tuple[str, int]]) -> None:
     """On the first layer: the base track (where ``channels`` need one) and the
     source's track above it, at the bottom of the stack."""
     adt = layer.owner.animation_data
@@ -872,7 +917,7 @@ def _source_tracks(layer: _Layer, channels) -> None:
     _strip(track, layer.source.name, layer.source, layer.slot, layer.span)
 
 
-def _ensure_base(layer: _Layer, channels) -> None:
+def _ensure_base(layer: _Layer, channels: Sequence[tuple[str, int]]) -> None:
     """Constant keys of the source pose for ``channels`` in the base track, made
     when missing: right over the source (Blender adds tracks over others only;
     the source keys none of these channels)."""
@@ -901,7 +946,11 @@ def _ensure_base(layer: _Layer, channels) -> None:
 
 
 def finish(
-    layer: _Layer, report: BakeReport, refs: Sequence[ControlRef], frames, settings: BakeSettings
+    layer: _Layer,
+    report: BakeReport,
+    refs: Sequence[ControlRef],
+    frames: np.ndarray,
+    settings: BakeSettings,
 ) -> object:
     """Turn the bake's working copy into the layer's track; returns the track."""
     adt = layer.owner.animation_data
@@ -936,7 +985,9 @@ def finish(
     return track, fits
 
 
-def _baked_span(action: bpy.types.Action, frames, span) -> tuple[int, int]:
+def _baked_span(
+    action: bpy.types.Action, frames: np.ndarray, span: tuple[int, int]
+) -> tuple[int, int]:
     """The frames a change plays over: the baked frames, or, where its curves
     cycle (as the warped ones do), the source strip's ``span``."""
     bag = _bag(action, action.slots[0])
@@ -957,7 +1008,7 @@ def settle(layer: _Layer) -> None:
     name_tracks(layer.owner)
 
 
-def _carry_over(old, track) -> None:
+def _carry_over(old: tuple, track: bpy.types.NlaTrack) -> None:
     """The animator's influence (value and keys) and mute of a layer replaced."""
     before, after = old.strips[0], track.strips[0]
     after.influence = before.influence
@@ -967,13 +1018,15 @@ def _carry_over(old, track) -> None:
     track.mute = old.mute
 
 
-def _names(track) -> tuple:
+def _names(track: bpy.types.NlaTrack) -> tuple:
     """(track, strip, action, name given) names of a layer, to keep on a re-bake."""
     strip = track.strips[0]
     return track.name, strip.name, strip.action.name, strip.action.get(NAMED_KEY)
 
 
-def _rename(track, track_name, strip_name, action_name, given) -> None:
+def _rename(
+    track: bpy.types.NlaTrack, track_name: str, strip_name: str, action_name: str, given: str | None
+) -> None:
     """A re-baked layer under the names of the one it replaces (gone by now)."""
     strip = track.strips[0]
     track.name, strip.name, strip.action.name = track_name, strip_name, action_name
@@ -981,7 +1034,7 @@ def _rename(track, track_name, strip_name, action_name, given) -> None:
         strip.action[NAMED_KEY] = given
 
 
-def layer_fcurves(lattice) -> list:
+def layer_fcurves(lattice: bpy.types.Object) -> list:
     """Every F-curve of the layers of ``lattice`` (the channels its layer bake
     wrote, as changes), for Simplify's Baked Channels."""
     curves = []
@@ -991,14 +1044,14 @@ def layer_fcurves(lattice) -> list:
     return curves
 
 
-def _remove_track(owner, track) -> None:
+def _remove_track(owner: bpy.types.Object, track: bpy.types.NlaTrack) -> None:
     action = _action_of(track)
     owner.animation_data.nla_tracks.remove(track)
     if action is not None and action.users == 0:
         bpy.data.actions.remove(action)
 
 
-def name_tracks(owner) -> None:
+def name_tracks(owner: bpy.types.Object) -> None:
     """``Spacewarp`` for a single layer, ``Spacewarp <lattice>`` for several;
     a track the animator renamed keeps its name."""
     tracks = layer_tracks(owner)
@@ -1015,7 +1068,13 @@ def name_tracks(owner) -> None:
 # -- The bake, revert and apply ---------------------------------------------------------
 
 
-def bake_layer(context: bpy.types.Context, lattice, warp, settings: BakeSettings, between_of):
+def bake_layer(
+    context: bpy.types.Context,
+    lattice: bpy.types.Object,
+    warp: WarpSolution,
+    settings: BakeSettings,
+    between_of: Callable[..., object],
+) -> Generator[tuple[int, int], None, BakeReport]:
     """Bake the warp of ``lattice`` onto a layer track of each warped object (see
     the module): a generator like ``bake_steps``, returning the report, whose
     ``layers`` name each object's track. ``between_of()`` gives the warp between
@@ -1048,7 +1107,7 @@ def bake_layer(context: bpy.types.Context, lattice, warp, settings: BakeSettings
     return report
 
 
-def _stack_note(layers) -> str | None:
+def _stack_note(layers: Sequence) -> str | None:
     """What the curve error measures where an object plays other layers too."""
     if not any(t is not one.old for one in layers for t in layer_tracks(one.owner)):
         return None
@@ -1058,7 +1117,7 @@ def _stack_note(layers) -> str | None:
     )
 
 
-def slide_note(lattice) -> str | None:
+def slide_note(lattice: bpy.types.Object) -> str | None:
     """What the animator should know of a layer's influence with FK legs kept
     planted, or None: IK feet blend their planted positions (a foot still at
     both ends stays still), FK legs blend joint rotations under a blended root."""
@@ -1068,7 +1127,7 @@ def slide_note(lattice) -> str | None:
     return "FK feet stay planted at influence 1 only: in between they may slide"
 
 
-def _base_of(owner) -> dict:
+def _base_of(owner: bpy.types.Object) -> dict:
     """(data_path, index) -> value of every channel the base track holds."""
     base = _named(owner, BASE_TRACK)
     if base is None or not len(base.strips):
@@ -1081,7 +1140,7 @@ def _base_of(owner) -> dict:
     }
 
 
-def _unlayer(owner) -> None:
+def _unlayer(owner: bpy.types.Object) -> None:
     """The source back as the active action, its base and source tracks gone,
     and the channels only the base held given back their source pose."""
     adt = owner.animation_data
@@ -1102,7 +1161,7 @@ def _unlayer(owner) -> None:
             continue
 
 
-def revert_layers(lattice) -> int:
+def revert_layers(lattice: bpy.types.Object) -> int:
     """Remove every layer of ``lattice`` and its action; an object left with
     none plays its source as its active action again, exactly as before the
     first layer. Returns the number of layers removed."""
@@ -1118,14 +1177,21 @@ def revert_layers(lattice) -> int:
     return len(found)
 
 
-def apply_problem(lattice) -> str | None:
+def apply_problem(lattice: bpy.types.Object) -> str | None:
     """Why ``lattice``'s layer cannot be applied, or None."""
     if not lattice_layers(lattice):
         return f"'{lattice.name}' has no layer to apply"
     return None
 
 
-def _conjugated(owner, track, data_path: str, frames, source, merged) -> np.ndarray:
+def _conjugated(
+    owner: bpy.types.Object,
+    track: bpy.types.NlaTrack,
+    data_path: str,
+    frames: np.ndarray,
+    source: np.ndarray,
+    merged: dict,
+) -> np.ndarray:
     """(S, 4) the source quaternion that, under the unmuted layers below
     ``track`` (their product B), plays what the stack through ``track`` played:
     ``normalize(source) @ B @ C @ B^-1``, where ``merged`` (S, 4) is
@@ -1146,7 +1212,7 @@ def _conjugated(owner, track, data_path: str, frames, source, merged) -> np.ndar
 
 
 @contextlib.contextmanager
-def sources_active(objects):
+def sources_active(objects: Sequence[bpy.types.Object] | None) -> Iterator[None]:
     """Each of ``objects`` that plays its source under layers has it as its
     active action (as ``sources`` expects) while the block runs."""
     set_now = []
@@ -1165,7 +1231,7 @@ def sources_active(objects):
             adt.action = None
 
 
-def _played(owner, track, frames) -> dict:
+def _played(owner: bpy.types.Object, track: bpy.types.NlaTrack, frames: np.ndarray) -> dict:
     """{data_path: (S, width) values} of the channels ``track``'s layer
     animates, as source and layer play them together (the layer at its
     influence), at ``frames`` (S,)."""
@@ -1195,7 +1261,7 @@ def _played(owner, track, frames) -> dict:
     return out
 
 
-def apply_layer(lattice, settings: BakeSettings | None = None) -> int:
+def apply_layer(lattice: bpy.types.Object, settings: BakeSettings | None = None) -> int:
     """Merge ``lattice``'s layer into each object's source action with Keep Keys
     (the animator's keys stay at their frames) and remove the layer; the source
     copy it keeps first lets Revert give the source back. InputError (nothing
@@ -1226,7 +1292,13 @@ def apply_layer(lattice, settings: BakeSettings | None = None) -> int:
 
 
 def _merge(
-    lattice, owner, played, groups, frames, samples: SampleSet, settings: BakeSettings
+    lattice: bpy.types.Object,
+    owner: bpy.types.Object,
+    played: dict,
+    groups: dict,
+    frames: np.ndarray,
+    samples: np.ndarray,
+    settings: BakeSettings,
 ) -> None:
     """Fit ``played`` ({data_path: (S, width)} at ``samples``) into ``owner``'s
     active action with Keep Keys, its source kept first for Revert."""
