@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import bpy
+
 import numpy as np
 
 from ...kernel.curves import evaluate as evaluate_spline
@@ -88,19 +90,21 @@ def fit_samples(
     at, values = (np.asarray(a, dtype=float) for a in between)
     per = len(at) // (len(frames) - 1)
 
-    def woven(whole, inner):
+    def woven(whole: dict, inner: dict):
         body = np.concatenate([whole[:-1, None], inner.reshape(-1, per)], axis=1)
         return np.append(body.ravel(), whole[-1])
 
     return woven(np.asarray(frames, float), at), woven(np.asarray(targets, float), values), per + 1
 
 
-def curve_error(fcurve, samples: np.ndarray, targets: np.ndarray) -> float:
+def curve_error(fcurve: bpy.types.FCurve, samples: np.ndarray, targets: np.ndarray) -> float:
     """Largest difference between the played curve and ``targets`` at ``samples``."""
     return measured(fcurve, samples, targets)[0]
 
 
-def measured(fcurve, samples: np.ndarray, targets: np.ndarray) -> tuple[float, np.ndarray]:
+def measured(
+    fcurve: bpy.types.FCurve, samples: np.ndarray, targets: np.ndarray
+) -> tuple[float, np.ndarray]:
     """(largest difference from ``targets``, the curve's values) at ``samples``
     (``fit_samples``: every frame and the frames between)."""
     # ``evaluate``'s calls, the method looked up once (a third of their cost).
@@ -109,7 +113,7 @@ def measured(fcurve, samples: np.ndarray, targets: np.ndarray) -> tuple[float, n
     return float(np.abs(values - targets).max()), values
 
 
-def _inside(keys, first, last):
+def _inside(keys: dict, first: float, last: float):
     frames = keys["co"][0::2]
     return (frames >= first - 1e-4) & (frames <= last + 1e-4)
 
@@ -117,7 +121,13 @@ def _inside(keys, first, last):
 _AUTOMATIC = ("AUTO", "AUTO_CLAMPED")
 
 
-def _restore_handle_types(fcurve, original, samples, wanted, tolerance):
+def _restore_handle_types(
+    fcurve: bpy.types.FCurve,
+    original: dict,
+    samples: np.ndarray,
+    wanted: np.ndarray,
+    tolerance: float,
+):
     """Give the animator's keys back their automatic handles (Auto, Auto
     Clamped) wherever the curve stays within ``tolerance`` of ``wanted`` at
     ``samples`` with them, a key at a time; returns (error, played) of the curve
@@ -168,7 +178,12 @@ def _keyed_on_every_frame(key_frames: np.ndarray, frames: np.ndarray) -> bool:
     return len(key_frames) == len(frames) and bool(np.all(np.abs(key_frames - frames) < 1e-3))
 
 
-def _set_inside(keys, inside, values, handles=None):
+def _set_inside(
+    keys: dict,
+    inside: np.ndarray,
+    values: np.ndarray,
+    handles: tuple[np.ndarray, np.ndarray] | None = None,
+):
     """Key dict with the inside keys' values (and handles) replaced."""
     out = {k: v.copy() for k, v in keys.items()}
     co = out["co"].reshape(-1, 2)
@@ -190,7 +205,15 @@ def _set_inside(keys, inside, values, handles=None):
     return out
 
 
-def write_every_frame(fcurve, frames, targets, path, index, simplify_tolerance=None, between=None):
+def write_every_frame(
+    fcurve: bpy.types.FCurve,
+    frames: np.ndarray,
+    targets: np.ndarray,
+    path: str,
+    index: int,
+    simplify_tolerance: float | None = None,
+    between: tuple[np.ndarray, np.ndarray] | None = None,
+):
     """Key every frame (the curve then passes through every target); with
     ``simplify_tolerance``, simplify the result after and measure its error
     (``between``: see ``fit_samples``)."""
@@ -212,7 +235,15 @@ def write_every_frame(fcurve, frames, targets, path, index, simplify_tolerance=N
     return ChannelFit(path, index, before, keys, error, "all frames", played)
 
 
-def new_channel(fcurve, frames, targets, tolerance, path, index, between=None) -> ChannelFit:
+def new_channel(
+    fcurve: bpy.types.FCurve,
+    frames: np.ndarray,
+    targets: np.ndarray,
+    tolerance: float,
+    path: str,
+    index: int,
+    between: tuple[np.ndarray, np.ndarray] | None = None,
+) -> ChannelFit:
     """A channel that had no keys in the range: few keys, in the spirit of KEEP_KEYS."""
     samples, wanted, stride = fit_samples(frames, targets, between)
     curve = simplify(samples, wanted, tolerance, frames)
@@ -267,7 +298,14 @@ class _KeptKeys:
 
 
 def keep_keys(
-    fcurve, frames, targets, tolerance, fallback, path, index, between=None
+    fcurve: bpy.types.FCurve,
+    frames: np.ndarray,
+    targets: np.ndarray,
+    tolerance: float,
+    fallback: str,
+    path: str,
+    index: int,
+    between: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> ChannelFit:
     """Fit ``targets`` (F,) at ``frames`` (F,) into ``fcurve`` keeping its keys
     (``between``: the targets between frames, see ``fit_samples``)."""
@@ -305,7 +343,7 @@ def keep_keys(
     return kept.result(len(fcurve.keyframe_points), error, played, "channel")
 
 
-def _kept_values(kept: _KeptKeys, frames, targets) -> ChannelFit | None:
+def _kept_values(kept: _KeptKeys, frames: np.ndarray, targets: np.ndarray) -> ChannelFit | None:
     """1. The keys' own values at their frames, their own handles; None where
     that misses."""
     write_keys(kept.fcurve, _set_inside(kept.original, kept.inside, kept.values))
@@ -342,7 +380,7 @@ def _kept_handles(kept: _KeptKeys) -> ChannelFit | None:
     return kept.result(kept.before, error, played, "handles")
 
 
-def _refined(kept: _KeptKeys, frames, first: float, last: float) -> ChannelFit | None:
+def _refined(kept: _KeptKeys, frames: np.ndarray, first: float, last: float) -> ChannelFit | None:
     """3. REFINE: the fewest extra keys where the error is largest; None (the
     original keys back) where that misses."""
     fcurve, tolerance = kept.fcurve, kept.tolerance

@@ -10,6 +10,9 @@ Spacewarp module.
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Iterator, Sequence
+
+import bpy
 
 import numpy as np
 
@@ -17,7 +20,7 @@ _suspended = 0
 
 
 @contextlib.contextmanager
-def suspended():
+def suspended() -> Iterator[None]:
     """No live preview reacts within the block (Spacewarp's own frame loops)."""
     global _suspended
     _suspended += 1
@@ -32,14 +35,14 @@ def is_suspended() -> bool:
     return _suspended > 0
 
 
-def set_frame(scene, frame: float) -> None:
+def set_frame(scene: bpy.types.Scene, frame: float) -> None:
     """Evaluate ``scene`` at ``frame``, a whole or fractional frame number."""
     whole = int(np.floor(frame))
     scene.frame_set(whole, subframe=float(frame - whole))
 
 
 @contextlib.contextmanager
-def evaluating_only(scene, objects):
+def evaluating_only(scene: bpy.types.Scene, objects: Sequence[bpy.types.Object]) -> Iterator[None]:
     """Within the block, the depsgraph evaluates only ``objects`` and what they
     depend on: every other object is disabled in viewports, which Blender skips
     unless something visible depends on it (a skinned body, props). Restores

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import bpy
 
 import numpy as np
@@ -21,7 +23,9 @@ BLENDER_TO_KERNEL = {
 KERNEL_TO_BLENDER = {v: k for k, v in BLENDER_TO_KERNEL.items()}
 
 
-def point_array(points, attribute: str, shape) -> np.ndarray:
+def point_array(
+    points: bpy.types.bpy_prop_collection, attribute: str, shape: Sequence[int]
+) -> np.ndarray:
     """(l, m, n, 3) array of a lattice point attribute (Blender orders u fastest)."""
     flat = np.empty(len(points) * 3, dtype=np.float32)
     points.foreach_get(attribute, flat)
@@ -37,7 +41,7 @@ def _grid_from_rest(rest_local: np.ndarray):
     return start, (corner - start) / counts
 
 
-def warp_options(settings) -> dict:
+def warp_options(settings: bpy.types.PropertyGroup) -> dict:
     """``kernel_lattice`` options of a Spacewarp lattice's settings: how it
     interpolates and what it does outside its box. Every evaluation of its warp
     (bake, preview, overlays, warnings) uses them."""
@@ -49,7 +53,11 @@ def warp_options(settings) -> dict:
 
 
 def kernel_lattice(
-    lattice_object, depsgraph=None, interpolation=None, rest=None, **options
+    lattice_object: bpy.types.Object,
+    depsgraph: bpy.types.Depsgraph | None = None,
+    interpolation: str | Sequence[str] | None = None,
+    rest: np.ndarray | None = None,
+    **options,
 ) -> Lattice:
     """The kernel lattice of a Blender lattice object, as Blender evaluates it.
 
@@ -82,7 +90,7 @@ def kernel_lattice(
     return Lattice(matrix, start, step, world, interpolation, **options)
 
 
-def write_points(lattice_object, lattice: Lattice) -> None:
+def write_points(lattice_object: bpy.types.Object, lattice: Lattice) -> None:
     """Set the Blender lattice's ``co_deform`` to the kernel lattice's control points.
 
     The kernel lattice must share the object's resolution; its points are
@@ -101,7 +109,9 @@ def write_points(lattice_object, lattice: Lattice) -> None:
     data.update_tag()
 
 
-def create_lattice_object(collection, lattice: Lattice, name: str = "Spacewarp"):
+def create_lattice_object(
+    collection: bpy.types.Collection, lattice: Lattice, name: str = "Spacewarp"
+) -> bpy.types.Object:
     """A new Blender lattice object with the kernel lattice's box, resolution,
     points and (for Blender's types) interpolation, linked into ``collection``."""
     data = bpy.data.lattices.new(name)
@@ -122,13 +132,13 @@ def create_lattice_object(collection, lattice: Lattice, name: str = "Spacewarp")
     return ob
 
 
-def is_spacewarp_lattice(ob) -> bool:
+def is_spacewarp_lattice(ob: bpy.types.Object) -> bool:
     """Whether ``ob`` is a lattice object that Spacewarp built (or adopted); its
     captured motion is under ``SAMPLES_KEY``."""
     return ob is not None and ob.type == "LATTICE" and ob.spacewarp.is_warp
 
 
-def lattice_of_selection(context):
+def lattice_of_selection(context: bpy.types.Context) -> bpy.types.Object | None:
     """The Spacewarp lattice of the selected controls (pose bones, objects) or,
     failing that, of the active object: the one holding most of them, the
     latest built on a tie; None when no lattice warps any of them. What Bake
@@ -150,7 +160,7 @@ def lattice_of_selection(context):
     return best
 
 
-def select_points_of_cells(ob, cell_mask) -> None:
+def select_points_of_cells(ob: bpy.types.Object, cell_mask: np.ndarray) -> None:
     """Select the corner points of every cell in ``cell_mask`` (l-1, m-1, n-1)
     of lattice object ``ob`` and deselect the others, in Edit Mode too."""
     data = ob.data
@@ -172,7 +182,7 @@ def select_points_of_cells(ob, cell_mask) -> None:
         bpy.ops.object.mode_set(mode="EDIT")
 
 
-def is_animated(lattice_object) -> bool:
+def is_animated(lattice_object: bpy.types.Object) -> bool:
     """Whether the lattice can differ from frame to frame (animation, drivers,
     shape keys, hooks, constraints or a parent)."""
     data = lattice_object.data
@@ -189,7 +199,12 @@ def is_animated(lattice_object) -> bool:
     )
 
 
-def lattices_at(context, lattice_object, frames, **options) -> list[Lattice]:
+def lattices_at(
+    context: bpy.types.Context,
+    lattice_object: bpy.types.Object,
+    frames: Sequence[float] | np.ndarray,
+    **options,
+) -> list[Lattice]:
     """The kernel lattice as Blender evaluates it at each of ``frames``; a single
     one when the lattice is not animated."""
     if not is_animated(lattice_object):

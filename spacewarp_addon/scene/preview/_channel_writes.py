@@ -11,6 +11,7 @@ keep what they show.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import bpy
@@ -50,7 +51,7 @@ class ChannelWrites:
     """Values for the channels of many controls over some frames, set a frame
     (``row``) at a time."""
 
-    def __init__(self, components, lookups: dict | None = None):
+    def __init__(self, components: Sequence[tuple], lookups: dict | None = None):
         """``components``: per control, (ref, [(channel path, values (F, width),
         mask (width,) of components to set)]), every transform channel listed
         (a mask of False keeps the channel as it plays, but watches it).
@@ -108,7 +109,7 @@ class ChannelWrites:
             moved += [ref for ref, d in zip(block.refs, differs, strict=True) if d]
         return list(dict.fromkeys(moved))
 
-    def _read(self, ob, block: _Block) -> np.ndarray:
+    def _read(self, ob: bpy.types.Object, block: _Block) -> np.ndarray:
         """(bones, width) float32 the armature's channel ``block.path``, every bone."""
         bones = ob.pose.bones
         if block.rows is None:
@@ -131,7 +132,9 @@ class ChannelWrites:
         return buffer.reshape(len(bones), -1)
 
 
-def _set_object(ob, path: str, values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def _set_object(
+    ob: bpy.types.Object, path: str, values: np.ndarray, mask: np.ndarray
+) -> np.ndarray:
     """Set the components ``mask`` of an object's channel; what it shows then."""
     if mask.all():
         setattr(ob, path, values)
