@@ -159,3 +159,45 @@ def test_ik_feet_are_the_chains_that_end_low_where_the_object_stands_them(empty_
     assert [foot.control for foot in find_ik_feet(rig, controls)] == ["foot_ik"]
     # Both IK chains are over-reach risks, wherever they end.
     assert sorted(r["control"] for r in risk_bones(rig, controls)["ik"]) == ["foot_ik", "hand_ik"]
+
+
+def test_the_ui_lists_draw_each_item_on_one_row(addon):
+    """Pins and contacts share one draw_item: a row per item, filled by the
+    list's own draw_row (what template_list calls, with a recording layout)."""
+    import bpy
+
+    from spacewarp_addon.ui.panels import _OneRowList
+
+    class Row:
+        def __init__(self):
+            self.calls = []
+
+        def label(self, text="", icon=""):
+            self.calls.append(("label", text))
+
+        def prop(self, item, name, text=None):
+            self.calls.append(("prop", name))
+
+        def operator(self, name, text="", icon=""):
+            self.calls.append(("operator", name))
+            return type("Properties", (), {})()
+
+    class Layout:
+        rows = []
+
+        def row(self, align=False):
+            self.rows.append(Row())
+            return self.rows[-1]
+
+    pin = type("Pin", (), {"control": "rig:foot_ik.L", "frame": 12, "target": (0.0, 0.0, 0.0)})
+    contact = type("Contact", (), {"foot": "rig:foot.L", "start": 3, "end": 9})
+    for ui_list, item, first in (
+        (bpy.types.SPACEWARP_UL_pins, pin, ("label", "foot_ik.L")),
+        (bpy.types.SPACEWARP_UL_contacts, contact, ("label", "foot.L")),
+    ):
+        layout = Layout()
+        layout.rows = []
+        drawer = type("Drawer", (_OneRowList,), {"draw_row": ui_list.draw_row})()
+        drawer.draw_item(bpy.context, layout, None, item, 0, None, "")
+        assert len(layout.rows) == 1 and layout.rows[0].calls[0] == first
+        assert ("operator", "spacewarp.jump_to_frame") in layout.rows[0].calls

@@ -374,12 +374,7 @@ def _segment_slopes(
     rhs = targets - h00 * value_a - h01 * value_b
     c0, c1 = h10 * gap, h11 * gap
     chord = (value_b - value_a) / gap
-    box_a = box_b = (-np.inf, np.inf)
-    if dead_band is not None:
-        inside = np.concatenate([[value_a], targets, [value_b]])
-        leave, arrive, monotone = _direction(inside, dead_band, ends=True)
-        box_a = _slope_bounds(leave, monotone, abs(chord))
-        box_b = _slope_bounds(arrive, monotone, abs(chord))
+    box_a, box_b = _dead_band_boxes(value_a, value_b, targets, dead_band, chord)
 
     def solve(weights: np.ndarray):
         w0, w1 = (c0, c1) if weights is None else (c0 * weights, c1 * weights)
@@ -413,6 +408,18 @@ def _segment_slopes(
             if error <= tolerance:
                 break
     return slope_a, slope_b, error
+
+
+def _dead_band_boxes(
+    value_a: float, value_b: float, targets: np.ndarray, dead_band: float | None, chord: float
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(low, high) slope bounds at each end of a segment that add no turning point
+    its targets do not have (``_slope_bounds``); unbounded without a dead band."""
+    if dead_band is None:
+        return (-np.inf, np.inf), (-np.inf, np.inf)
+    inside = np.concatenate([[value_a], targets, [value_b]])
+    leave, arrive, monotone = _direction(inside, dead_band, ends=True)
+    return _slope_bounds(leave, monotone, abs(chord)), _slope_bounds(arrive, monotone, abs(chord))
 
 
 def _box_least_squares(

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 F32 = np.float32
+#: float32 values, one per sample (the easings' arguments, as Blender's easing.c takes them)
+Samples = np.ndarray
 
 #: Interpolation types, as kernel codes (Blender's ``Keyframe.interpolation``).
 INTERPOLATIONS = (
@@ -630,12 +632,7 @@ def _elastic_wave(
 
 
 def _elastic_in(
-    t: np.ndarray,
-    b: np.ndarray,
-    c: np.ndarray,
-    d: np.ndarray,
-    amplitude: np.ndarray,
-    period: np.ndarray,
+    t: Samples, b: Samples, c: Samples, d: Samples, amplitude: Samples, period: Samples
 ):
     time = t / d
     end = time == F32(1)
@@ -646,12 +643,7 @@ def _elastic_in(
 
 
 def _elastic_out(
-    t: np.ndarray,
-    b: np.ndarray,
-    c: np.ndarray,
-    d: np.ndarray,
-    amplitude: np.ndarray,
-    period: np.ndarray,
+    t: Samples, b: Samples, c: Samples, d: Samples, amplitude: Samples, period: Samples
 ):
     time = t / d
     end = time == F32(1)
@@ -662,12 +654,7 @@ def _elastic_out(
 
 
 def _elastic_in_out(
-    t: np.ndarray,
-    b: np.ndarray,
-    c: np.ndarray,
-    d: np.ndarray,
-    amplitude: np.ndarray,
-    period: np.ndarray,
+    t: Samples, b: Samples, c: Samples, d: Samples, amplitude: Samples, period: Samples
 ):
     time = t / (d / F32(2))
     end = time == F32(2)

@@ -11,7 +11,7 @@ import bpy
 
 import numpy as np
 
-from ..kernel import StretchThresholds
+from ..kernel import Lattice, StretchThresholds
 from ..kernel.errors import InputError
 from ..kernel.variations import draw_variation
 from .bake.curves import BakeReport, BakeSettings
@@ -91,12 +91,9 @@ def make_variations(
     try:
         for number in range(1, count + 1):
             own_seed = variation_seed(seed, number)
-            try:
-                lattice, stretch, draws = draw_variation(
-                    rest, np.random.default_rng(own_seed), amount, thresholds, ground_plane
-                )
-            except InputError as error:  # named: which variation could not be drawn
-                raise InputError(f"variation {number}: {error}") from None
+            lattice, stretch, draws = _drawn(
+                rest, number, own_seed, amount, thresholds, ground_plane
+            )
             write_points(lattice_object, lattice)
             actions = _play_copies(sources, number, made)
             report = bake(
@@ -119,6 +116,22 @@ def make_variations(
         else:
             _put_points(lattice_object, points)
     return results
+
+
+def _drawn(
+    rest: Lattice,
+    number: int,
+    seed: int,
+    amount: float,
+    thresholds: StretchThresholds,
+    ground: bool,
+) -> tuple:
+    """``draw_variation`` of variation ``number`` from ``seed``; a failure names
+    the variation."""
+    try:
+        return draw_variation(rest, np.random.default_rng(seed), amount, thresholds, ground)
+    except InputError as error:
+        raise InputError(f"variation {number}: {error}") from None
 
 
 def _points_of(lattice_object: bpy.types.Object) -> np.ndarray:

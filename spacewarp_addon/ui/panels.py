@@ -35,8 +35,8 @@ def _draw_warnings(layout: bpy.types.UILayout, context: bpy.types.Context, warp:
             ).select = True
 
 
-class SPACEWARP_UL_contacts(bpy.types.UIList):
-    """A foot's contacts with the ground: the foot, its first and last frame."""
+class _OneRowList:
+    """A UI list drawing each item on one row (``draw_row``)."""
 
     def draw_item(
         self,
@@ -49,26 +49,23 @@ class SPACEWARP_UL_contacts(bpy.types.UIList):
         active_property: str,
     ) -> None:
         row = layout.row(align=True)
+        self.draw_row(row, item)
+
+
+class SPACEWARP_UL_contacts(_OneRowList, bpy.types.UIList):
+    """A foot's contacts with the ground: the foot, its first and last frame."""
+
+    def draw_row(self, row: bpy.types.UILayout, item: bpy.types.AnyType) -> None:
         row.label(text=item.foot.rpartition(":")[2] or "?", icon="BONE_DATA")
         row.prop(item, "start", text="")
         row.prop(item, "end", text="")
         row.operator("spacewarp.jump_to_frame", text="", icon="TIME").frame = item.start
 
 
-class SPACEWARP_UL_pins(bpy.types.UIList):
+class SPACEWARP_UL_pins(_OneRowList, bpy.types.UIList):
     """Pins: the control, its frame (a jump button) and its target."""
 
-    def draw_item(
-        self,
-        context: bpy.types.Context,
-        layout: bpy.types.UILayout,
-        data: bpy.types.AnyType,
-        item: bpy.types.AnyType,
-        icon: int,
-        active_data: bpy.types.AnyType,
-        active_property: str,
-    ) -> None:
-        row = layout.row(align=True)
+    def draw_row(self, row: bpy.types.UILayout, item: bpy.types.AnyType) -> None:
         row.label(text=item.control.rpartition(":")[2] or item.control, icon="PINNED")
         row.operator("spacewarp.jump_to_frame", text=str(item.frame)).frame = item.frame
         row.prop(item, "target", text="")

@@ -572,6 +572,22 @@ class _Converted:
         return result
 
 
+class _Rows(NamedTuple):
+    """The sample frames a solve works at: ``index`` into (F, ...) arrays (a
+    slice for all of them) and ``key``, what the solver's cache keeps them by
+    ("all" or the tuple of indices)."""
+
+    index: np.ndarray | slice
+    key: str | tuple
+
+    @classmethod
+    def of(cls, frames: Sequence[int] | None) -> _Rows:
+        if frames is None:
+            return cls(slice(None), "all")
+        index = np.asarray(frames)
+        return cls(index, tuple(index.tolist()))
+
+
 class Solver:
     """Turns target world matrices of a sample set's controls into channels.
 
@@ -613,18 +629,16 @@ class Solver:
             )
         return cached
 
-    def _stacked_at(
-        self, plan: _ArmaturePlan, bones: tuple, frames: np.ndarray | slice, frames_key: str | tuple
-    ):
-        """``_stacked`` at ``frames``, kept while solves at those frames are kept."""
-        at = self._cache.at(frames_key)
+    def _stacked_at(self, plan: _ArmaturePlan, bones: tuple, rows: _Rows):
+        """``_stacked`` at ``rows``, kept while solves at those rows are kept."""
+        at = self._cache.at(rows.key)
         key = (plan.samples.name, bones)
         cached = at.groups.get(key)
         if cached is None:
             stacked = self._stacked(plan, bones)
-            original = stacked.original[frames]
+            original = stacked.original[rows.index]
             cached = at.groups[key] = _StackedAtFrames(
-                original, captured_components(original), stacked.base[frames]
+                original, captured_components(original), stacked.base[rows.index]
             )
         return cached
 
@@ -647,8 +661,7 @@ class Solver:
         plan: _ArmaturePlan,
         bones: Sequence[str],
         wanted: np.ndarray,
-        frames: np.ndarray | slice,
-        frames_key: str | tuple,
+        rows: _Rows,
     ) -> _Converted:
         """Channels of ``bones`` (n,) from their wanted bases (F, n, 4, 4), the
         captured ones moved by the change and locked components kept."""
@@ -657,7 +670,7 @@ class Solver:
         for group in self._modes(plan, tuple(bones)):
             mode, cols = group.mode, group.columns
             whole = self._stacked(plan, group.bones)
-            stacked = self._stacked_at(plan, group.bones, frames, frames_key)
+            stacked = self._stacked_at(plan, group.bones, rows)
             original = stacked.original
             # Euler: each frame on the animator's own branch first.
             reference = original.rotation if mode in EULER_ORDERS else original.rotation[0]
@@ -673,8 +686,7 @@ class Solver:
     def _settle(
         self,
         plan: _ArmaturePlan,
-        frames: np.ndarray | slice,
-        frames_key: str | tuple,
+        rows: _Rows,
         settled: dict,
     ):
         """The chain's ``settle``: only bones whose locked channels change their
@@ -688,7 +700,7 @@ class Solver:
                 return wanted
             result = wanted.copy()
             chosen = [indices[j] for j in limited]
-            converted = self._convert(plan, chosen, wanted[:, limited], frames, frames_key)
+            converted = self._convert(plan, chosen, wanted[:, limited], rows)
             result[:, limited] = converted.bases()
             settled.update(converted.by_bone())
             return result
@@ -699,23 +711,22 @@ class Solver:
         self,
         plan: _ArmaturePlan,
         targets: np.ndarray,
-        frames: np.ndarray | slice,
-        frames_key: str | tuple,
+        rows: _Rows,
         achieved: bool,
         settled: dict,
     ):
         """New poses and wanted bases (F, B, 4, 4) of the plan's bones through
         the chain, for the controls' targets (F, C, 4, 4)."""
         arm = plan.samples
-        local = plan.inverse_world[frames][:, None] @ targets[:, self._columns[arm.name]]
-        chains = self._cache.at(frames_key).chains
+        local = plan.inverse_world[rows.index][:, None] @ targets[:, self._columns[arm.name]]
+        chains = self._cache.at(rows.key).chains
         if arm.name not in chains:
             chains[arm.name] = ChainCache()
         return solve_chain(
             plan.rests,
-            arm.pose[frames],
+            arm.pose[rows.index],
             ChainTargets.stacked(plan.bones, local),
-            Settling(self._settle(plan, frames, frames_key, settled), plan.settle_in_chain),
+            Settling(self._settle(plan, rows, settled), plan.settle_in_chain),
             chains[arm.name],
             poses_of=plan.posed if achieved else frozenset(),
         )
@@ -724,15 +735,14 @@ class Solver:
         self,
         plan: _ArmaturePlan,
         targets: np.ndarray,
-        frames: np.ndarray | slice,
-        frames_key: str | tuple,
+        rows: _Rows,
         achieved: bool,
     ) -> dict:
         settled: dict[int, _Settled] = {}
-        new_pose, wanted = self._chain(plan, targets, frames, frames_key, achieved, settled)
+        new_pose, wanted = self._chain(plan, targets, rows, achieved, settled)
         after = plan.after
         if after:
-            converted = self._convert(plan, after, wanted[:, after], frames, frames_key)
+            converted = self._convert(plan, after, wanted[:, after], rows)
             settled.update(converted.by_bone())
             # Only where the poses are asked for do locked bones need their bases:
             # their poses from their settled bases.
@@ -743,9 +753,9 @@ class Solver:
                     transform, bases[:, plan.locked_after]
                 )
         arm = plan.samples
-        posed_world = arm.world[frames][:, None] @ new_pose[:, plan.bones] if achieved else None
+        posed_world = arm.world[rows.index][:, None] @ new_pose[:, plan.bones] if achieved else None
         out = {}
-        for j, record in enumerate(self._records(plan, frames, frames_key)):
+        for j, record in enumerate(self._records(plan, rows)):
             control = record.control
             channels, change_size = settled[record.bone]
             out[control.ref] = ControlSolution(
@@ -760,15 +770,13 @@ class Solver:
             )
         return out
 
-    def _records(
-        self, plan: _ArmaturePlan, frames: np.ndarray | slice, frames_key: str | tuple
-    ) -> list[_Record]:
-        """The plan's controls at ``frames``, kept while solves at those frames are kept."""
-        records = self._cache.at(frames_key).records
+    def _records(self, plan: _ArmaturePlan, rows: _Rows) -> list[_Record]:
+        """The plan's controls at ``rows``, kept while solves at those rows are kept."""
+        records = self._cache.at(rows.key).records
         name = plan.samples.name
         if name not in records:
             records[name] = [
-                _Record(b, c, plan.controls[b], plan.controls[b].original[frames])
+                _Record(b, c, plan.controls[b], plan.controls[b].original[rows.index])
                 for b, c in zip(plan.bones, self._columns[name], strict=True)
             ]
         return records[name]
@@ -780,15 +788,14 @@ class Solver:
         frames, default all of them); with ``achieved`` False the bones' achieved
         world matrices are left out (a live preview sets the channels and
         Blender shows where they go)."""
-        frames = slice(None) if frames is None else np.asarray(frames)
-        frames_key = "all" if isinstance(frames, slice) else tuple(frames.tolist())
+        rows = _Rows.of(frames)
         solutions: dict[ControlRef, ControlSolution] = {}
         for plan in self.armatures.values():
-            solutions.update(self._solve_armature(plan, targets, frames, frames_key, achieved))
+            solutions.update(self._solve_armature(plan, targets, rows, achieved))
         for ref in self.samples.controls:
             if ref not in solutions:  # objects, after the bones they may hang from
                 solutions[ref] = _solve_object(
-                    ref, self.samples, targets, self.column, solutions, frames
+                    ref, self.samples, targets, self.column, solutions, rows.index
                 )
         return [solutions[ref] for ref in self.samples.controls]
 
