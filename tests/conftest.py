@@ -323,3 +323,19 @@ def trimmed_walk(tmp_path, frames=20, frame_time=None, value=None, name="walk.bv
     path = tmp_path / name
     path.write_text("\n".join(text) + "\n")
     return path
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    """The frames a capture steps (``set_frame`` calls), as a list."""
+    from spacewarp_addon.scene.capture import samples
+
+    calls = []
+    original = samples.set_frame
+
+    def counting(scene, frame):
+        calls.append(frame)
+        original(scene, frame)
+
+    monkeypatch.setattr(samples, "set_frame", counting)
+    return calls

@@ -20,22 +20,6 @@ FRAMES = range(1, 25)
 POSITION_ULPS = 4.0
 
 
-@pytest.fixture
-def counted(monkeypatch):
-    """The frames a capture steps (``set_frame`` calls), as a list."""
-    from spacewarp_addon.scene.capture import samples
-
-    calls = []
-    original = samples.set_frame
-
-    def counting(scene, frame):
-        calls.append(frame)
-        original(scene, frame)
-
-    monkeypatch.setattr(samples, "set_frame", counting)
-    return calls
-
-
 def _ulps(a, b) -> float:
     """The largest difference of (..., 3) positions in float32 ulps of their size."""
     scale = np.maximum(np.abs(a), np.abs(b)).max()

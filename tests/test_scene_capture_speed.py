@@ -12,23 +12,6 @@ pytestmark = pytest.mark.blender
 FRAMES = range(1, 31)
 
 
-@pytest.fixture
-def counted(monkeypatch):
-    """The number of frames a capture steps (``set_frame`` calls), as a list
-    that fills as they come."""
-    from spacewarp_addon.scene.capture import samples
-
-    calls = []
-    original = samples.set_frame
-
-    def counting(scene, frame):
-        calls.append(frame)
-        original(scene, frame)
-
-    monkeypatch.setattr(samples, "set_frame", counting)
-    return calls
-
-
 def _refs(ob, names):
     from spacewarp_addon.scene.blender.controls import ControlRef
 
