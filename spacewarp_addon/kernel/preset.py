@@ -12,6 +12,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -142,7 +143,7 @@ class Preset:
         return cls.from_dict(parse_json(text, "the preset"))
 
     @classmethod
-    def from_dict(cls, data) -> Preset:
+    def from_dict(cls, data: object) -> Preset:
         """A preset from parsed JSON, every field checked (in time linear in its size)."""
         if not isinstance(data, dict):
             raise InputError("the preset must be a JSON object")
@@ -172,7 +173,7 @@ class Preset:
     def from_lattices(
         cls,
         lattices: list[Lattice],
-        times,
+        times: Sequence[float] | np.ndarray,
         interpolation: str,
         padding: float,
         orientation: str,
@@ -195,7 +196,9 @@ class Preset:
         )
 
 
-def thinned_keys(times: np.ndarray, points: np.ndarray, limit: int = MAX_KEYS):
+def thinned_keys(
+    times: np.ndarray, points: np.ndarray, limit: int = MAX_KEYS
+) -> tuple[np.ndarray, float]:
     """The keys to keep when a lattice keyed at ``times`` (K,) with world control
     points ``points`` (K, ..., 3) has more keys than a preset holds: (indices of
     at most ``limit`` keys, first and last kept, evenly spread over the keys;
@@ -215,7 +218,7 @@ def thinned_keys(times: np.ndarray, points: np.ndarray, limit: int = MAX_KEYS):
     return kept, error
 
 
-def _pins(value) -> tuple[PresetPin, ...]:
+def _pins(value: object) -> tuple[PresetPin, ...]:
     """A preset's pins, each field checked."""
     if not isinstance(value, list) or len(value) > MAX_PINS:
         raise InputError(f"preset field 'pins': expected a list of at most {MAX_PINS} pins")
@@ -272,7 +275,9 @@ def check_resolution(resolution: tuple[int, ...], field: str = "Resolution") -> 
         )
 
 
-def check_point_count(resolution: tuple[int, int, int], field: str = "preset field 'resolution'"):
+def check_point_count(
+    resolution: tuple[int, int, int], field: str = "preset field 'resolution'"
+) -> None:
     """InputError unless a lattice of ``resolution`` (l, m, n) fits Blender's
     limit of ``MAX_POINTS`` points in all."""
     total = int(np.prod(resolution, dtype=np.int64))
@@ -284,14 +289,14 @@ def check_point_count(resolution: tuple[int, int, int], field: str = "preset fie
         )
 
 
-def _choice(data: dict, name: str, choices) -> str:
+def _choice(data: dict, name: str, choices: Sequence[str]) -> str:
     value = _field(data, name, str)
     if value not in choices:
         raise InputError(f"preset field '{name}': expected one of {choices}, got {shown(value)}")
     return value
 
 
-def _keys(data: dict, shape) -> tuple[list[float], np.ndarray]:
+def _keys(data: dict, shape: tuple[int, ...]) -> tuple[list[float], np.ndarray]:
     """Normalised times (K,) and offsets (K, l, m, n, 3) of a preset's keys (or
     of its single ``offsets``)."""
     if "keys" not in data:
@@ -315,7 +320,7 @@ def _keys(data: dict, shape) -> tuple[list[float], np.ndarray]:
     return times, np.array(offsets)
 
 
-def _field(data: dict, name: str, kind, label: str | None = None):
+def _field(data: dict, name: str, kind: type | tuple[type, ...], label: str | None = None):
     label = label or name
     if name not in data:
         raise InputError(f"preset field '{label}': missing")
@@ -327,7 +332,7 @@ def _field(data: dict, name: str, kind, label: str | None = None):
     return value
 
 
-def _offsets(value, shape, label) -> np.ndarray:
+def _offsets(value: object, shape: tuple[int, ...], label: str) -> np.ndarray:
     if not isinstance(value, list):
         raise InputError(f"preset field '{label}': expected numbers shaped {shape}")
     try:
@@ -346,7 +351,7 @@ def _offsets(value, shape, label) -> np.ndarray:
     return array
 
 
-def _finite(value) -> bool:
+def _finite(value: float) -> bool:
     """Whether a JSON number is finite as a float (a huge integer literal is not)."""
     try:
         return math.isfinite(float(value))
