@@ -66,7 +66,7 @@ def _loc_rot_size(m: np.ndarray):
     return location[:, 0], rotation[:, 0], size[:, 0]
 
 
-def _compose(location, rotation, size) -> np.ndarray:
+def _compose(location: np.ndarray, rotation: np.ndarray, size: np.ndarray) -> np.ndarray:
     out = np.zeros((len(location), 4, 4))
     out[:, :3, :3] = rotation * size[:, None, :]
     out[:, :3, 3] = location
@@ -83,7 +83,9 @@ def copy_rotation(owner: np.ndarray, target: np.ndarray) -> np.ndarray:
     return _compose(location, rotation, size)
 
 
-def copy_scale(owner: np.ndarray, target: np.ndarray, uniform: bool, power: float = 1.0):
+def copy_scale(
+    owner: np.ndarray, target: np.ndarray, uniform: bool, power: float = 1.0
+) -> np.ndarray:
     """Copy Scale, every axis, no offset: the owner's axes scaled to the
     target's lengths (``uniform``: all to the cube root of its volume), raised
     to ``power``."""
