@@ -5,9 +5,11 @@ the warp then does to them is ``diagnostics.skate_risks``'s."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import bpy
 
-from ..blender.controls import bones_by_armature
+from ..blender.controls import ControlRef, bones_by_armature
 from .legs import (
     at_foot_level,
     character_height,
@@ -21,7 +23,7 @@ from .legs import (
 RISKS_KEY = "_spacewarp_risks"
 
 
-def risk_bones(armature_object, control_bones) -> dict:
+def risk_bones(armature_object: bpy.types.Object, control_bones: Sequence[str]) -> dict:
     """IK chains whose target is or hangs from a control ({control, target bone,
     root bone, chain length}: on Rigify the constraint's target is an MCH bone
     below ``foot_ik``) and FK end effectors below a control ({control, bone}):
@@ -69,7 +71,7 @@ def extra_bones(risks_by_armature: dict) -> dict[str, list[str]]:
     }
 
 
-def risk_bones_by_armature(refs) -> dict:
+def risk_bones_by_armature(refs: Sequence[ControlRef]) -> dict:
     """{armature name: ``risk_bones``} of every armature among the controls ``refs``."""
     return {
         name: risk_bones(bpy.data.objects[name], bones)
