@@ -7,6 +7,8 @@ Spaces: world; lengths in scene units.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import bpy
 
 import numpy as np
@@ -24,10 +26,10 @@ from ...kernel.paths import (
 from ..capture.samples import SampleSet, stored_samples
 from ..feet.plants import plant_setup_of
 from .lattice_object import warp_options, write_points
-from .pins import Pin, clear_point_keys, solve_lattice, store_pins, stored_pins
+from .pins import Pin, PinReport, clear_point_keys, solve_lattice, store_pins, stored_pins
 
 
-def path_step(frame_count: int, resolution) -> int:
+def path_step(frame_count: int, resolution: Sequence[int]) -> int:
     """Frames between path pins: a pin for every other point of the lattice
     along its longest axis (the travel's). The lattice is already fitted to the
     path: its pins are corrections, and as many pins as it has points along the
@@ -37,7 +39,7 @@ def path_step(frame_count: int, resolution) -> int:
     return max(int(np.ceil((frame_count - 1) / max(pins - 1, 1))), 1)
 
 
-def _user_positions(lattice_object, samples: SampleSet) -> np.ndarray:
+def _user_positions(lattice_object: bpy.types.Object, samples: SampleSet) -> np.ndarray:
     """(N, 3) world positions of the controls the user warps (the legs captured
     only for planting left out), every frame: what the lattice encloses."""
     added = set(plant_setup_of(lattice_object).added)
@@ -45,7 +47,7 @@ def _user_positions(lattice_object, samples: SampleSet) -> np.ndarray:
     return samples.world_matrices()[:, chosen or slice(None), :3, 3].reshape(-1, 3)
 
 
-def relay_lattice(lattice_object, lattice: Lattice) -> None:
+def relay_lattice(lattice_object: bpy.types.Object, lattice: Lattice) -> None:
     """Give the Blender lattice object ``lattice``'s box, resolution and points
     (its earlier shape and point keys replaced); interpolation kept."""
     data = lattice_object.data
@@ -60,7 +62,9 @@ def relay_lattice(lattice_object, lattice: Lattice) -> None:
     write_points(lattice_object, lattice)
 
 
-def _path_lattice(lattice_object, samples: SampleSet, path_map: PathMap) -> BentLattice:
+def _path_lattice(
+    lattice_object: bpy.types.Object, samples: SampleSet, path_map: PathMap
+) -> BentLattice:
     """The lattice laid along the path: oriented along the travel, as many
     points along it as the path's turning needs, every point placed by the
     path's map (``kernel.paths.bend_lattice``)."""
@@ -77,8 +81,13 @@ def _path_lattice(lattice_object, samples: SampleSet, path_map: PathMap) -> Bent
 
 
 def follow_path(
-    context, lattice_object, path: np.ndarray, control: str = "", step=None, tolerance=None
-):
+    context: bpy.types.Context,
+    lattice_object: bpy.types.Object,
+    path: np.ndarray,
+    control: str = "",
+    step: int | None = None,
+    tolerance: float | None = None,
+) -> PinReport:
     """Lay the motion along ``path`` (N, 3) as Blender's Curve modifier bends a
     mesh: the lattice is re-laid along the travel of ``control`` (default the
     lattice's first) and bent along the path (``kernel.paths``), then the
@@ -119,7 +128,7 @@ def follow_path(
     return report
 
 
-def curve_points(curve_object) -> np.ndarray:
+def curve_points(curve_object: bpy.types.Object) -> np.ndarray:
     """World points (N, 3) along the centre line of a curve object's first
     spline, as Blender evaluates it (at its own resolution): a bevelled or
     extruded curve's tube is left out (a copy without them is evaluated)."""
@@ -145,7 +154,7 @@ def curve_points(curve_object) -> np.ndarray:
     return local @ matrix[:3, :3].T + matrix[:3, 3]
 
 
-def _evaluated_line(curve_object, name: str) -> np.ndarray:
+def _evaluated_line(curve_object: bpy.types.Object, name: str) -> np.ndarray:
     """Local points (N, 3) of the evaluated mesh of an unbevelled curve object,
     in order along its first spline."""
     depsgraph = bpy.context.evaluated_depsgraph_get()
