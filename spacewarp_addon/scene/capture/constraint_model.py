@@ -31,15 +31,18 @@ Spaces: armature (pose matrices) unless named; shapes (F, 4, 4).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import cached_property
 
 import bpy
 
+import mathutils
 import numpy as np
 
 from ...kernel.channels import (
     BoneRest,
     Channels,
+    ParentTransform,
     basis_to_pose,
     compose_basis,
     parent_transform,
@@ -69,7 +72,7 @@ class Unmodeled(Exception):
 _SPACES = {("WORLD", "WORLD"), ("LOCAL", "LOCAL")}
 
 
-def _targets(con) -> list[str]:
+def _targets(con: bpy.types.Constraint) -> list[str]:
     """Names of the bones of its own armature a constraint reads."""
     if con.type == "ARMATURE":
         return [t.subtarget for t in con.targets if t.subtarget]
@@ -77,7 +80,7 @@ def _targets(con) -> list[str]:
     return [subtarget] if subtarget else []
 
 
-def _check(con, ob) -> None:
+def _check(con: bpy.types.Constraint | _Spaces, ob: bpy.types.Object) -> None:
     """Raise ``Unmodeled`` unless ``con`` is one of the modeled constraints."""
     if con.type == "ARMATURE":
         if con.use_deform_preserve_volume or con.use_bone_envelopes:
@@ -114,7 +117,7 @@ class ChainModel:
     ``leaders`` bone name -> new pose (F, 4, 4) of the warped controls.
     """
 
-    def __init__(self, ob, arm, leaders: dict[str, np.ndarray]):
+    def __init__(self, ob: bpy.types.Object, arm: object, leaders: dict[str, np.ndarray]):
         self.ob = ob
         self.arm = arm
         self.leaders = leaders
@@ -153,7 +156,7 @@ class ChainModel:
             self._poses[name] = self._posed(name)
         return self._poses[name]
 
-    def _still(self, pb) -> bool:
+    def _still(self, pb: bpy.types.PoseBone) -> bool:
         """Whether a bone keeps one pose over any frames: no animated or driven
         channel, no constraint, nor any on its parents."""
         while pb is not None:
@@ -171,7 +174,7 @@ class ChainModel:
         animated = bag is not None and any(fc.data_path in paths for fc in bag.fcurves)
         return animated or bool(paths & self.driven)
 
-    def _basis(self, pb) -> np.ndarray:
+    def _basis(self, pb: bpy.types.PoseBone) -> np.ndarray:
         if pb.name not in self.column and self._animated(pb.name):
             # A bone between them the F-curves decide alone (Rigify's hips).
             if self.rules.why_not_free(pb.name) is not None:
@@ -185,7 +188,7 @@ class ChainModel:
             basis[:, :3, 3] = 0.0
         return basis
 
-    def _transform(self, pb):
+    def _transform(self, pb: bpy.types.PoseBone):
         bone = pb.bone
         rest = BoneRest(
             np.array(bone.matrix_local, dtype=float),
@@ -199,7 +202,7 @@ class ChainModel:
         parent_rest = np.array(bone.parent.matrix_local, dtype=float)
         return parent_transform(rest, parent_rest, self.pose(bone.parent.name), self.frames)
 
-    def _basis(self, pb) -> np.ndarray:
+    def _basis(self, pb: bpy.types.PoseBone) -> np.ndarray:
         """(F, 4, 4) the bone's own source ``matrix_basis``."""
         name = pb.name
         if name in self.column:
@@ -245,7 +248,7 @@ class ChainModel:
             world = blend(world, result, influence)
         return self.inverse_world @ world
 
-    def _armature(self, evaluated, world: np.ndarray) -> np.ndarray:
+    def _armature(self, evaluated: bpy.types.Constraint, world: np.ndarray) -> np.ndarray:
         """The Armature constraint (plain matrix blend, no envelopes): the owner
         carried by the weighted sum of its target bones' deformations, at their
         weights as evaluated now."""
@@ -293,12 +296,12 @@ _TRACKS = (
 assert len(_TRACKS) == len(TRACK_AXES)
 
 
-def _plain_target(con) -> bool:
+def _plain_target(con: bpy.types.Constraint) -> bool:
     """Whether a constraint reads its bone target at the head, no B-Bone shape."""
     return getattr(con, "head_tail", 0.0) == 0.0 and not getattr(con, "use_bbone_shape", False)
 
 
-def _check_capture(con, ob) -> None:
+def _check_capture(con: bpy.types.Constraint, ob: bpy.types.Object) -> None:
     """Raise ``Unmodeled`` unless the capture's model poses ``con`` exactly."""
     if con.type in ("COPY_LOCATION", "DAMPED_TRACK"):
         if getattr(con, "target", None) != ob or not con.subtarget or not _plain_target(con):
@@ -322,10 +325,10 @@ def _check_capture(con, ob) -> None:
 class _Spaces:
     """A constraint seen with other owner and target spaces (for ``_check``)."""
 
-    def __init__(self, con, space: str):
+    def __init__(self, con: bpy.types.Constraint, space: str):
         self._con, self.owner_space, self.target_space = con, space, space
 
-    def __getattr__(self, name):
+    def __getattr__(self, name: str):
         return getattr(self._con, name)
 
 
@@ -344,7 +347,15 @@ class CaptureModel(ChainModel):
     ``Unmodeled``, but an IK chain's root has its head (``ik_root``).
     """
 
-    def __init__(self, ob, names, pose, world, depsgraph, times):
+    def __init__(
+        self,
+        ob: bpy.types.Object,
+        names: Sequence[str],
+        pose: np.ndarray,
+        world: np.ndarray,
+        depsgraph: bpy.types.Depsgraph,
+        times: np.ndarray,
+    ):
         arm = _Source(world, names, pose)
         super().__init__(ob, arm, {n: pose[:, j] for j, n in enumerate(names)})
         self.rules = BoneRules(ob)
@@ -380,10 +391,10 @@ class CaptureModel(ChainModel):
             raise Unmodeled(f"{name}: moved by IK")
         return self._posed(name)
 
-    def _still(self, pb) -> bool:
+    def _still(self, pb: bpy.types.PoseBone) -> bool:
         return super()._still(pb) and not self.rules.by_bone.get(pb.name)
 
-    def _steady(self, pb, con) -> None:
+    def _steady(self, pb: bpy.types.PoseBone, con: bpy.types.Constraint) -> None:
         """Raise ``Unmodeled`` unless the constraint's influence (and an
         Armature constraint's weights) keep their value at every frame, and
         nothing else of it is animated or driven."""
@@ -402,7 +413,7 @@ class CaptureModel(ChainModel):
             if not steady_kind or not self.rules.steady(bone + rest):
                 raise Unmodeled(f"{con.name} of {pb.name}: {rest} changes")
 
-    def _basis(self, pb) -> np.ndarray:
+    def _basis(self, pb: bpy.types.PoseBone) -> np.ndarray:
         if pb.name not in self.column and self._animated(pb.name):
             # A bone between them the F-curves decide alone (Rigify's hips).
             if self.rules.why_not_free(pb.name) is not None:
@@ -416,7 +427,7 @@ class CaptureModel(ChainModel):
             basis[:, :3, 3] = 0.0
         return basis
 
-    def _transform(self, pb):
+    def _transform(self, pb: bpy.types.PoseBone):
         bone = pb.bone
         if bone.parent is not None and bone.inherit_scale not in ("FULL", "NONE_LEGACY"):
             if _sheared(self.pose(bone.parent.name)):
@@ -446,7 +457,13 @@ class CaptureModel(ChainModel):
             pose[:, :3, 3] = start[:, :3, 3]  # constraints do not break a chain
         return pose
 
-    def _solved(self, con, now, world, transform) -> np.ndarray:
+    def _solved(
+        self,
+        con: bpy.types.Constraint,
+        now: bpy.types.Constraint,
+        world: np.ndarray,
+        transform: ParentTransform,
+    ) -> np.ndarray:
         """(F, 4, 4) the owner's world matrices after one constraint at influence 1."""
         if con.type == "ARMATURE":
             return self._armature(now, world)
@@ -490,7 +507,7 @@ class CaptureModel(ChainModel):
             return False
         return self._locally_constrained(pb) and name not in self.rules.in_ik_chain
 
-    def _locally_constrained(self, pb) -> bool:
+    def _locally_constrained(self, pb: bpy.types.PoseBone) -> bool:
         """Whether every active constraint of the bone acts in local space at
         influence 1 on bones whose local matrices never change."""
         evaluated = self.evaluated.pose.bones[pb.name].constraints
@@ -526,12 +543,17 @@ class CaptureModel(ChainModel):
 class _Source:
     """What ``ChainModel`` reads of captured samples: bones, poses and world."""
 
-    def __init__(self, world, names, pose):
+    def __init__(self, world: np.ndarray, names: Sequence[str], pose: np.ndarray):
         self.world, self.bones, self.pose = world, list(names), pose
         self.channels = {}
 
 
-def _local_of(ob, name: str, matrix, parent_matrix) -> np.ndarray:
+def _local_of(
+    ob: bpy.types.Object,
+    name: str,
+    matrix: mathutils.Matrix,
+    parent_matrix: mathutils.Matrix | None,
+) -> np.ndarray:
     """(4, 4) a bone's local matrix (``matrix_basis`` after constraints) from its
     pose matrix and its parent's (None: no parent), as Blender's
     ``BKE_armature_mat_pose_to_bone``."""
