@@ -354,7 +354,7 @@ class CaptureModel(ChainModel):
         pose: np.ndarray,
         world: np.ndarray,
         depsgraph: bpy.types.Depsgraph,
-        times: np.ndarray,
+        times: np.ndarray | None,
     ):
         arm = _Source(world, names, pose)
         super().__init__(ob, arm, {n: pose[:, j] for j, n in enumerate(names)})

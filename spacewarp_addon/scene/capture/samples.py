@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import re
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import bpy
@@ -118,7 +119,7 @@ class SampleSet:
         return data
 
     @classmethod
-    def from_idprop(cls, data) -> SampleSet:
+    def from_idprop(cls, data: dict) -> SampleSet:
         frames = np.array(data["frames"], dtype=float)  # a copy: ID property memory goes away
         f = len(frames)
         controls = [ControlRef.parse(s) for s in str(data["controls"]).split("\n") if s]
@@ -147,7 +148,7 @@ class SampleSet:
         return samples
 
 
-def bones_with_ancestors(armature_object, bone_names) -> list[str]:
+def bones_with_ancestors(armature_object: bpy.types.Object, bone_names: Iterable[str]) -> list[str]:
     """The named bones and all their ancestors, parents first (armature order)."""
     bones = armature_object.data.bones
     wanted = set()
@@ -159,7 +160,7 @@ def bones_with_ancestors(armature_object, bone_names) -> list[str]:
     return [b.name for b in bones if b.name in wanted]
 
 
-def dependency_bones(armature_object, bone_names) -> set[str]:
+def dependency_bones(armature_object: bpy.types.Object, bone_names: Iterable[str]) -> set[str]:
     """Bones whose evaluation the named bones depend on: their ancestors, the
     bones their constraints target and what drives those constraints, closed
     under the same rules. Everything else in the armature can be skipped."""
@@ -196,7 +197,7 @@ def dependency_bones(armature_object, bone_names) -> set[str]:
     return needed
 
 
-def _targets_read(bone: str, con, rules) -> list:
+def _targets_read(bone: str, con: bpy.types.Constraint, rules: fcurves.BoneRules) -> list:
     """The targets whose bones a constraint of ``bone`` reads: an Armature
     constraint skips each target of weight 0 (Blender reads nothing of it)
     whose weight stays 0 at every frame (``rules``: ``BoneRules``)."""
@@ -215,7 +216,7 @@ def _targets_read(bone: str, con, rules) -> list:
 _DATA_BONE_PATH = re.compile(r'^bones\["((?:[^"\\]|\\.)*)"\]')
 
 
-def _unneeded_drivers(armature_object, needed: set[str]) -> list:
+def _unneeded_drivers(armature_object: bpy.types.Object, needed: set[str]) -> list:
     """The live drivers of the object's pose bones and of its armature data's
     bones outside ``needed``: what they drive changes no needed bone."""
     adt = armature_object.animation_data
@@ -238,7 +239,9 @@ def _unneeded_drivers(armature_object, needed: set[str]) -> list:
 
 
 @contextlib.contextmanager
-def skipping_unneeded_bones(armature_object, bone_names):
+def skipping_unneeded_bones(
+    armature_object: bpy.types.Object, bone_names: Iterable[str]
+) -> Iterator[None]:
     """Within the block, constraints and drivers of bones the named bones do not
     depend on are switched off, so each evaluation costs only what they need (a
     Rigify rig evaluates about twice as fast for its world-space controls).
@@ -274,7 +277,7 @@ class _ArmatureReader:
     float32 rows (as Blender gives them), turned into matrices once, per bone
     asked for, after the frame loop."""
 
-    def __init__(self, ob, bone_names, frames: int):
+    def __init__(self, ob: bpy.types.Object, bone_names: Iterable[str], frames: int):
         self.ob = ob
         self.count = len(ob.pose.bones)
         self.index = {b.name: i for i, b in enumerate(ob.pose.bones)}
@@ -307,7 +310,7 @@ class _ArmatureReader:
 class _ObjectReader:
     """Per-frame buffers of one object control: world, basis and channels."""
 
-    def __init__(self, ob, frames: int):
+    def __init__(self, ob: bpy.types.Object, frames: int):
         self.ob = ob
         self.world = np.empty((frames, 4, 4))
         self.basis = np.empty((frames, 4, 4))
@@ -324,7 +327,9 @@ class _ObjectReader:
         return ObjectSamples(self.ob.name, self.world, self.basis, self.channels)
 
 
-def capture(context, controls: list[ControlRef], frames, **options) -> SampleSet:
+def capture(
+    context: bpy.types.Context, controls: list[ControlRef], frames: Iterable[float], **options
+) -> SampleSet:
     """Capture the controls' evaluated motion at ``frames`` (a sequence of frame
     numbers), after constraints and drivers, as Blender shows it.
 
@@ -344,14 +349,14 @@ FROM_CURVES = "F-curves"
 
 
 def capture_with_paths(
-    context,
+    context: bpy.types.Context,
     controls: list[ControlRef],
-    frames,
-    extra_visible=(),
-    progress=None,
+    frames: Iterable[float],
+    extra_visible: Sequence[bpy.types.Object] = (),
+    progress: Callable[[int, int], None] | None = None,
     extra_bones: dict[str, list[str]] | None = None,
     step_all: bool = False,
-):
+) -> tuple[SampleSet, dict[str, str]]:
     """``capture``, and how: (SampleSet, {control label: ``FROM_CURVES`` or
     "frames (why)"}); the extra bones stepped, if any, under "extra bones"."""
     extra_bones = extra_bones or {}
@@ -406,7 +411,12 @@ def capture_with_paths(
     return samples, _paths(controls, plans, object_plans, extra_bones)
 
 
-def _plans(scene, controls, extra_bones, step_all: bool):
+def _plans(
+    scene: bpy.types.Scene,
+    controls: Sequence[ControlRef],
+    extra_bones: dict[str, list[str]],
+    step_all: bool,
+):
     """How each armature's bones (``ArmaturePlan``) and each object control
     (None: from its F-curves, else why not) are to be captured."""
     plans = {}
@@ -426,7 +436,12 @@ def _plans(scene, controls, extra_bones, step_all: bool):
     return plans, object_plans
 
 
-def _paths(controls, plans, object_plans, extra_bones) -> dict[str, str]:
+def _paths(
+    controls: Sequence[ControlRef],
+    plans: dict[str, fcurves.ArmaturePlan],
+    object_plans: dict[str, str | None],
+    extra_bones: dict[str, list[str]],
+) -> dict[str, str]:
     """Control label -> how it was captured; the extra bones stepped, if any."""
     paths = {}
     for ref in controls:
@@ -453,7 +468,12 @@ class _Evaluation:
     """The one ``evaluating_only`` block of a capture (on ``stack``), entered
     when something first needs the depsgraph."""
 
-    def __init__(self, stack, scene, objects):
+    def __init__(
+        self,
+        stack: contextlib.ExitStack,
+        scene: bpy.types.Scene,
+        objects: Sequence[bpy.types.Object],
+    ):
         self.stack, self.scene, self.objects = stack, scene, objects
         self.entered = False
 
@@ -464,7 +484,9 @@ class _Evaluation:
         return self.scene
 
 
-def _read_held(evaluation: _Evaluation, frames, plans) -> dict:
+def _read_held(
+    evaluation: _Evaluation, frames: np.ndarray, plans: dict[str, fcurves.ArmaturePlan]
+) -> dict:
     """Armature -> a one-frame reader of its held bones (their poses depend on
     nothing animated), evaluated once at the first frame."""
     held = {
@@ -484,7 +506,14 @@ def _read_held(evaluation: _Evaluation, frames, plans) -> dict:
     return held
 
 
-def _modelled_extras(context, plans, chains, controls, extra_bones, times) -> dict:
+def _modelled_extras(
+    context: bpy.types.Context,
+    plans: dict[str, fcurves.ArmaturePlan],
+    chains: dict[str, fcurves.Chain],
+    controls: Sequence[ControlRef],
+    extra_bones: dict[str, list[str]],
+    times: np.ndarray | None,
+) -> dict:
     """Armature -> {extra bone: (F, 4, 4) pose} of the extra bones (not
     controls) that would step frames but whose constraints ``CaptureModel``
     poses exactly from the bones captured from their F-curves; each taken off
@@ -517,7 +546,13 @@ def _modelled_extras(context, plans, chains, controls, extra_bones, times) -> di
     return out
 
 
-def _stepped_capture(evaluation: _Evaluation, frames, plans, object_plans, progress) -> dict:
+def _stepped_capture(
+    evaluation: _Evaluation,
+    frames: np.ndarray,
+    plans: dict[str, fcurves.ArmaturePlan],
+    object_plans: dict[str, str | None],
+    progress: Callable[[int, int], None] | None,
+) -> dict:
     """Readers filled by stepping frames, for what the F-curves do not decide:
     {"armatures": armature -> reader of its stepped bones, "objects": object
     -> reader}. Nothing is evaluated when there is none."""
@@ -549,7 +584,13 @@ def _stepped_capture(evaluation: _Evaluation, frames, plans, object_plans, progr
 
 
 def _merged_armature(
-    ob, control_bones, extra_bones, chain, reader, depsgraph, modelled
+    ob: bpy.types.Object,
+    control_bones: Sequence[str],
+    extra_bones: Sequence[str],
+    chain: fcurves.Chain | None,
+    reader: _ArmatureReader | None,
+    depsgraph: bpy.types.Depsgraph,
+    modelled: dict[str, np.ndarray],
 ) -> ArmatureSamples:
     """One armature's samples: each bone from the stepped frames where it was
     stepped (``reader``), else from its F-curves or held pose (``chain``); the
@@ -559,7 +600,7 @@ def _merged_armature(
     from_frames = set(reader.bones) if reader is not None else set()
     column = {name: j for j, name in enumerate(chain.names)} if chain is not None else {}
 
-    def source(name):
+    def source(name: str):
         if name in from_frames:
             i = reader.index[name]
             channels = {
@@ -609,7 +650,9 @@ def _frames_where(samples: SampleSet, mask: np.ndarray) -> list[tuple[str, list[
     ]
 
 
-def unwarpable_controls(samples: SampleSet):
+def unwarpable_controls(
+    samples: SampleSet,
+) -> tuple[list[tuple[str, list[int]]], list[tuple[str, list[int]]]]:
     """(collapsed, tiny): (label, frames) of the controls whose world matrix is
     flat or not finite at some frame (a parent, or the control itself, scaled
     to 0 on an axis: no warp of them is defined), and of those drawn with every
@@ -624,13 +667,13 @@ def unwarpable_controls(samples: SampleSet):
     return _frames_where(samples, flat), _frames_where(samples, tiny)
 
 
-def has_samples(lattice_object) -> bool:
+def has_samples(lattice_object: bpy.types.Object | None) -> bool:
     """Whether a lattice object holds captured motion (under ``SAMPLES_KEY``);
     for callers that skip a lattice without it (overlays, panels)."""
     return lattice_object is not None and SAMPLES_KEY in lattice_object
 
 
-def stored_samples(lattice_object) -> SampleSet:
+def stored_samples(lattice_object: bpy.types.Object) -> SampleSet:
     """The captured motion stored on a Spacewarp lattice object; InputError
     when it has none (a plain lattice, or its samples removed)."""
     from ...kernel.errors import InputError
