@@ -18,6 +18,7 @@ to float32, as ``foreach_get`` gives them when stepping frames.
 from __future__ import annotations
 
 import re
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -46,7 +47,7 @@ TRANSFORMS = CHANNEL_WIDTHS
 _PROPERTY = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]\.(\w+)$')
 
 
-def _enum_codes(attribute: str, names) -> np.ndarray:
+def _enum_codes(attribute: str, names: Sequence[str]) -> np.ndarray:
     """Lookup (max enum value + 1,) from Blender's ``Keyframe.attribute`` enum
     values to kernel codes (the index into ``names``)."""
     items = bpy.types.Keyframe.bl_rna.properties[attribute].enum_items
@@ -56,7 +57,7 @@ def _enum_codes(attribute: str, names) -> np.ndarray:
     return lookup
 
 
-def unmodeled(fcurve) -> str | None:
+def unmodeled(fcurve: bpy.types.FCurve) -> str | None:
     """Why the bulk evaluator cannot give this F-curve's values, or None."""
     if fcurve.mute or (fcurve.group is not None and fcurve.group.mute):
         return "muted F-curve"
@@ -73,7 +74,7 @@ def unmodeled(fcurve) -> str | None:
     return None
 
 
-def read_curves(fcurves) -> Curves:
+def read_curves(fcurves: Sequence[bpy.types.FCurve]) -> Curves:
     """The kernel's ``Curves`` of F-curves (each ``unmodeled`` None), one read
     per keyframe attribute and curve."""
     interpolation = _enum_codes("interpolation", INTERPOLATIONS)
@@ -111,7 +112,7 @@ def read_curves(fcurves) -> Curves:
     )
 
 
-def scene_times(scene, frames) -> np.ndarray | None:
+def scene_times(scene: bpy.types.Scene, frames: Iterable[float]) -> np.ndarray | None:
     """(F,) float32 animation times of frame numbers (``float(frame) +
     subframe``, as ``frame_set`` gives them), or None where the scene remaps
     time (Time Remapping)."""
@@ -137,7 +138,7 @@ _OBJECT_TRANSFORMS = (
 _FIXED_TYPES = ("EMPTY", "ARMATURE", "LIGHT", "CAMERA")
 
 
-def _animdata_problem(ob) -> str | None:
+def _animdata_problem(ob: bpy.types.Object) -> str | None:
     """Why ``ob``'s animation is more than its active action, or None."""
     adt = ob.animation_data
     if adt is None:
@@ -153,7 +154,7 @@ def _animdata_problem(ob) -> str | None:
     return None
 
 
-def action_fcurves(ob) -> dict[tuple[str, int], object]:
+def action_fcurves(ob: bpy.types.Object) -> dict[tuple[str, int], object]:
     """(data_path, index) -> F-curve of ``ob``'s active action and slot."""
     adt = ob.animation_data
     if adt is None or adt.action is None:
@@ -162,7 +163,7 @@ def action_fcurves(ob) -> dict[tuple[str, int], object]:
     return {(f.data_path, f.array_index): f for f in bag.fcurves} if bag else {}
 
 
-def static_object(ob, depth: int = 0) -> bool:
+def static_object(ob: bpy.types.Object | None, depth: int = 0) -> bool:
     """Whether nothing animates ``ob``'s world matrix (no action, driver, NLA or
     constraint on it or its parents)."""
     if ob is None:
@@ -177,7 +178,9 @@ def static_object(ob, depth: int = 0) -> bool:
     return static_object(ob.parent, depth + 1)
 
 
-def _moving_object_problem(ob, fcurves, drivers) -> str | None:
+def _moving_object_problem(
+    ob: bpy.types.Object, fcurves: dict, drivers: Sequence[bpy.types.FCurve]
+) -> str | None:
     """Why armature object ``ob`` may move (its bones' F-curves aside), or None."""
     if any(c.enabled for c in ob.constraints):
         return "constraint on the armature object"
@@ -189,7 +192,7 @@ def _moving_object_problem(ob, fcurves, drivers) -> str | None:
     return None
 
 
-def armature_problem(ob, scene) -> str | None:
+def armature_problem(ob: bpy.types.Object, scene: bpy.types.Scene) -> str | None:
     """Why no bone of armature object ``ob`` can be captured from F-curves, or None."""
     if scene.render.frame_map_old != scene.render.frame_map_new:
         return "time remapping"
@@ -215,7 +218,7 @@ _POSING_DATA = re.compile(
 )
 
 
-def _posing_data_path(armature) -> str | None:
+def _posing_data_path(armature: bpy.types.Armature) -> str | None:
     """A data path of the armature data that animation or a driver changes and
     that may change a pose (an inherit setting), or None."""
     adt = armature.animation_data
@@ -238,7 +241,7 @@ class BoneRules:
     """What decides each bone's pose in one armature object: its F-curves alone
     (``why_not_free`` None), or nothing animated (``held``)."""
 
-    def __init__(self, ob):
+    def __init__(self, ob: bpy.types.Object):
         self.ob = ob
         self.pose = ob.pose.bones
         self.fcurves = action_fcurves(ob)
@@ -334,7 +337,7 @@ class BoneRules:
             for target, sub in _constraint_targets(con)
         )
 
-    def _fixed_target(self, target, subtarget: str) -> bool:
+    def _fixed_target(self, target: bpy.types.ID | None, subtarget: str) -> bool:
         if target is None:
             return True
         if target == self.ob:
@@ -351,7 +354,7 @@ class BoneRules:
         rest = path[len('pose.bones[""]') + len(bpy.utils.escape_identifier(bone)) :]
         return _custom(rest) or self.held(bone)
 
-    def _constant_driver(self, driver_fcurve) -> bool:
+    def _constant_driver(self, driver_fcurve: bpy.types.FCurve) -> bool:
         driver = driver_fcurve.driver
         if not driver.is_valid or (
             driver.type == "SCRIPTED"
@@ -366,7 +369,7 @@ class BoneRules:
                     return False
         return True
 
-    def _constant_target(self, kind: str, target) -> bool:
+    def _constant_target(self, kind: str, target: bpy.types.DriverTarget) -> bool:
         owner = target.id
         if owner is None:
             return True
@@ -382,7 +385,7 @@ class BoneRules:
         return self._fixed_target(owner, target.bone_target)
 
 
-def _constraint_targets(con) -> list[tuple]:
+def _constraint_targets(con: bpy.types.Constraint) -> list[tuple]:
     """(target object, subtarget) pairs a constraint reads; Armature
     constraints' targets of weight 0 read nothing."""
     if con.type == "ARMATURE":
@@ -412,7 +415,7 @@ class ArmaturePlan:
     stepped: dict[str, str] = field(default_factory=dict)
     wanted: list[str] = field(default_factory=list)
 
-    def demote(self, ob, unmodeled: dict[str, str]) -> None:
+    def demote(self, ob: bpy.types.Object, unmodeled: dict[str, str]) -> None:
         """Step frames for the wanted bones whose chains hold a bone of
         ``unmodeled`` (bone -> why) after all."""
         for name in self.wanted:
@@ -424,7 +427,9 @@ class ArmaturePlan:
                 self.stepped[name] = why
 
 
-def plan_armature(ob, scene, bone_names) -> ArmaturePlan:
+def plan_armature(
+    ob: bpy.types.Object, scene: bpy.types.Scene, bone_names: Iterable[str]
+) -> ArmaturePlan:
     """How to capture the named bones (and their ancestors) of armature ``ob``."""
     plan = ArmaturePlan(wanted=list(bone_names))
     problem = armature_problem(ob, scene)
@@ -463,7 +468,12 @@ def _bone_path(name: str, channel: str) -> str:
     return f'pose.bones["{bpy.utils.escape_identifier(name)}"].{channel}'
 
 
-def curve_channels(owner, fcurves: dict, paths, times) -> dict[str, np.ndarray]:
+def curve_channels(
+    owner: Callable[[int], bpy.types.PoseBone | bpy.types.Object],
+    fcurves: dict,
+    paths: Sequence[Callable[[str], str]],
+    times: np.ndarray,
+) -> dict[str, np.ndarray]:
     """Channel name -> (F, n, width) float32 values of n channel owners (pose
     bones or objects, ``owner(j)`` the j-th) at ``times``: their F-curves'
     where animated (``paths(j, channel)`` the data path), else the property."""
@@ -486,7 +496,7 @@ def curve_channels(owner, fcurves: dict, paths, times) -> dict[str, np.ndarray]:
     return out
 
 
-def _channels_of(values: dict, columns, rotation_mode: str) -> Channels:
+def _channels_of(values: dict, columns: Sequence[int], rotation_mode: str) -> Channels:
     """Kernel ``Channels`` (F, m, width) of the owners ``columns`` in ``values``."""
     rotation = values[rotation_path(rotation_mode)][:, columns].astype(float)
     return Channels(
@@ -497,7 +507,7 @@ def _channels_of(values: dict, columns, rotation_mode: str) -> Channels:
     )
 
 
-def rests_with_offsets(ob, names) -> list[BoneRest]:
+def rests_with_offsets(ob: bpy.types.Object, names: Sequence[str]) -> list[BoneRest]:
     """The kernel's rest data of the named bones (parents among ``names``),
     their offsets from their parents computed in one batch."""
     rests = bone_rests(ob, names)
@@ -510,7 +520,9 @@ def rests_with_offsets(ob, names) -> list[BoneRest]:
     return rests
 
 
-def bone_bases(ob, names, values: dict, members) -> np.ndarray:
+def bone_bases(
+    ob: bpy.types.Object, names: Sequence[str], values: dict, members: Sequence[int]
+) -> np.ndarray:
     """(F, m, 4, 4) ``matrix_basis`` of bones ``members`` (indices into
     ``names``) from their channels (F, n, width); a connected bone's location
     moves nothing (Blender ignores it)."""
@@ -542,7 +554,13 @@ def _sheared(matrices: np.ndarray) -> np.ndarray:
     return (off > SHEAR_COSINE).any(axis=0)
 
 
-def _shear_problems(ob, names, members, poses, rotscale) -> dict[str, str]:
+def _shear_problems(
+    ob: bpy.types.Object,
+    names: Sequence[str],
+    members: Sequence[int],
+    poses: np.ndarray,
+    rotscale: np.ndarray,
+) -> dict[str, str]:
     """Bones among ``members`` whose inherit setting removes shear from a
     sheared matrix (Blender orthogonalizes it; the kernel's parent transform
     takes its axes as they are): bone -> why."""
@@ -564,12 +582,14 @@ def _shear_problems(ob, names, members, poses, rotscale) -> dict[str, str]:
     return out
 
 
-def _parents(ob, names, members) -> list[int]:
+def _parents(ob: bpy.types.Object, names: Sequence[str], members: Sequence[int]) -> list[int]:
     index = {n: i for i, n in enumerate(names)}
     return [index.get(getattr(ob.data.bones[names[m]].parent, "name", ""), m) for m in members]
 
 
-def curve_poses(ob, names, curves: set, poses: np.ndarray, values: dict) -> dict[str, str]:
+def curve_poses(
+    ob: bpy.types.Object, names: Sequence[str], curves: set, poses: np.ndarray, values: dict
+) -> dict[str, str]:
     """Fill ``poses`` (F, n, 4, 4), armature space, of the bones ``curves``
     among ``names`` (parents first) from their channels ``values`` (F, n,
     width) below their parents' poses (already in ``poses`` where not among
@@ -608,7 +628,9 @@ class Chain:
     sheared: dict
 
     @classmethod
-    def of(cls, ob, plan: ArmaturePlan, held_reader, times) -> Chain:
+    def of(
+        cls, ob: bpy.types.Object, plan: ArmaturePlan, held_reader: object | None, times: np.ndarray
+    ) -> Chain:
         """The chain of ``plan``'s F-curve and held bones at ``times``;
         ``held_reader`` the one-frame reader of its held bones."""
         wanted = set(plan.curves) | set(plan.held)
@@ -640,7 +662,7 @@ class Chain:
 # -- object controls -------------------------------------------------------------------------
 
 
-def object_problem(ob, scene) -> str | None:
+def object_problem(ob: bpy.types.Object, scene: bpy.types.Scene) -> str | None:
     """Why object control ``ob``'s world matrices are not its F-curves' alone, or None."""
     if scene.render.frame_map_old != scene.render.frame_map_new:
         return "time remapping"
@@ -664,7 +686,7 @@ def object_problem(ob, scene) -> str | None:
     return None
 
 
-def _delta_rotation(ob) -> np.ndarray:
+def _delta_rotation(ob: bpy.types.Object) -> np.ndarray:
     """(3, 3) the object's (constant) delta rotation, as Blender composes it."""
     mode = ob.rotation_mode
     if mode == "QUATERNION":
@@ -674,7 +696,9 @@ def _delta_rotation(ob) -> np.ndarray:
     return rotation_matrices(np.array([ob.delta_rotation_euler], float), mode)[0]
 
 
-def object_from_curves(ob, times, depsgraph):
+def object_from_curves(
+    ob: bpy.types.Object, times: np.ndarray, depsgraph: bpy.types.Depsgraph
+) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """World (F, 4, 4), ``matrix_basis`` (F, 4, 4) and channels (F, width) of
     object control ``ob`` at ``times`` from its F-curves (``object_problem``
     None), rounded to float32 as Blender holds them; its static parent's world
