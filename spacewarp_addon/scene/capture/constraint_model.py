@@ -174,29 +174,9 @@ class ChainModel:
         animated = bag is not None and any(fc.data_path in paths for fc in bag.fcurves)
         return animated or bool(paths & self.driven)
 
-    def _basis(self, pb: bpy.types.PoseBone) -> np.ndarray:
-        if pb.name not in self.column and self._animated(pb.name):
-            # A bone between them the F-curves decide alone (Rigify's hips).
-            if self.rules.why_not_free(pb.name) is not None:
-                raise Unmodeled(f"{pb.name}: animated, not captured")
-            path = [lambda k: f'pose.bones["{bpy.utils.escape_identifier(pb.name)}"].{k}']
-            values = curve_channels(lambda j: pb, self.rules.fcurves, path, self.times)
-            return bone_bases(self.ob, [pb.name], values, [0])[:, 0]
-        basis = super()._basis(pb)
-        if pb.bone.use_connect:  # a connected bone's location moves nothing
-            basis = basis.copy()
-            basis[:, :3, 3] = 0.0
-        return basis
-
     def _transform(self, pb: bpy.types.PoseBone):
         bone = pb.bone
-        rest = BoneRest(
-            np.array(bone.matrix_local, dtype=float),
-            0 if bone.parent else -1,
-            bone.use_inherit_rotation,
-            bone.inherit_scale,
-            bone.use_local_location,
-        )
+        rest = _bone_rest(bone)
         if bone.parent is None:
             return parent_transform(rest, None, None, self.frames)
         parent_rest = np.array(bone.parent.matrix_local, dtype=float)
@@ -557,16 +537,10 @@ def _local_of(
     """(4, 4) a bone's local matrix (``matrix_basis`` after constraints) from its
     pose matrix and its parent's (None: no parent), as Blender's
     ``BKE_armature_mat_pose_to_bone``."""
-    from ...kernel.channels import BoneRest, parent_transform
+    from ...kernel.channels import parent_transform
 
     bone = ob.data.bones[name]
-    rest = BoneRest(
-        np.array(bone.matrix_local, dtype=float),
-        0 if bone.parent else -1,
-        bone.use_inherit_rotation,
-        bone.inherit_scale,
-        bone.use_local_location,
-    )
+    rest = _bone_rest(bone)
     if bone.parent is None:
         transform = parent_transform(rest, None, None, 1)
     else:
@@ -582,3 +556,14 @@ def _sheared(pose: np.ndarray) -> bool:
     unit = axes / np.where(lengths > 0, lengths, 1.0)[:, None, :]
     gram = np.swapaxes(unit, -1, -2) @ unit
     return bool(np.abs(gram - np.eye(3) * gram).max() > SHEAR_COSINE)
+
+
+def _bone_rest(bone: bpy.types.Bone) -> BoneRest:
+    """The kernel's rest of one bone, its parent (if any) at index 0."""
+    return BoneRest(
+        np.array(bone.matrix_local, dtype=float),
+        0 if bone.parent else -1,
+        bone.use_inherit_rotation,
+        bone.inherit_scale,
+        bone.use_local_location,
+    )
