@@ -84,9 +84,7 @@ def make_variations(
     # Each variation's bake starts from a copy of the same actions: if they hold
     # their sources' keys now, no bake needs to restore them (checked once).
     in_place = sources_in_place(lattice_object.spacewarp)
-    # What the bakes share, made by the first (the solver of the captured
-    # motion): every variation warps the same capture.
-    prepared = {}
+    prepared = {}  # what the bakes share, made by the first: they warp one capture
     made, results, finished = [], [], False
     try:
         for number in range(1, count + 1):

@@ -364,13 +364,8 @@ def capture_with_paths(
     times = fcurves.scene_times(context.scene, frames)
     by_armature = bones_by_armature(controls)
     plans, object_plans = _plans(context.scene, controls, extra_bones, step_all)
-    visible = [
-        *(bpy.data.objects[name] for name in plans),
-        *(bpy.data.objects[name] for name, why in object_plans.items() if why is not None),
-        *extra_visible,
-    ]
     with contextlib.ExitStack() as stack:
-        evaluation = _Evaluation(stack, context.scene, visible)
+        evaluation = _Evaluation(stack, context.scene, _visible(plans, object_plans, extra_visible))
         held = _read_held(evaluation, frames, plans)
         chains = {
             name: fcurves.Chain.of(bpy.data.objects[name], plan, held.get(name), times)
@@ -409,6 +404,16 @@ def capture_with_paths(
         else:
             samples.objects[name] = stepped["objects"][name].samples()
     return samples, _paths(controls, plans, object_plans, extra_bones)
+
+
+def _visible(plans: dict, object_plans: dict, extra: Sequence[bpy.types.Object]) -> list:
+    """The objects a capture's stepped frames evaluate: its armatures, the objects
+    their F-curves do not decide, and ``extra``."""
+    return [
+        *(bpy.data.objects[name] for name in plans),
+        *(bpy.data.objects[name] for name, why in object_plans.items() if why is not None),
+        *extra,
+    ]
 
 
 def _plans(
